@@ -1,0 +1,101 @@
+# The real cell: two KUKA LBR iiwa 7 R800 on FRI, an ATI Axia80 on the chisel arm, four RealSense cameras
+# (two global D415, a D415 on the chisel wrist, a D405 on the gripper wrist) and the CAN gripper.
+# Addresses and serials are the lab's defaults: edit them to your cell (docs/lab-bring-up.md).
+name: lab_iiwa_pair
+description: RROS-style bimanual iiwa 7 cell for compliant-sheet separation.
+rates:
+  control_hz: 60
+  planner_hz: 5
+robots:
+  - name: chisel_arm
+    type: kuka_fri
+    port: 30200
+    bind_host: 0.0.0.0
+    controller_host: 192.170.10.2
+    fri_version: "1"
+    send_period_ms: 5
+    base_pose: {xyz: [0.0, -0.45, 0.0], rpy: [0.0, 0.0, 0.0]}
+    tool_frame: chisel_tip
+  - name: gripper_arm
+    type: kuka_fri
+    port: 30201
+    bind_host: 0.0.0.0
+    controller_host: 192.170.10.3
+    fri_version: "1"
+    send_period_ms: 5
+    base_pose: {xyz: [0.0, 0.45, 0.0], rpy: [0.0, 0.0, 0.0]}
+    tool_frame: gripper_tcp
+force_sensors:
+  - name: chisel_ft
+    type: ati_netft
+    robot: chisel_arm
+    frame: ft_sensor
+    host: 192.168.1.1
+    port: 49152
+    rate_hz: 1000
+cameras:
+  - name: global_left
+    type: realsense
+    serial: "000000000001"
+    product: D415
+    sync_mode: master
+    width: 640
+    height: 480
+    fps: 30
+    mount: world
+    pose: {xyz: [0.6, -0.9, 0.7], rpy: [-2.2, 0.0, 0.0]}
+  - name: global_right
+    type: realsense
+    serial: "000000000002"
+    product: D415
+    sync_mode: slave
+    width: 640
+    height: 480
+    fps: 30
+    mount: world
+    pose: {xyz: [0.6, 0.9, 0.7], rpy: [2.2, 0.0, 3.14159]}
+  - name: chisel_wrist
+    type: realsense
+    serial: "000000000003"
+    product: D415
+    sync_mode: slave
+    width: 640
+    height: 480
+    fps: 30
+    mount: chisel_arm
+  - name: gripper_wrist
+    type: realsense
+    serial: "000000000004"
+    product: D405
+    width: 640
+    height: 480
+    fps: 30
+    mount: gripper_arm
+grippers:
+  - name: gripper
+    type: can_gripper
+    robot: gripper_arm
+    interface: socketcan
+    channel: can0
+    bitrate: 1000000
+    node_id: 0
+    max_width: 0.085
+    calibration: {open_position: 0.0, closed_position: -8.0}
+safety:
+  backend: osqp
+  velocity_fraction: 0.5
+  acceleration_limit: 5.0
+  position_margin: 0.08
+  force_limit: 35.0
+  force_abort: 60.0
+  workspace:
+    chisel_arm: {min: [0.2, -0.6, 0.005], max: [0.95, 0.45, 0.9]}
+    gripper_arm: {min: [0.2, -0.45, 0.005], max: [0.95, 0.6, 0.9]}
+  min_arm_distance: 0.12
+bus:
+  mode: peer
+  listen: [tcp/127.0.0.1:7447]
+  multicast_scouting: false
+runtime:
+  mode: process
+  plan_timeout: 0.6

@@ -1,0 +1,5 @@
+import sys
+
+from dpaftg_ctrl.cli import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""Benchmarks behind `dpaftg bench ...`: each module registers one sub-command."""

@@ -1,0 +1,57 @@
+"""The ``dpaftg`` command line.
+
+Each module of this package that defines ``register(subparsers)`` adds its sub-commands; ``main`` discovers
+them, so a new command is one new module. Modules import their heavy dependencies inside the command
+functions, so that ``dpaftg --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+from collections.abc import Sequence
+
+__all__ = ["build_parser", "discover", "main"]
+
+
+def discover(package: str, parser_group: argparse._SubParsersAction) -> None:
+    """Call ``register(parser_group)`` of every module in ``package`` (sorted by name)."""
+    pkg = importlib.import_module(package)
+    for info in sorted(pkgutil.iter_modules(pkg.__path__), key=lambda m: m.name):
+        if info.name.startswith("_"):
+            continue
+        module = importlib.import_module(f"{package}.{info.name}")
+        register = getattr(module, "register", None)
+        if register is not None:
+            register(parser_group)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from dpaftg_ctrl import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="dpaftg",
+        description="DPA-FTG control framework: simulate, train, evaluate and run the bimanual iiwa cell.")
+    parser.add_argument("--version", action="version", version=f"dpaftg {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    discover("dpaftg_ctrl.cli", sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,96 @@
+"""Shared pieces of every config model: strict base class, finite floats, poses, validation with lines."""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, TypeVar
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
+
+from dpaftg_ctrl.config.errors import ConfigError, ConfigFault
+from dpaftg_ctrl.config.yaml_source import YamlSource
+
+__all__ = ["Pose", "PositiveFloat", "StrictModel", "Vec3", "validate_source"]
+
+
+class StrictModel(BaseModel):
+    """Base of every config model: unknown keys refused, NaN and inf refused, immutable."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True, validate_default=True)
+
+
+def _positive(v: float) -> float:
+    if not v > 0:
+        raise ValueError("must be > 0")
+    return v
+
+
+PositiveFloat = Annotated[float, AfterValidator(_positive)]
+Vec3 = Annotated[tuple[float, float, float], Field(description="[x, y, z]")]
+
+
+class Pose(StrictModel):
+    """A rigid transform: translation (m) and URDF roll-pitch-yaw (rad, fixed axes x, y, z)."""
+
+    xyz: Vec3 = (0.0, 0.0, 0.0)
+    rpy: Vec3 = (0.0, 0.0, 0.0)
+
+    def matrix(self) -> Any:
+        from dpaftg_ctrl.robot_model import pose_matrix
+
+        return pose_matrix(self.xyz, self.rpy)
+
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def _data_path(data: Any, loc: tuple[Any, ...]) -> tuple[str | int, ...]:
+    """Map a pydantic error location onto the path in the input data.
+
+    Discriminated unions put the tag (the device's ``type``) into the location; it is not a key of the file
+    and is dropped. A key missing from the input stays in the path (its line is its parent's).
+    """
+    out: list[str | int] = []
+    cur = data
+    for part in loc:
+        if isinstance(cur, dict) and part in cur:
+            out.append(part)
+            cur = cur[part]
+        elif isinstance(cur, list) and isinstance(part, int) and 0 <= part < len(cur):
+            out.append(part)
+            cur = cur[part]
+        elif isinstance(cur, dict) and cur.get("type") == part:
+            continue  # union tag
+        elif isinstance(part, str) and not part.startswith(("function-", "tagged-union")):
+            out.append(part)
+            cur = None
+    return tuple(out)
+
+
+def _reason(err: dict[str, Any]) -> str:
+    msg = str(err.get("msg", "invalid")).removeprefix("Value error, ").removeprefix("Assertion failed, ")
+    if err.get("type") == "extra_forbidden":
+        return "unknown key"
+    if err.get("type") == "missing":
+        return "required key missing"
+    if "input" in err and err.get("type") not in ("missing",) and not isinstance(err["input"], dict | list):
+        val = err["input"]
+        if isinstance(val, float) and math.isnan(val):
+            return f"{msg} (got NaN)"
+        return f"{msg} (got {val!r})"
+    return msg
+
+
+def validate_source(model: type[M], source: YamlSource, context: dict[str, Any] | None = None) -> M:
+    """Validate ``source.data`` into ``model``; every error becomes a ConfigFault with file, line, key path."""
+    if not isinstance(source.data, dict):
+        raise ConfigError([source.fault((), f"expected a mapping at the top level, got "
+                                             f"{type(source.data).__name__}")])
+    try:
+        return model.model_validate(source.data, context=context)
+    except ValidationError as exc:
+        faults: list[ConfigFault] = []
+        for err in exc.errors():
+            path = _data_path(source.data, tuple(err["loc"]))
+            faults.append(source.fault(path, _reason(err)))
+        raise ConfigError(faults) from None

@@ -1,0 +1,181 @@
+"""The cell config: robots, force sensors, cameras, grippers, rates, safety limits, bus, runtime, simulation.
+
+``load_cell_config(path)`` reads a YAML file with the safe loader, validates it into typed models and refuses
+it with every fault's file, line and key path (:class:`ConfigError`) before anything moves.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+from typing import Annotated, Any, Union
+
+from pydantic import Field, create_model
+
+from dpaftg_ctrl.config.base import StrictModel, validate_source
+from dpaftg_ctrl.config.bus import BusConfig
+from dpaftg_ctrl.config.devices import (
+    CameraConfig,
+    DeviceConfig,
+    ForceSensorConfig,
+    GripperConfig,
+    RobotConfig,
+)
+from dpaftg_ctrl.config.errors import ConfigError, ConfigFault
+from dpaftg_ctrl.config.rates import RatesConfig, integer_ratio
+from dpaftg_ctrl.config.runtime import RuntimeConfig
+from dpaftg_ctrl.config.safety import SafetyConfig
+from dpaftg_ctrl.config.simulation import SimulationConfig
+from dpaftg_ctrl.config.yaml_source import YamlSource, load_yaml, parse_yaml
+from dpaftg_ctrl.registry import Registry, default_registry
+
+__all__ = ["CellConfig", "cell_model", "cell_schema", "load_cell_config", "parse_cell_config"]
+
+SECTIONS = {"robots": "robot", "force_sensors": "force_sensor", "cameras": "camera", "grippers": "gripper"}
+
+
+class CellConfig(StrictModel):
+    """Typed cell config. Device lists hold the drivers' own config classes (subclasses of the bases)."""
+
+    name: str = Field(pattern=r"^[A-Za-z][A-Za-z0-9_\-]*$")
+    description: str = ""
+    rates: RatesConfig = Field(default_factory=RatesConfig)
+    robots: tuple[RobotConfig, ...]
+    force_sensors: tuple[ForceSensorConfig, ...] = ()
+    cameras: tuple[CameraConfig, ...] = ()
+    grippers: tuple[GripperConfig, ...] = ()
+    safety: SafetyConfig = Field(default_factory=SafetyConfig)
+    bus: BusConfig = Field(default_factory=BusConfig)
+    runtime: RuntimeConfig = Field(default_factory=RuntimeConfig)
+    simulation: SimulationConfig | None = None
+
+    # -- convenience ------------------------------------------------------------------------------
+    def devices(self) -> list[DeviceConfig]:
+        return [*self.robots, *self.force_sensors, *self.cameras, *self.grippers]
+
+    def robot(self, name: str) -> RobotConfig:
+        for r in self.robots:
+            if r.name == name:
+                return r
+        raise KeyError(f"no robot named '{name}' in cell '{self.name}'")
+
+    @property
+    def robot_names(self) -> list[str]:
+        return [r.name for r in self.robots]
+
+    @property
+    def is_simulated(self) -> bool:
+        return any(d.type == "pybullet" for d in self.devices())
+
+
+def _device_field(registry: Registry, kind: str, base: type) -> Any:
+    classes = registry.config_classes(kind)
+    if not classes:
+        return base
+    if len(classes) == 1:
+        return classes[0]
+    return Annotated[Union[tuple(classes)], Field(discriminator="type")]  # noqa: UP007
+
+
+@lru_cache(maxsize=8)
+def _cell_model_for(registry: Registry) -> type[CellConfig]:
+    fields: dict[str, Any] = {}
+    bases = {"robot": RobotConfig, "force_sensor": ForceSensorConfig, "camera": CameraConfig,
+             "gripper": GripperConfig}
+    for section, kind in SECTIONS.items():
+        item = _device_field(registry, kind, bases[kind])
+        fields[section] = (tuple[item, ...], ... if section == "robots" else ())
+    return create_model("CellConfigModel", __base__=CellConfig, **fields)
+
+
+def cell_model(registry: Registry | None = None) -> type[CellConfig]:
+    """The CellConfig model with the device unions of ``registry`` (default: built-ins + entry points)."""
+    return _cell_model_for(registry or default_registry())
+
+
+def cell_schema(registry: Registry | None = None) -> dict[str, Any]:
+    schema = cell_model(registry).model_json_schema()
+    schema["title"] = "dpaftg cell config"
+    return schema
+
+
+def _semantic_faults(cfg: CellConfig, src: YamlSource, registry: Registry) -> list[ConfigFault]:
+    """Cross-field checks: unique names, references between devices, rates, known frames and limits."""
+    faults: list[ConfigFault] = []
+    if not cfg.robots:
+        faults.append(src.fault(("robots",), "a cell needs at least one robot"))
+    seen: dict[str, tuple[str | int, ...]] = {}
+    for section in SECTIONS:
+        for i, dev in enumerate(getattr(cfg, section)):
+            path = (section, i, "name")
+            if dev.name in seen:
+                first = src.line_of(seen[dev.name])
+                faults.append(src.fault(path, f"duplicate device name '{dev.name}' (first on line {first})"))
+            else:
+                seen[dev.name] = path
+    robots = set(cfg.robot_names)
+    for section, key in (("force_sensors", "robot"), ("grippers", "robot"), ("cameras", "mount")):
+        for i, dev in enumerate(getattr(cfg, section)):
+            ref = getattr(dev, key)
+            if section == "cameras" and ref == "world":
+                continue
+            if ref not in robots:
+                faults.append(src.fault((section, i, key), f"no robot named '{ref}' (robots: {sorted(robots)})"))
+    from dpaftg_ctrl.robot_model import RobotModel
+
+    for i, robot in enumerate(cfg.robots):
+        try:
+            model = RobotModel(name=robot.model)
+        except FileNotFoundError as exc:
+            faults.append(src.fault(("robots", i, "model"), str(exc)))
+            continue
+        if not model.model.existFrame(robot.tool_frame):
+            faults.append(src.fault(("robots", i, "tool_frame"), f"no frame '{robot.tool_frame}' in model "
+                                                                 f"'{robot.model}'"))
+        if robot.initial_q is not None:
+            if len(robot.initial_q) != model.dof:
+                faults.append(src.fault(("robots", i, "initial_q"),
+                                        f"expected {model.dof} joint values, got {len(robot.initial_q)}"))
+            else:
+                for j, (v, lo, hi) in enumerate(zip(robot.initial_q, model.limits.q_min, model.limits.q_max,
+                                                     strict=True)):
+                    if not lo <= v <= hi:
+                        faults.append(src.fault(("robots", i, "initial_q", j),
+                                                f"{v} rad outside the joint limits [{lo:.4f}, {hi:.4f}]"))
+        acc = cfg.safety.acceleration_limit
+        if isinstance(acc, tuple) and len(acc) != model.dof:
+            faults.append(src.fault(("safety", "acceleration_limit"),
+                                    f"expected 1 or {model.dof} values, got {len(acc)}"))
+        weights = cfg.safety.command_weights
+        if weights is not None and len(weights) != model.dof:
+            faults.append(src.fault(("safety", "command_weights"), f"expected {model.dof} values, got "
+                                                                   f"{len(weights)}"))
+    for name in cfg.safety.workspace:
+        if name not in robots:
+            faults.append(src.fault(("safety", "workspace", name), f"no robot named '{name}'"))
+    if cfg.is_simulated:
+        if cfg.simulation is None:
+            faults.append(src.fault(("simulation",), "devices of type 'pybullet' need a 'simulation' section"))
+        elif integer_ratio(cfg.simulation.physics_hz, cfg.rates.control_hz) is None:
+            faults.append(src.fault(("simulation", "physics_hz"),
+                                    f"physics_hz ({cfg.simulation.physics_hz}) must be a whole multiple of "
+                                    f"control_hz ({cfg.rates.control_hz})"))
+    return faults
+
+
+def _validate(src: YamlSource, registry: Registry | None) -> CellConfig:
+    registry = registry or default_registry()
+    cfg = validate_source(cell_model(registry), src)
+    faults = _semantic_faults(cfg, src, registry)
+    if faults:
+        raise ConfigError(faults)
+    return cfg
+
+
+def load_cell_config(path: str | Path, registry: Registry | None = None) -> CellConfig:
+    """Load and validate a cell file; raises :class:`ConfigError` listing every fault."""
+    return _validate(load_yaml(path), registry)
+
+
+def parse_cell_config(text: str, file: str = "<string>", registry: Registry | None = None) -> CellConfig:
+    return _validate(parse_yaml(text, file), registry)

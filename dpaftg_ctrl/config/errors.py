@@ -1,0 +1,39 @@
+"""Configuration faults, each with the file, line and key path where it is."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+__all__ = ["ConfigError", "ConfigFault", "format_path"]
+
+
+def format_path(path: Sequence[str | int]) -> str:
+    """('robots', 0, 'base_pose', 'xyz', 1) -> 'robots[0].base_pose.xyz[1]'; () -> '<root>'."""
+    out = ""
+    for part in path:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += f".{part}" if out else str(part)
+    return out or "<root>"
+
+
+@dataclass(frozen=True)
+class ConfigFault:
+    file: str
+    line: int | None
+    path: tuple[str | int, ...]
+    reason: str
+
+    def __str__(self) -> str:
+        line = self.line if self.line is not None else 0
+        return f"{self.file}:{line}: {format_path(self.path)}: {self.reason}"
+
+
+class ConfigError(ValueError):
+    """A configuration file was refused. ``faults`` lists every problem found, in file order."""
+
+    def __init__(self, faults: Sequence[ConfigFault]) -> None:
+        self.faults = sorted(faults, key=lambda f: (f.file, f.line or 0))
+        super().__init__("\n".join(str(f) for f in self.faults))

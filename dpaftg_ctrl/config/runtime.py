@@ -1,0 +1,19 @@
+"""Two-rate runtime settings."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from dpaftg_ctrl.config.base import PositiveFloat, StrictModel
+
+__all__ = ["RuntimeConfig"]
+
+
+class RuntimeConfig(StrictModel):
+    mode: Literal["lockstep", "thread", "process"] = "lockstep"
+    plan_timeout: PositiveFloat = Field(0.6, description="stop safely when the newest plan is older (s)")
+    planner_latency: PositiveFloat | None = Field(
+        None, description="lockstep: fixed planner latency (s); None: the measured wall time of each call")
+    telemetry: bool = True

@@ -1,0 +1,320 @@
+"""The four device interfaces: Robot, ForceSensor, Camera, Gripper.
+
+Every driver (simulated or real) implements one of these. The contract, checked for every implementation by
+the conformance suite in ``tests/conformance``:
+
+Lifecycle
+    ``connect()`` opens the device and starts whatever background I/O it needs; ``close()`` stops it and
+    releases every resource. Both are idempotent. A device is a context manager (connect on enter, close on
+    exit, also on exceptions). Calls other than ``connect``, ``close``, ``health`` and ``name`` on a closed
+    device raise :class:`DeviceNotConnectedError`.
+
+"Latest" sample
+    ``read()`` never blocks on I/O: it returns the newest complete sample that has arrived, or ``None`` when
+    none has arrived yet since ``connect()``. Two calls without new data return the same object. Samples are
+    immutable and time-stamped on the cell clock (``stamp``), plus the device's own time (``device_stamp``).
+
+Commands
+    ``command_*`` validate their argument (shape, finiteness, bounds) and raise ``ValueError`` without
+    commanding anything when it is bad. ``stop()`` brings the device to a controlled stop (a robot ramps its
+    velocity to zero within its acceleration limits, a gripper holds) and is always safe to call.
+
+Threads
+    ``read()`` and ``health()`` are thread-safe and may be called from any thread. ``command_*`` and
+    ``stop()`` are meant for one controlling thread; ``stop()`` may also be called from any thread (e-stop).
+
+Health
+    ``health()`` reports whether the device is connected, the age of the newest sample on the cell clock,
+    named error counters (dropped packets, decode errors, ...) and a driver-specific state string.
+"""
+
+from __future__ import annotations
+
+import abc
+import threading
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Generic, TypeVar
+
+import numpy as np
+
+from dpaftg_ctrl.clock import Clock
+from dpaftg_ctrl.types import Frame, GripperCommand, GripperState, JointState, Wrench, as_vector
+
+__all__ = [
+    "Camera",
+    "Device",
+    "DeviceError",
+    "DeviceHealth",
+    "DeviceNotConnectedError",
+    "ErrorCounters",
+    "ForceSensor",
+    "Gripper",
+    "LatestSample",
+    "Robot",
+]
+
+
+class DeviceError(RuntimeError):
+    """A device failed in a way its caller must handle (lost connection, fault state)."""
+
+
+class DeviceNotConnectedError(DeviceError):
+    """A call that needs an open device was made before ``connect()`` or after ``close()``."""
+
+
+@dataclass(frozen=True)
+class DeviceHealth:
+    connected: bool
+    age_s: float | None  # age of the newest sample on the cell clock; None when there is none
+    errors: Mapping[str, int] = field(default_factory=dict)
+    state: str = ""
+    detail: Mapping[str, Any] = field(default_factory=dict)
+
+    def is_stale(self, limit_s: float) -> bool:
+        return self.age_s is None or self.age_s > limit_s
+
+
+class ErrorCounters:
+    """Thread-safe named counters for a driver's health report."""
+
+    def __init__(self, *names: str) -> None:
+        self._lock = threading.Lock()
+        self._counts: dict[str, int] = dict.fromkeys(names, 0)
+
+    def inc(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self._counts[name] = self._counts.get(name, 0) + n
+
+    def __getitem__(self, name: str) -> int:
+        with self._lock:
+            return self._counts.get(name, 0)
+
+    def snapshot(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self._counts)
+
+
+T = TypeVar("T")
+
+
+class LatestSample(Generic[T]):
+    """A single-slot, thread-safe mailbox holding the newest sample (writer: the I/O thread)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._value: T | None = None
+        self._count = 0
+
+    def put(self, value: T) -> None:
+        with self._lock:
+            self._value = value
+            self._count += 1
+
+    def get(self) -> T | None:
+        with self._lock:
+            return self._value
+
+    @property
+    def count(self) -> int:
+        with self._lock:
+            return self._count
+
+    def clear(self) -> None:
+        with self._lock:
+            self._value = None
+
+
+class Device(abc.ABC):
+    """Common lifecycle of every device. Subclasses implement ``_open``, ``_close`` and the reads."""
+
+    kind: str = "device"
+
+    def __init__(self, name: str, clock: Clock) -> None:
+        self.name = name
+        self.clock = clock
+        self._connected = False
+        self._lifecycle_lock = threading.Lock()
+        self.errors = ErrorCounters()
+
+    # -- lifecycle --------------------------------------------------------------------------------
+    def connect(self) -> None:
+        with self._lifecycle_lock:
+            if self._connected:
+                return
+            self._open()
+            self._connected = True
+
+    def close(self) -> None:
+        with self._lifecycle_lock:
+            if not self._connected:
+                return
+            self._connected = False
+            self._close()
+
+    @property
+    def connected(self) -> bool:
+        return self._connected
+
+    def __enter__(self):
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _require_connected(self) -> None:
+        if not self._connected:
+            raise DeviceNotConnectedError(f"{self.kind} '{self.name}' is not connected")
+
+    @abc.abstractmethod
+    def _open(self) -> None: ...
+
+    @abc.abstractmethod
+    def _close(self) -> None: ...
+
+    # -- health -----------------------------------------------------------------------------------
+    def _latest_stamp(self) -> float | None:
+        """Stamp of the newest sample, for the age in ``health()``. Override when ``read`` is costly."""
+        sample = self._peek()
+        return None if sample is None else sample.stamp
+
+    def _peek(self) -> Any:
+        return None
+
+    def _state(self) -> str:
+        return "connected" if self._connected else "closed"
+
+    def _detail(self) -> dict[str, Any]:
+        return {}
+
+    def health(self) -> DeviceHealth:
+        stamp = self._latest_stamp() if self._connected else None
+        age = None if stamp is None else max(0.0, self.clock.now() - stamp)
+        return DeviceHealth(self._connected, age, self.errors.snapshot(), self._state(), self._detail())
+
+
+class Robot(Device):
+    """A joint-velocity-commanded arm. ``dof`` joints, limits from the robot model."""
+
+    kind = "robot"
+
+    def __init__(self, name: str, clock: Clock, dof: int, velocity_limits: np.ndarray) -> None:
+        super().__init__(name, clock)
+        self.dof = dof
+        self.velocity_limits = as_vector(velocity_limits, "velocity_limits", dof)
+
+    def read(self) -> JointState | None:
+        self._require_connected()
+        return self._read()
+
+    def _peek(self) -> Any:
+        return self._read()
+
+    def command_velocity(self, qd: np.ndarray) -> None:
+        """Command joint velocities (rad/s). Refuses NaN, wrong shape, or values beyond the velocity limit.
+
+        This is the last line of defence, not the safety filter: a command here has already been filtered.
+        """
+        self._require_connected()
+        qd = as_vector(qd, f"{self.name}: joint velocity command", self.dof)
+        over = np.abs(qd) > self.velocity_limits * (1 + 1e-9)
+        if np.any(over):
+            raise ValueError(f"{self.name}: joint velocity command {qd} beyond the limits "
+                             f"{self.velocity_limits} at joints {np.flatnonzero(over).tolist()}")
+        self._command_velocity(qd)
+
+    def stop(self) -> None:
+        if self._connected:
+            self._stop()
+
+    @abc.abstractmethod
+    def _read(self) -> JointState | None: ...
+
+    @abc.abstractmethod
+    def _command_velocity(self, qd: np.ndarray) -> None: ...
+
+    @abc.abstractmethod
+    def _stop(self) -> None: ...
+
+
+class ForceSensor(Device):
+    """A 6-axis force/torque sensor. ``tare()`` zeroes the current reading (software bias)."""
+
+    kind = "force_sensor"
+
+    def read(self) -> Wrench | None:
+        self._require_connected()
+        return self._read()
+
+    def _peek(self) -> Any:
+        return self._read()
+
+    def tare(self) -> None:
+        self._require_connected()
+        self._tare()
+
+    @abc.abstractmethod
+    def _read(self) -> Wrench | None: ...
+
+    @abc.abstractmethod
+    def _tare(self) -> None: ...
+
+
+class Camera(Device):
+    """A colour (optionally depth) camera. ``read()`` returns the newest frame, never waits for one."""
+
+    kind = "camera"
+
+    def __init__(self, name: str, clock: Clock, width: int, height: int) -> None:
+        super().__init__(name, clock)
+        self.width = width
+        self.height = height
+
+    def read(self) -> Frame | None:
+        self._require_connected()
+        return self._read()
+
+    def _peek(self) -> Any:
+        return self._read()
+
+    @abc.abstractmethod
+    def _read(self) -> Frame | None: ...
+
+
+class Gripper(Device):
+    """A parallel gripper commanded by opening width."""
+
+    kind = "gripper"
+
+    def __init__(self, name: str, clock: Clock, max_width: float) -> None:
+        super().__init__(name, clock)
+        self.max_width = float(max_width)
+
+    def read(self) -> GripperState | None:
+        self._require_connected()
+        return self._read()
+
+    def _peek(self) -> Any:
+        return self._read()
+
+    def command(self, cmd: GripperCommand) -> None:
+        self._require_connected()
+        if not isinstance(cmd, GripperCommand):
+            raise ValueError(f"{self.name}: expected a GripperCommand, got {type(cmd).__name__}")
+        if cmd.width > self.max_width + 1e-9:
+            raise ValueError(f"{self.name}: width {cmd.width} m beyond the maximum {self.max_width} m")
+        self._command(cmd)
+
+    def stop(self) -> None:
+        if self._connected:
+            self._stop()
+
+    @abc.abstractmethod
+    def _read(self) -> GripperState | None: ...
+
+    @abc.abstractmethod
+    def _command(self, cmd: GripperCommand) -> None: ...
+
+    @abc.abstractmethod
+    def _stop(self) -> None: ...

@@ -1,0 +1,154 @@
+"""Driver registry: a device ``type`` name -> its config model and its device class.
+
+Built-in drivers are listed here by import string and imported only when used (validating a config imports
+only the pydantic config modules, never pybullet or pyrealsense2). Third-party packages add drivers through
+the entry-point group ``dpaftg.drivers``; an entry point loads to a :class:`DriverSpec`, a list of them, or a
+callable returning either. A config file only ever names a registered type, never an import path.
+"""
+
+from __future__ import annotations
+
+import importlib
+import threading
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from importlib.metadata import entry_points
+from typing import TYPE_CHECKING, Any, Literal
+
+if TYPE_CHECKING:
+    from dpaftg_ctrl.clock import Clock
+    from dpaftg_ctrl.config.cell import CellConfig
+    from dpaftg_ctrl.config.devices import DeviceConfig
+    from dpaftg_ctrl.devices import Device
+
+__all__ = ["DeviceContext", "DriverSpec", "ENTRY_POINT_GROUP", "Registry", "default_registry"]
+
+Kind = Literal["robot", "force_sensor", "camera", "gripper"]
+KINDS: tuple[Kind, ...] = ("robot", "force_sensor", "camera", "gripper")
+ENTRY_POINT_GROUP = "dpaftg.drivers"
+
+
+@dataclass(frozen=True)
+class DriverSpec:
+    """``config`` and ``factory`` are "module:attribute" strings or the objects themselves.
+
+    The factory is called as ``factory(config, context)`` and returns a connected-on-demand Device.
+    """
+
+    kind: Kind
+    type: str
+    config: str | type
+    factory: str | Callable[..., Any]
+    description: str = ""
+
+
+def _resolve(ref: str | Any) -> Any:
+    if not isinstance(ref, str):
+        return ref
+    module, _, attr = ref.partition(":")
+    obj = importlib.import_module(module)
+    for part in attr.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+_SIM = "dpaftg_ctrl.drivers.sim"
+BUILTIN_DRIVERS: tuple[DriverSpec, ...] = (
+    DriverSpec("robot", "pybullet", f"{_SIM}.config:PybulletRobotConfig", f"{_SIM}.devices:PybulletRobot",
+               "simulated iiwa 7 in the cell's PyBullet world"),
+    DriverSpec("force_sensor", "pybullet", f"{_SIM}.config:PybulletForceSensorConfig",
+               f"{_SIM}.devices:PybulletForceSensor", "simulated 6-axis F/T sensor between flange and tool"),
+    DriverSpec("camera", "pybullet", f"{_SIM}.config:PybulletCameraConfig", f"{_SIM}.devices:PybulletCamera",
+               "rendered camera in the PyBullet world"),
+    DriverSpec("gripper", "pybullet", f"{_SIM}.config:PybulletGripperConfig",
+               f"{_SIM}.devices:PybulletGripper", "simulated parallel gripper"),
+    DriverSpec("robot", "kuka_fri", "dpaftg_ctrl.drivers.fri.config:KukaFriConfig",
+               "dpaftg_ctrl.drivers.fri.robot:KukaFriRobot", "KUKA LBR iiwa over FRI (UDP)"),
+    DriverSpec("force_sensor", "ati_netft", "dpaftg_ctrl.drivers.ati.config:AtiNetFtConfig",
+               "dpaftg_ctrl.drivers.ati.sensor:AtiNetFtSensor", "ATI Axia / Net F/T over RDT (UDP)"),
+    DriverSpec("camera", "realsense", "dpaftg_ctrl.drivers.realsense.config:RealsenseConfig",
+               "dpaftg_ctrl.drivers.realsense.camera:RealsenseCamera", "Intel RealSense D4xx by serial"),
+    DriverSpec("gripper", "can_gripper", "dpaftg_ctrl.drivers.can_gripper.config:CanGripperConfig",
+               "dpaftg_ctrl.drivers.can_gripper.gripper:CanGripper",
+               "parallel gripper on an ODrive over CAN (CANSimple)"),
+)
+
+
+@dataclass
+class DeviceContext:
+    """What a driver factory gets besides its own config: the clock, the whole cell, shared resources.
+
+    ``shared(key, build)`` returns one object per key for the whole cell (e.g. the PyBullet world that all
+    sim devices live in, or a CAN bus shared by several nodes).
+    """
+
+    clock: Clock
+    cell: CellConfig | None = None
+    resources: dict[str, Any] = field(default_factory=dict)
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def shared(self, key: str, build: Callable[[], Any]) -> Any:
+        with self._lock:
+            if key not in self.resources:
+                self.resources[key] = build()
+            return self.resources[key]
+
+
+class Registry:
+    def __init__(self, specs: Iterable[DriverSpec] = BUILTIN_DRIVERS, *, load_entry_points: bool = True) -> None:
+        self._specs: dict[tuple[str, str], DriverSpec] = {}
+        self.entry_point_errors: list[str] = []
+        for spec in specs:
+            self.register(spec)
+        if load_entry_points:
+            self._load_entry_points()
+
+    def register(self, spec: DriverSpec) -> None:
+        if spec.kind not in KINDS:
+            raise ValueError(f"driver '{spec.type}': unknown kind '{spec.kind}' (one of {KINDS})")
+        key = (spec.kind, spec.type)
+        if key in self._specs and self._specs[key] != spec:
+            raise ValueError(f"a {spec.kind} driver of type '{spec.type}' is already registered")
+        self._specs[key] = spec
+
+    def _load_entry_points(self) -> None:
+        for ep in entry_points(group=ENTRY_POINT_GROUP):
+            try:
+                obj = ep.load()
+                if callable(obj) and not isinstance(obj, DriverSpec):
+                    obj = obj()
+                for spec in [obj] if isinstance(obj, DriverSpec) else list(obj):
+                    self.register(spec)
+            except Exception as exc:  # a broken plug-in must not take the built-ins down
+                self.entry_point_errors.append(f"entry point {ep.name} ({ep.value}): {exc}")
+
+    def types(self, kind: str) -> list[str]:
+        return sorted(t for k, t in self._specs if k == kind)
+
+    def spec(self, kind: str, type_: str) -> DriverSpec:
+        try:
+            return self._specs[(kind, type_)]
+        except KeyError:
+            raise KeyError(f"no {kind} driver of type '{type_}'; registered: {self.types(kind)}") from None
+
+    def config_class(self, kind: str, type_: str) -> type[DeviceConfig]:
+        return _resolve(self.spec(kind, type_).config)
+
+    def config_classes(self, kind: str) -> list[type[DeviceConfig]]:
+        return [self.config_class(kind, t) for t in self.types(kind)]
+
+    def create(self, config: DeviceConfig, context: DeviceContext) -> Device:
+        factory = _resolve(self.spec(config.kind, config.type).factory)
+        return factory(config, context)
+
+
+_default: Registry | None = None
+_default_lock = threading.Lock()
+
+
+def default_registry() -> Registry:
+    global _default
+    with _default_lock:
+        if _default is None:
+            _default = Registry()
+        return _default

@@ -1,0 +1,1 @@
+"""Simulated cell: PyBullet world, magnet-bond workpiece, simulated devices."""

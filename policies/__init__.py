@@ -1,0 +1,1 @@
+"""Policies under the two-rate protocol: scripted expert, DPA-FTG (VQ-VAE, diffusion planner, GRU), baselines."""
