@@ -21,7 +21,7 @@ if TYPE_CHECKING:
     from dpaftg_ctrl.config.devices import DeviceConfig
     from dpaftg_ctrl.devices import Device
 
-__all__ = ["DeviceContext", "DriverSpec", "ENTRY_POINT_GROUP", "Registry", "default_registry"]
+__all__ = ["ENTRY_POINT_GROUP", "DeviceContext", "DriverSpec", "Registry", "default_registry"]
 
 Kind = Literal["robot", "force_sensor", "camera", "gripper"]
 KINDS: tuple[Kind, ...] = ("robot", "force_sensor", "camera", "gripper")
@@ -152,3 +152,29 @@ def default_registry() -> Registry:
         if _default is None:
             _default = Registry()
         return _default
+
+
+# -- policies -------------------------------------------------------------------------------------------
+POLICY_ENTRY_POINT_GROUP = "dpaftg.policies"
+
+# name -> "module:callable"; the callable is ``factory(cell: CellConfig, checkpoint: Path | None, **options)``
+# and returns a dpaftg_ctrl.policy.Policy. A checkpoint directory names its policy in its JSON file.
+BUILTIN_POLICIES: dict[str, str] = {
+    "expert": "dpaftg_ctrl.policies.expert:make_expert",
+    "dpaftg": "dpaftg_ctrl.policies.dpaftg:load_policy",
+    "dp": "dpaftg_ctrl.policies.baselines.diffusion_policy:load_policy",
+    "dp_force": "dpaftg_ctrl.policies.baselines.diffusion_policy:load_policy",
+    "rdp": "dpaftg_ctrl.policies.baselines.rdp:load_policy",
+    "bc": "dpaftg_ctrl.policies.baselines.bc:load_policy",
+}
+
+
+def policy_factory(name: str) -> Callable[..., Any]:
+    """Resolve a policy name (built-in or from the ``dpaftg.policies`` entry points) to its factory."""
+    if name in BUILTIN_POLICIES:
+        return _resolve(BUILTIN_POLICIES[name])
+    for ep in entry_points(group=POLICY_ENTRY_POINT_GROUP):
+        if ep.name == name:
+            return ep.load()
+    known = sorted(BUILTIN_POLICIES) + sorted(ep.name for ep in entry_points(group=POLICY_ENTRY_POINT_GROUP))
+    raise KeyError(f"unknown policy '{name}'; known: {known}")

@@ -54,16 +54,16 @@ def _walk(node: yaml.Node, path: Path_, lines: dict[Path_, int], faults: list[Co
             key = key_node.value
             line = key_node.start_mark.line + 1
             if key in seen:
-                faults.append(ConfigFault(file, line, path + (key,),
+                faults.append(ConfigFault(file, line, (*path, key),
                                           f"duplicate key (first given on line {seen[key]})"))
                 continue
             seen[key] = line
-            lines[path + (key,)] = line
-            _walk(value_node, path + (key,), lines, faults, file)
+            lines[(*path, key)] = line
+            _walk(value_node, (*path, key), lines, faults, file)
     elif isinstance(node, yaml.SequenceNode):
         for i, item in enumerate(node.value):
-            lines[path + (i,)] = item.start_mark.line + 1
-            _walk(item, path + (i,), lines, faults, file)
+            lines[(*path, i)] = item.start_mark.line + 1
+            _walk(item, (*path, i), lines, faults, file)
 
 
 def load_yaml(path: str | Path) -> YamlSource:

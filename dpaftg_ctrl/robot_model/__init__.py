@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["JointLimits", "RobotModel", "TOOL_FRAMES", "pose_matrix", "urdf_path"]
+__all__ = ["TOOL_FRAMES", "JointLimits", "RobotModel", "pose_matrix", "urdf_path"]
 
 TOOL_FRAMES = ("iiwa_flange", "ft_sensor", "chisel_tip", "gripper_tcp")
 

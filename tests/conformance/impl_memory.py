@@ -5,12 +5,11 @@ from __future__ import annotations
 from contextlib import contextmanager
 
 import numpy as np
+from harness import Harness, HarnessFactory
 
 from dpaftg_ctrl.clock import SimClock
 from dpaftg_ctrl.devices import Camera, ForceSensor, Gripper, LatestSample, Robot
 from dpaftg_ctrl.types import Frame, GripperCommand, GripperState, Intrinsics, JointState, Wrench
-
-from harness import Harness, HarnessFactory
 
 
 class MemoryRobot(Robot):

@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
 import pytest
+from harness import Harness, wait_for_sample
 
 from dpaftg_ctrl.devices import Camera, DeviceHealth, DeviceNotConnectedError, ForceSensor, Gripper, Robot
 from dpaftg_ctrl.types import Frame, GripperCommand, GripperState, JointState, Wrench
-
-from harness import Harness, wait_for_sample
 
 SAMPLE_TYPES = {Robot: JointState, ForceSensor: Wrench, Camera: Frame, Gripper: GripperState}
 
@@ -58,7 +58,7 @@ def test_samples_are_typed_stamped_and_monotonic(any_harness: Harness):
             s = dev.read()
             assert s is not None
             stamps.append(s.stamp)
-        assert all(b >= a for a, b in zip(stamps, stamps[1:], strict=False)), stamps
+        assert all(b >= a for a, b in itertools.pairwise(stamps)), stamps
         assert stamps[-1] > stamps[0], "no new sample after time passed"
 
 
