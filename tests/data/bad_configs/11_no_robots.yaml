@@ -1,0 +1,3 @@
+# expect: 3 robots a cell needs at least one robot
+name: x
+robots: []

@@ -1,0 +1,6 @@
+# expect: 2 <root> refused YAML tag
+name: !!python/object/apply:os.system ["echo pwned"]
+robots:
+  - name: arm
+    type: kuka_fri
+    port: 30200

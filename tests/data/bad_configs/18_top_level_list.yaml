@@ -1,0 +1,2 @@
+# expect: 2 <root> expected a mapping
+- name: x
