@@ -1,4 +1,4 @@
-"""Write dpaftg_ctrl/robot_model/urdf/iiwa7.urdf from KUKA's published LBR iiwa 7 R800 figures.
+"""Write dpaftg_ctrl/robot_model/iiwa7.urdf from KUKA's published LBR iiwa 7 R800 figures.
 
 Kinematics: d1 = 0.34, d3 = 0.40, d5 = 0.40, d7 = 0.126 m (A6 axis to flange); the A7 joint frame sits
 0.035 m before the flange. Axes z, y, z, -y, z, y, z. Limits from the data sheet. Inertias are plausible
@@ -79,7 +79,7 @@ def main() -> None:
     out.append(fixed("gripper_tcp_joint", "iiwa_flange", "gripper_tcp", "0 0 0.17"))
     out.append(tiny("gripper_tcp"))
     out.append("</robot>\n")
-    path = Path(__file__).resolve().parents[1] / "dpaftg_ctrl/robot_model/urdf/iiwa7.urdf"
+    path = Path(__file__).resolve().parents[1] / "dpaftg_ctrl/robot_model/iiwa7.urdf"
     path.write_text("".join(out))
     print(path)
 

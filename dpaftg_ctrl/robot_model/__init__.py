@@ -1,6 +1,6 @@
 """The KUKA LBR iiwa 7 R800 model, shared by the simulation, the scripted expert and the safety shield.
 
-One URDF (``urdf/iiwa7.urdf``, written by ``tools/make_iiwa7_urdf.py``) holds the arm, its flange and the tool
+One URDF (``iiwa7.urdf``, written by ``tools/make_iiwa7_urdf.py``) holds the arm, its flange and the tool
 frames of both tools of the cell (``ft_sensor``, ``chisel_tip``, ``gripper_tcp``). :class:`RobotModel` wraps
 Pinocchio around it for one arm placed in the world by its base pose.
 """
@@ -22,7 +22,7 @@ TOOL_FRAMES = ("iiwa_flange", "ft_sensor", "chisel_tip", "gripper_tcp")
 
 def urdf_path(name: str = "iiwa7") -> Path:
     """Filesystem path of a packaged URDF (works for regular and editable installs)."""
-    path = Path(str(resources.files("dpaftg_ctrl.robot_model") / "urdf" / f"{name}.urdf"))
+    path = Path(str(resources.files("dpaftg_ctrl.robot_model") / f"{name}.urdf"))
     if not path.is_file():
         raise FileNotFoundError(f"no packaged URDF named '{name}' ({path})")
     return path
