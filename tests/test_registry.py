@@ -1,0 +1,85 @@
+"""Driver registry: built-ins resolve lazily; third-party drivers arrive through entry points."""
+
+from __future__ import annotations
+
+import sys
+import textwrap
+
+import pytest
+
+from dpaftg_ctrl.clock import SimClock
+from dpaftg_ctrl.config import ConfigError, parse_cell_config
+from dpaftg_ctrl.registry import BUILTIN_DRIVERS, DeviceContext, DriverSpec, Registry
+
+PLUGIN = textwrap.dedent('''
+    from typing import Literal
+    from dpaftg_ctrl.config.devices import RobotConfig
+    from dpaftg_ctrl.registry import DriverSpec
+
+    class DemoRobotConfig(RobotConfig):
+        type: Literal["demo_robot"] = "demo_robot"
+        speed: float = 1.0
+
+    def make(config, context):
+        return ("demo-robot", config.name, context.clock)
+
+    SPECS = [DriverSpec("robot", "demo_robot", DemoRobotConfig, make)]
+''')
+
+
+def test_builtin_config_classes_resolve_without_heavy_imports():
+    reg = Registry(load_entry_points=False)
+    for spec in BUILTIN_DRIVERS:
+        cls = reg.config_class(spec.kind, spec.type)
+        assert cls.kind == spec.kind
+        assert cls.model_fields["type"].default == spec.type
+    assert "pyrealsense2" not in sys.modules
+
+
+def test_unknown_type_lists_the_known_ones():
+    with pytest.raises(KeyError, match=r"registered: \[.kuka_fri., .pybullet.\]"):
+        Registry(load_entry_points=False).spec("robot", "ur5e")
+
+
+def test_entry_point_driver_is_registered_and_validates(tmp_path, monkeypatch):
+    (tmp_path / "demo_plugin.py").write_text(PLUGIN)
+    dist = tmp_path / "demo_plugin-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: demo-plugin\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[dpaftg.drivers]\ndemo = demo_plugin:SPECS\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    reg = Registry()
+    assert "demo_robot" in reg.types("robot")
+    cfg = parse_cell_config("name: c\nrobots:\n  - {name: arm, type: demo_robot, speed: 2.0}\n", registry=reg)
+    assert cfg.robots[0].speed == 2.0
+    clock = SimClock()
+    assert reg.create(cfg.robots[0], DeviceContext(clock, cfg)) == ("demo-robot", "arm", clock)
+    with pytest.raises(ConfigError, match=r"robots\[0\]\.speed"):
+        parse_cell_config("name: c\nrobots:\n  - {name: arm, type: demo_robot, speed: fast}\n", registry=reg)
+
+
+def test_broken_entry_point_does_not_break_the_builtins(tmp_path, monkeypatch):
+    dist = tmp_path / "broken_plugin-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: broken-plugin\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[dpaftg.drivers]\nbroken = no_such_module:SPECS\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    reg = Registry()
+    assert reg.entry_point_errors and "no_such_module" in reg.entry_point_errors[0]
+    assert "kuka_fri" in reg.types("robot")
+
+
+def test_conflicting_registration_is_refused():
+    reg = Registry(load_entry_points=False)
+    with pytest.raises(ValueError, match="already registered"):
+        reg.register(DriverSpec("robot", "kuka_fri", "x:Y", "x:Z"))
+    with pytest.raises(ValueError, match="unknown kind"):
+        reg.register(DriverSpec("arm", "x", "x:Y", "x:Z"))  # type: ignore[arg-type]
+
+
+def test_shared_resources_are_built_once():
+    ctx = DeviceContext(SimClock())
+    calls = []
+    a = ctx.shared("world", lambda: calls.append(1) or object())
+    b = ctx.shared("world", lambda: calls.append(1) or object())
+    assert a is b and len(calls) == 1
