@@ -1,0 +1,1 @@
+"""The zenoh bus: key scheme ``<prefix>/<cell>/...``, compact binary messages, sessions, telemetry, nodes."""

@@ -1,0 +1,73 @@
+"""Timing statistics of a run in constant memory: period jitter, overruns, the cost of each tick stage.
+
+Each channel keeps its newest ``capacity`` values in a ring (percentiles over those) plus an all-time count
+and maximum, so that a 30-minute soak does not grow.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+
+__all__ = ["Channel", "TimingStats"]
+
+
+class Channel:
+    def __init__(self, capacity: int = 1 << 16) -> None:
+        self._buf = np.zeros(capacity)
+        self._n = 0
+        self.max = 0.0
+
+    def add(self, value: float) -> None:
+        self._buf[self._n % self._buf.shape[0]] = value
+        self._n += 1
+        self.max = max(self.max, value)
+
+    @property
+    def count(self) -> int:
+        return self._n
+
+    def values(self) -> np.ndarray:
+        return self._buf[: min(self._n, self._buf.shape[0])]
+
+    def summary(self, scale: float = 1.0) -> dict[str, float]:
+        v = self.values()
+        if v.size == 0:
+            return {"p50": float("nan"), "p99": float("nan"), "max": float("nan"), "n": 0}
+        p50, p99 = np.percentile(v, [50, 99])
+        return {"p50": float(p50 * scale), "p99": float(p99 * scale), "max": float(self.max * scale),
+                "n": int(self._n)}
+
+
+class TimingStats:
+    """Named channels (seconds) of a run: tick stages, the tick total, period jitter, plan hand-over."""
+
+    STAGES = ("sense", "act", "filter", "monitor", "command", "record", "telemetry")
+
+    def __init__(self, stages: Iterable[str] = STAGES, capacity: int = 1 << 16) -> None:
+        self.capacity = capacity
+        self.channels: dict[str, Channel] = {name: Channel(capacity) for name in stages}
+        for extra in ("tick", "control", "jitter", "physics", "plan", "handover"):
+            self.channels.setdefault(extra, Channel(capacity))
+        self.overruns = 0
+        self.ticks = 0
+
+    def add(self, name: str, seconds: float) -> None:
+        ch = self.channels.get(name)
+        if ch is None:
+            ch = self.channels[name] = Channel(self.capacity)
+        ch.add(seconds)
+
+    def summary(self) -> dict[str, object]:
+        """Figures in the units people read them in: costs in microseconds, jitter and latencies in ms."""
+        out: dict[str, object] = {"ticks": self.ticks, "overruns": self.overruns}
+        out["tick_cost_us"] = self.channels["control"].summary(1e6)
+        out["tick_total_us"] = self.channels["tick"].summary(1e6)
+        out["stage_cost_us"] = {name: self.channels[name].summary(1e6) for name in self.STAGES
+                                if name in self.channels and self.channels[name].count}
+        for name, key in (("jitter", "jitter_ms"), ("physics", "physics_ms"), ("plan", "plan_ms"),
+                          ("handover", "handover_ms")):
+            if self.channels[name].count:
+                out[key] = self.channels[name].summary(1e3)
+        return out
