@@ -23,3 +23,9 @@ class KukaFriConfig(RobotConfig):
                                                              "than this many control periods")
     stop_deceleration: PositiveFloat = Field(5.0, description="joint deceleration of stop ramps (rad/s^2)")
     receive_timeout: PositiveFloat = Field(0.1, description="connection lost after this silence (s)")
+    max_acceleration: PositiveFloat = Field(10.0, description="joint acceleration limit of the command "
+                                                              "integrator while tracking (rad/s^2)")
+    min_quality: Literal["POOR", "FAIR", "GOOD", "EXCELLENT"] = Field(
+        "FAIR", description="below this connection quality the command ramps to zero and an event is raised")
+    joint_limit_margin: float = Field(0.01, ge=0, le=0.2, description="position commands stay this far (rad) "
+                                                                      "inside the model's joint limits")
