@@ -1,0 +1,92 @@
+"""Checkpoints: a directory with ``model.safetensors`` (prefixed keys: vqvae., planner., motion.) and
+``config.json`` = {"policy", "format_version", "config", "normalizers", "dataset", ...}. No pickle anywhere.
+
+Loading rebuilds the networks from the stored config and dataset spec and refuses any missing, unexpected or
+mis-shaped tensor, so a checkpoint whose config does not match its weights fails with the offending keys.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+from pydantic import ValidationError
+from torch import nn
+
+__all__ = ["FORMAT_VERSION", "CheckpointError", "check_state", "read_checkpoint", "write_checkpoint"]
+
+FORMAT_VERSION = 1
+WEIGHTS = "model.safetensors"
+META = "config.json"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used: missing files, wrong policy or version, config/weights mismatch."""
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def write_checkpoint(path: str | Path, tensors: Mapping[str, torch.Tensor], meta: Mapping[str, Any]) -> Path:
+    """Write weights then metadata (each atomically); ``meta`` must hold policy, config, normalizers, dataset."""
+    from safetensors.torch import save
+
+    for key in ("policy", "config", "normalizers", "dataset"):
+        if key not in meta:
+            raise ValueError(f"checkpoint metadata lacks '{key}'")
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    flat = {k: v.detach().to("cpu").contiguous() for k, v in tensors.items()}
+    _atomic_write(path / WEIGHTS, save(flat))
+    body = {"format_version": FORMAT_VERSION, **meta}
+    _atomic_write(path / META, json.dumps(body, indent=1, allow_nan=False).encode())
+    return path
+
+
+def read_checkpoint(path: str | Path, policy: str | None = None, device: str | torch.device = "cpu"
+                    ) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+    from safetensors.torch import load_file
+
+    path = Path(path)
+    if not (path / META).is_file() or not (path / WEIGHTS).is_file():
+        raise CheckpointError(f"{path} is not a checkpoint directory (needs {META} and {WEIGHTS})")
+    try:
+        meta = json.loads((path / META).read_text())
+    except json.JSONDecodeError as exc:
+        raise CheckpointError(f"{path / META}: not valid JSON ({exc})") from None
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"{path}: checkpoint format {meta.get('format_version')} is not {FORMAT_VERSION}")
+    if policy is not None and meta.get("policy") != policy:
+        raise CheckpointError(f"{path}: a checkpoint of policy '{meta.get('policy')}', not '{policy}'")
+    return meta, load_file(str(path / WEIGHTS), device=str(device))
+
+
+def check_state(module: nn.Module, tensors: Mapping[str, torch.Tensor], source: str) -> None:
+    """Load ``tensors`` into ``module`` after a strict key and shape check with a readable refusal."""
+    own = module.state_dict()
+    missing = sorted(set(own) - set(tensors))
+    unexpected = sorted(set(tensors) - set(own))
+    shapes = [f"{k}: weights {tuple(tensors[k].shape)} vs config {tuple(own[k].shape)}"
+              for k in sorted(set(own) & set(tensors)) if tuple(tensors[k].shape) != tuple(own[k].shape)]
+    if missing or unexpected or shapes:
+        lines = []
+        if shapes:
+            lines.append(f"{len(shapes)} tensor(s) of another shape: " + "; ".join(shapes[:6]))
+        if missing:
+            lines.append(f"{len(missing)} tensor(s) missing: " + ", ".join(missing[:6]))
+        if unexpected:
+            lines.append(f"{len(unexpected)} unexpected tensor(s): " + ", ".join(unexpected[:6]))
+        raise CheckpointError(f"{source}: the weights do not match the model its config describes -- "
+                              + " | ".join(lines))
+    module.load_state_dict(dict(tensors), strict=True)
+
+
+def validation_message(exc: ValidationError) -> str:
+    return "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors())

@@ -1,0 +1,134 @@
+"""The DPA-FTG policy config (``configs/policies/dpaftg.yaml``): data windows, the three networks, training.
+
+Every dimension that depends on the cell (robots, dofs, force sensors, cameras) comes from the dataset's
+attrs and the cell config, never from here; this file holds only the method's own choices. The whole config
+is stored in every checkpoint and checked against the weights when it is loaded.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from dpaftg_ctrl.config.base import PositiveFloat, StrictModel, validate_source
+from dpaftg_ctrl.config.yaml_source import load_yaml, parse_yaml
+
+__all__ = ["AblationConfig", "DataConfig", "DpaftgConfig", "MotionConfig", "PlannerConfig", "TrainConfig",
+           "VqvaeConfig", "load_policy_config", "parse_policy_config"]
+
+
+class DataConfig(StrictModel):
+    horizon: int = Field(12, ge=2, description="H: control steps per skill window (one planner period at 60/5 Hz)")
+    history_steps: int = Field(12, ge=1, description="T_h: control steps of joint and force history")
+    image_size: tuple[int, int] = Field((96, 96), description="(height, width) the planner's images are resized to")
+    cameras: tuple[str, ...] | None = Field(None, description="cameras the planner sees; None: all of the dataset")
+    window_stride: int = Field(2, ge=1, description="control steps between VQ-VAE / motion training windows")
+    val_fraction: float = Field(0.1, ge=0.0, lt=1.0, description="episodes held out for validation")
+
+
+class TrainConfig(StrictModel):
+    """Optimisation of one stage."""
+
+    epochs: int = Field(30, ge=1)
+    batch_size: int = Field(256, ge=1)
+    lr: PositiveFloat = 1e-3
+    weight_decay: float = Field(0.0, ge=0.0)
+    grad_clip: float = Field(1.0, ge=0.0, description="0: no clipping")
+    max_minutes: float | None = Field(None, gt=0, description="stop the stage after this wall time")
+
+
+class VqvaeConfig(StrictModel):
+    codebook_size: int = Field(16, ge=2, description="K")
+    latent_dim: int = Field(16, ge=1, description="D_z")
+    encoder_channels: int = Field(64, ge=4)
+    hidden_dim: int = Field(128, ge=4, description="GRU hidden size of the decoder (and of pi_motion)")
+    head_hidden: int = Field(128, ge=4, description="hidden width of the action / force heads")
+    force_weight: float = Field(0.5, ge=0.0, description="lambda of the auxiliary force reconstruction")
+    commitment: float = Field(0.25, ge=0.0, description="beta of the commitment loss")
+    codebook_update: Literal["ema", "loss"] = "ema"
+    ema_decay: float = Field(0.95, gt=0.0, lt=1.0)
+    kmeans_init: bool = True
+    kmeans_iters: int = Field(20, ge=1)
+    dead_code_threshold: float = Field(1.0, ge=0.0, description="EMA assignments below which a code is restarted")
+    restart_every: int = Field(50, ge=1, description="optimiser steps between dead-code checks")
+    train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=40, batch_size=256, lr=2e-3))
+
+
+class PlannerConfig(StrictModel):
+    latent_horizon: int = Field(1, ge=1, description="future latents denoised jointly (the first is published)")
+    unet_channels: tuple[int, ...] = Field((64, 128), min_length=1)
+    kernel_size: int = Field(3, ge=1)
+    step_embed_dim: int = Field(64, ge=4)
+    image_feature_dim: int = Field(64, ge=1, description="per-camera feature after the ResNet-18")
+    image_encoder_weights: Path | None = Field(None, description="local safetensors file: ResNet-18 weights, frozen")
+    image_groups: int = Field(8, ge=1, description="GroupNorm groups of the ResNet-18")
+    image_encoder: Literal["shared", "per_camera"] = Field(
+        "shared", description="one ResNet-18 over the batch of all cameras (faster) or one per camera")
+    force_feature_dim: int = Field(32, ge=1)
+    force_channels: int = Field(32, ge=1)
+    train_steps: int = Field(100, ge=2, description="diffusion steps of the DDPM forward process")
+    beta_schedule: Literal["squaredcos_cap_v2", "linear"] = "squaredcos_cap_v2"
+    sampler: Literal["ddim", "ddpm"] = "ddim"
+    ddim_steps: int = Field(8, ge=1)
+    ddim_eta: float = Field(0.0, ge=0.0)
+    clip_sample: float | None = Field(3.0, gt=0, description="clip the predicted clean latent (normalised units)")
+    train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=60, batch_size=64, lr=3e-4,
+                                                                   weight_decay=1e-6))
+
+    @model_validator(mode="after")
+    def _steps(self) -> PlannerConfig:
+        if self.ddim_steps > self.train_steps:
+            raise ValueError(f"ddim_steps ({self.ddim_steps}) exceeds train_steps ({self.train_steps})")
+        return self
+
+
+class MotionConfig(StrictModel):
+    noise_force: float = Field(0.1, ge=0.0, description="std of the Gaussian noise on F_t (normalised units)")
+    noise_q: float = Field(0.05, ge=0.0, description="std of the noise on q_t (normalised units)")
+    noise_qd: float = Field(0.1, ge=0.0, description="std of the noise on qdot_t (normalised units)")
+    hidden_reset: Literal["plan", "episode"] = Field(
+        "plan", description="start each new plan from the decoder's initial state, or carry h across plans")
+    sequence_windows: int = Field(2, ge=1, description="windows per training sequence (hidden_reset: episode)")
+    train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=20, batch_size=256, lr=5e-4))
+
+
+class AblationConfig(StrictModel):
+    """The paper's ablations (Table 3) as switches; all off is the full method."""
+
+    fixed_skill: int | Literal["most_used"] | None = Field(
+        None, description="no task selection: always publish this code (or the most used one)")
+    no_force: bool = Field(False, description="no F_t in pi_motion")
+    no_vq: bool = Field(False, description="continuous latent z_e to the controller (plain autoencoder)")
+    no_transfer: bool = Field(False, description="pi_motion from scratch instead of from the decoder")
+
+
+class DpaftgConfig(StrictModel):
+    policy: Literal["dpaftg"] = "dpaftg"
+    seed: int = 0
+    device: str = Field("cpu", description="'cpu', 'cuda', 'cuda:1', ...")
+    data: DataConfig = Field(default_factory=DataConfig)
+    vqvae: VqvaeConfig = Field(default_factory=VqvaeConfig)
+    planner: PlannerConfig = Field(default_factory=PlannerConfig)
+    motion: MotionConfig = Field(default_factory=MotionConfig)
+    ablation: AblationConfig = Field(default_factory=AblationConfig)
+
+    @model_validator(mode="after")
+    def _ablations(self) -> DpaftgConfig:
+        fixed = self.ablation.fixed_skill
+        if isinstance(fixed, int) and not 0 <= fixed < self.vqvae.codebook_size:
+            raise ValueError(f"ablation.fixed_skill ({fixed}) is not a code of a {self.vqvae.codebook_size}-code "
+                             "codebook")
+        if fixed is not None and self.ablation.no_vq:
+            raise ValueError("ablation.fixed_skill needs the codebook; it cannot be combined with no_vq")
+        return self
+
+
+def load_policy_config(path: str | Path) -> DpaftgConfig:
+    """Load and validate a policy YAML file; raises ConfigError with file, line and key path of each fault."""
+    return validate_source(DpaftgConfig, load_yaml(path))
+
+
+def parse_policy_config(text: str, file: str = "<string>") -> DpaftgConfig:
+    return validate_source(DpaftgConfig, parse_yaml(text, file))

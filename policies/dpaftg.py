@@ -1,0 +1,216 @@
+"""DPA-FTG under the two-rate protocol (DESIGN.md): ``plan`` = pi_task's snapped latent, ``act`` = pi_motion.
+
+``load_policy(cell, checkpoint, **options)`` is the factory registered as BUILTIN_POLICIES["dpaftg"].
+Options: ``sampler`` ("ddim" | "ddpm"), ``ddim_steps``, ``seed``, ``device`` (planner), ``planner_threads``.
+pi_motion always runs on the CPU in numpy (``MotionStepper``), one tick per ``act`` call.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from dpaftg_ctrl.policies.checkpoint import CheckpointError, check_state, read_checkpoint, validation_message
+from dpaftg_ctrl.policies.config import DpaftgConfig
+from dpaftg_ctrl.policies.data.episodes import DatasetSpec, resize_images
+from dpaftg_ctrl.policies.data.normalizer import NormalizerSet
+from dpaftg_ctrl.policies.data.windows import history_rows
+from dpaftg_ctrl.policies.model import DpaftgModel
+from dpaftg_ctrl.policies.motion import MotionStepper
+from pydantic import ValidationError
+
+from dpaftg_ctrl.policy import Plan, Policy, PolicyRequirements
+from dpaftg_ctrl.types import Action, FastObservation, GripperCommand, SlowObservation
+
+__all__ = ["DpaftgPolicy", "load_policy", "load_trained"]
+
+
+def load_trained(checkpoint: str | Path, device: str | torch.device = "cpu"
+                 ) -> tuple[DpaftgModel, NormalizerSet, dict[str, Any]]:
+    """Rebuild the networks from a checkpoint's config and dataset spec; strict key and shape checks."""
+    meta, tensors = read_checkpoint(checkpoint, "dpaftg", device)
+    try:
+        cfg = DpaftgConfig.model_validate(meta["config"])
+    except ValidationError as exc:
+        raise CheckpointError(f"{checkpoint}: invalid policy config: {validation_message(exc)}") from None
+    try:
+        spec = DatasetSpec.from_dict(meta["dataset"])
+        norms = NormalizerSet.from_dict(meta["normalizers"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{checkpoint}: invalid dataset or normalisers entry: {exc}") from None
+    model = DpaftgModel(cfg, spec, load_image_weights=False).to(device)
+    check_state(model, tensors, str(checkpoint))
+    model.eval()
+    return model, norms, meta
+
+
+class DpaftgPolicy(Policy):
+    name = "dpaftg"
+
+    def __init__(self, model: DpaftgModel, norms: NormalizerSet, meta: dict[str, Any], *, cell: Any = None,
+                 sampler: str | None = None, ddim_steps: int | None = None, seed: int = 0,
+                 planner_threads: int | None = None) -> None:
+        self.model, self.cfg, self.spec = model.eval(), model.cfg, model.spec
+        self.meta = meta
+        stages = set(meta.get("stages_done", []))
+        needed = {"vqvae", "motion"} | ({"planner"} if model.planner is not None else set())
+        if not needed <= stages:
+            raise CheckpointError(f"checkpoint is not fully trained: stages done {sorted(stages)}, "
+                                  f"needed {sorted(needed)}")
+        self.sampler = sampler or self.cfg.planner.sampler
+        self.ddim_steps = ddim_steps or self.cfg.planner.ddim_steps
+        if self.sampler not in ("ddim", "ddpm"):
+            raise ValueError(f"sampler must be 'ddim' or 'ddpm', got '{self.sampler}'")
+        self.planner_threads = planner_threads
+        self.seed = seed
+        self.device = next(model.parameters()).device
+        dims, spec = model.dims, self.spec
+        self._norm = {k: (norms.require(k, d).mean, norms.require(k, d).std) for k, d in
+                      (("action", spec.action_dim), ("gripper", spec.gripper_dim), ("wrench", dims.force_dim),
+                       ("q", spec.action_dim), ("qd", spec.action_dim))}
+        self._latent_norm = norms.get("latent")
+        if model.planner is not None and self._latent_norm is None:
+            raise CheckpointError("checkpoint has a planner but no latent normaliser")
+        fast_keys = (["wrench"] if dims.use_force_fast else []) + ["q", "qd"]
+        self._fast_mean = np.concatenate([self._norm[k][0] for k in fast_keys])
+        self._fast_std = np.concatenate([self._norm[k][1] for k in fast_keys])
+        self._out_mean = np.concatenate([self._norm["action"][0], self._norm["gripper"][0]])
+        self._out_std = np.concatenate([self._norm["action"][1], self._norm["gripper"][1]])
+        widths = {g.name: g.max_width for g in getattr(cell, "grippers", ())} if cell is not None else {}
+        self._max_width = np.array([widths.get(g, np.inf) for g in spec.gripper_order])
+        codebook = model.vqvae.codebook.embed.detach().cpu().double().numpy()
+        self._codebook = codebook
+        fixed = self.cfg.ablation.fixed_skill
+        self._fixed = meta.get("fixed_skill") if fixed == "most_used" else fixed
+        self.stepper = MotionStepper(model.motion)
+        self.reset(seed)
+
+    @property
+    def requirements(self) -> PolicyRequirements:
+        cams = self.spec.camera_order if self.model.planner is not None else ()
+        return PolicyRequirements(cameras=tuple(cams), image_size=tuple(self.cfg.data.image_size) if cams else None,
+                                  image_history=1, history_steps=self.cfg.data.history_steps)
+
+    def reset(self, seed: int | None = None) -> None:
+        self._gen = torch.Generator(device=self.device).manual_seed(self.seed if seed is None else seed)
+        self.stepper.h = np.zeros(self.stepper.hidden)
+        self._active_plan: Plan | None = None
+        self._started = False
+
+    # -- slow loop ----------------------------------------------------------------------------------
+    def _stack(self, table: Any, names: tuple[str, ...], what: str, width: int) -> np.ndarray:
+        try:
+            parts = [np.asarray(table[n], dtype=np.float64).reshape(-1, width) for n in names]
+        except KeyError as exc:
+            raise ValueError(f"dpaftg.plan: slow observation has no {what} {exc}") from None
+        if not parts:
+            return np.zeros((1, 0))
+        rows = min(p.shape[0] for p in parts)
+        return np.concatenate([p[-rows:] for p in parts], axis=1)
+
+    def _history(self, arr: np.ndarray, what: str) -> np.ndarray:
+        if arr.shape[0] == 0:
+            raise ValueError(f"dpaftg.plan: empty {what} history")
+        t_h = self.cfg.data.history_steps
+        return arr[history_rows(arr.shape[0] - 1, t_h)] if arr.shape[0] < t_h else arr[-t_h:]
+
+    def snap(self, latent: np.ndarray) -> tuple[np.ndarray, int]:
+        if self.cfg.ablation.no_vq:
+            return latent, -1
+        k = int(np.argmin(((self._codebook - latent[None, :]) ** 2).sum(1)))
+        return self._codebook[k].copy(), k
+
+    def plan(self, slow_obs: SlowObservation) -> Plan:
+        if self._fixed is not None:
+            return Plan(slow_obs.stamp, self._codebook[int(self._fixed)].copy(), {"skill": int(self._fixed)})
+        planner = self.model.planner
+        assert planner is not None
+        spec = self.spec
+        dofs = dict(zip(spec.robot_order, spec.dofs, strict=True))
+        q = np.concatenate([self._stack(slow_obs.joint_history, (r,), "joint history of", dofs[r])
+                            for r in spec.robot_order], axis=1)
+        q = self._history(q, "joint")
+        f = (self._history(self._stack(slow_obs.wrench_history, spec.force_sensor_order, "wrench history of", 6),
+                           "wrench") if spec.force_sensor_order else np.zeros((q.shape[0], 0)))
+        qn = (q - self._norm["q"][0]) / self._norm["q"][1]
+        fn = (f - self._norm["wrench"][0]) / self._norm["wrench"][1]
+        if not (np.all(np.isfinite(qn)) and np.all(np.isfinite(fn))):
+            raise ValueError("dpaftg.plan: joint or wrench history contains NaN or inf")
+        images = None
+        if spec.camera_order:
+            frames = []
+            for cam in spec.camera_order:
+                seq = slow_obs.images.get(cam)
+                if not seq:
+                    raise ValueError(f"dpaftg.plan: no frame from camera '{cam}'")
+                frames.append(resize_images(seq[-1].color[None], tuple(self.cfg.data.image_size))[0])
+            images = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2)[None].to(self.device)
+        threads = torch.get_num_threads()
+        if self.planner_threads:
+            torch.set_num_threads(self.planner_threads)
+        try:
+            with torch.inference_mode():
+                cond = planner.condition(images, torch.from_numpy(fn).float()[None].to(self.device),
+                                         torch.from_numpy(qn).float()[None].to(self.device))
+                z = planner.sample(cond, sampler=self.sampler, steps=self.ddim_steps, generator=self._gen)
+        finally:
+            torch.set_num_threads(threads)
+        assert self._latent_norm is not None
+        latent = self._latent_norm.denormalize(z[0, 0].double().cpu().numpy())
+        if not np.all(np.isfinite(latent)):
+            raise ValueError("dpaftg.plan: the planner produced a non-finite latent")
+        snapped, k = self.snap(latent)
+        steps = self.cfg.planner.train_steps if self.sampler == "ddpm" else self.ddim_steps
+        return Plan(slow_obs.stamp, snapped, {"skill": k, "sampler": self.sampler, "steps": steps})
+
+    # -- fast loop ----------------------------------------------------------------------------------
+    def _fast_vector(self, obs: FastObservation) -> np.ndarray:
+        spec = self.spec
+        parts: list[np.ndarray] = []
+        try:
+            if self.model.dims.use_force_fast:
+                for s in spec.force_sensor_order:
+                    w = obs.wrenches[s]
+                    parts += [w.force, w.torque]
+            joints = [obs.joints[r] for r in spec.robot_order]
+        except KeyError as exc:
+            raise ValueError(f"dpaftg.act: fast observation has no device {exc}") from None
+        parts += [j.q for j in joints] + [j.qd for j in joints]
+        return (np.concatenate(parts) - self._fast_mean) / self._fast_std
+
+    def act(self, plan: Plan | None, fast_obs: FastObservation) -> Action:
+        spec = self.spec
+        if plan is None or plan.payload is None:
+            grip = {g: GripperCommand(fast_obs.grippers[g].width) for g in spec.gripper_order
+                    if g in fast_obs.grippers}
+            return Action({r: np.zeros(d) for r, d in zip(spec.robot_order, spec.dofs, strict=True)}, grip)
+        if plan is not self._active_plan:
+            z = np.asarray(plan.payload, dtype=np.float64)
+            if z.shape != (self.model.vqvae.latent_dim,) or not np.all(np.isfinite(z)):
+                raise ValueError(f"dpaftg.act: plan payload must be a finite ({self.model.vqvae.latent_dim},) latent")
+            reset = self.cfg.motion.hidden_reset == "plan" or not self._started
+            self.stepper.start_plan(z, reset_hidden=reset)
+            self._active_plan, self._started = plan, True
+        fast = self._fast_vector(fast_obs)
+        out = self.stepper.step(fast) * self._out_std + self._out_mean
+        if not np.all(np.isfinite(out)):
+            raise ValueError("dpaftg.act: pi_motion produced a non-finite action")
+        a = spec.action_dim
+        vel, i = {}, 0
+        for r, d in zip(spec.robot_order, spec.dofs, strict=True):
+            vel[r] = out[i:i + d]
+            i += d
+        widths = np.clip(out[a:], 0.0, self._max_width)
+        return Action(vel, {g: GripperCommand(float(w)) for g, w in zip(spec.gripper_order, widths, strict=True)})
+
+
+def load_policy(cell: Any, checkpoint: str | Path | None, **options: Any) -> DpaftgPolicy:
+    if checkpoint is None:
+        raise ValueError("the dpaftg policy needs a trained checkpoint directory (dpaftg train ... --out DIR)")
+    device = options.pop("device", "cpu")
+    model, norms, meta = load_trained(checkpoint, device)
+    if cell is not None:
+        model.spec.check_cell(cell)
+    return DpaftgPolicy(model, norms, meta, cell=cell, **options)

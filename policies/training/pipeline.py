@@ -1,0 +1,136 @@
+"""``dpaftg train``: load episodes, fit normalisers, run the stages in order (or one), write checkpoints.
+
+After every stage the checkpoint directory ``out`` holds a loadable checkpoint (``config.json`` +
+``model.safetensors``) listing the stages done, the loss history and a loss-curve plot per stage
+(``plots/<stage>.png``). Each stage also keeps a per-epoch state under ``out/state/<stage>/`` so that
+``resume=True`` continues an interrupted stage where it stopped and skips the finished ones.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from dpaftg_ctrl.policies.checkpoint import read_checkpoint, write_checkpoint
+from dpaftg_ctrl.policies.config import DpaftgConfig
+from dpaftg_ctrl.policies.data.episodes import DatasetSpec, EpisodeArrays, load_episodes, split_episodes
+from dpaftg_ctrl.policies.data.normalizer import NormalizerSet, fit_normalizers
+from dpaftg_ctrl.policies.model import DpaftgModel
+from dpaftg_ctrl.policies.training.stages import STAGES, StageData, train_motion, train_planner, train_vqvae
+from dpaftg_ctrl.policies.training.trainer import is_main_process, world
+
+__all__ = ["checkpoint_meta", "run_training", "setup_distributed"]
+
+STAGE_FNS = {"vqvae": train_vqvae, "planner": train_planner, "motion": train_motion}
+
+
+def setup_distributed(device: str) -> torch.device:
+    """Under torchrun (WORLD_SIZE > 1) join the process group; each rank takes the GPU of its LOCAL_RANK."""
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and not torch.distributed.is_initialized():
+        backend = "nccl" if device.startswith("cuda") else "gloo"
+        torch.distributed.init_process_group(backend)
+        if device.startswith("cuda"):
+            local = int(os.environ.get("LOCAL_RANK", "0"))
+            torch.cuda.set_device(local)
+            return torch.device("cuda", local)
+    return torch.device(device)
+
+
+def seed_everything(seed: int) -> torch.Generator:
+    rank, _ = world()
+    random.seed(seed + rank)
+    torch.manual_seed(seed + rank)
+    return torch.Generator().manual_seed(seed + rank)
+
+
+def checkpoint_meta(cfg: DpaftgConfig, spec: DatasetSpec, norms: NormalizerSet, extra: dict[str, Any]
+                    ) -> dict[str, Any]:
+    return {"policy": "dpaftg", "config": cfg.model_dump(mode="json"), "normalizers": norms.to_dict(),
+            "dataset": spec.to_dict(), **extra}
+
+
+def plot_history(history: dict[str, list[float]], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for key, values in sorted(history.items()):
+        if key.endswith("loss") and values:
+            ax.plot(np.arange(1, len(values) + 1), values, label=key)
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("loss")
+    ax.set_yscale("log")
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def run_training(cfg: DpaftgConfig, data: str | Path | tuple[DatasetSpec, list[EpisodeArrays]], out: str | Path, *,
+                 stages: Sequence[str] = STAGES, resume: bool = False, device: str | None = None,
+                 progress: bool = True) -> dict[str, Any]:
+    """Train ``stages`` (in pipeline order) and return the checkpoint metadata written to ``out``."""
+    unknown = sorted(set(stages) - set(STAGES))
+    if unknown:
+        raise ValueError(f"unknown stage(s) {unknown}; stages: {list(STAGES)}")
+    if device is not None:
+        cfg = cfg.model_copy(update={"device": device})
+    dev = setup_distributed(cfg.device)
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    out = Path(out)
+    gen = seed_everything(cfg.seed)
+    if isinstance(data, str | Path):
+        spec, episodes = load_episodes(data, cameras=cfg.data.cameras, image_size=cfg.data.image_size,
+                                       with_images=cfg.ablation.fixed_skill is None)
+    else:
+        spec, episodes = data
+    train_eps, val_eps = split_episodes(episodes, cfg.data.val_fraction, cfg.seed)
+    model = DpaftgModel(cfg, spec).to(dev)
+    extra: dict[str, Any] = {"stages_done": [], "history": {}, "stage_info": {},
+                             "episodes": {"train": [e.name for e in train_eps], "val": [e.name for e in val_eps]}}
+    norms = fit_normalizers(train_eps)
+    if (out / "config.json").is_file() and (resume or set(stages) != set(STAGES)):
+        meta, tensors = read_checkpoint(out, "dpaftg", dev)
+        if meta["config"] != cfg.model_dump(mode="json") or meta["dataset"] != spec.to_dict():
+            raise ValueError(f"{out} holds a checkpoint of another config or dataset; use a new --out directory")
+        from dpaftg_ctrl.policies.checkpoint import check_state
+
+        check_state(model, tensors, str(out))
+        norms = NormalizerSet.from_dict(meta["normalizers"])
+        extra.update({k: meta[k] for k in ("stages_done", "history", "stage_info") if k in meta})
+    wanted = [s for s in STAGES if s in stages]
+    if model.planner is None and "planner" in wanted:
+        wanted.remove("planner")  # fixed-skill ablation: no task selection to train
+    stage_data = StageData(spec, train_eps, val_eps, norms)
+    for name in wanted:
+        if resume and name in extra["stages_done"]:
+            continue
+        for prev in STAGES[:STAGES.index(name)]:
+            if prev not in extra["stages_done"] and not (prev == "planner" and model.planner is None):
+                raise ValueError(f"stage '{name}' needs stage '{prev}' first (done: {extra['stages_done']})")
+        fn = STAGE_FNS[name]
+        result, info = fn(model, stage_data, cfg, dev, gen, state_dir=out / "state" / name, resume=resume,
+                          progress=progress)
+        extra["history"][name] = result.history
+        extra["stage_info"][name] = {**info, "epochs": result.epochs, "minutes": result.minutes,
+                                     "stopped": result.stopped}
+        if name not in extra["stages_done"]:
+            extra["stages_done"].append(name)
+        if name == "vqvae" and cfg.ablation.fixed_skill == "most_used":
+            counts = info["codebook_usage"]["counts"]
+            extra["fixed_skill"] = int(np.argmax(counts))
+        if is_main_process():
+            write_checkpoint(out, model.state_dict(), checkpoint_meta(cfg, spec, norms, extra))
+            plot_history(result.history, out / "plots" / f"{name}.png", f"DPA-FTG {name}")
+            (out / "history.json").write_text(json.dumps(extra["history"], indent=1))
+    return checkpoint_meta(cfg, spec, norms, extra)

@@ -1,0 +1,191 @@
+"""The three DPA-FTG training stages, in order: VQ-VAE skill codebook, task planner, motion policy.
+
+Each takes the model, the prepared data and a torch generator, trains its part with ``train_loop`` and
+returns the stage's history and figures (e.g. codebook usage over the whole dataset).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from dpaftg_ctrl.policies.config import DpaftgConfig
+from dpaftg_ctrl.policies.data.episodes import DatasetSpec, EpisodeArrays
+from dpaftg_ctrl.policies.data.normalizer import Normalizer, NormalizerSet
+from dpaftg_ctrl.policies.data.windows import SlowContexts, WindowSet, build_slow_contexts, build_windows
+from dpaftg_ctrl.policies.model import DpaftgModel
+from dpaftg_ctrl.policies.training.trainer import StageResult, train_loop
+from dpaftg_ctrl.policies.vqvae import codebook_usage
+
+__all__ = ["STAGES", "StageData", "train_motion", "train_planner", "train_vqvae", "window_latents"]
+
+STAGES = ("vqvae", "planner", "motion")
+
+
+@dataclass
+class StageData:
+    spec: DatasetSpec
+    train: list[EpisodeArrays]
+    val: list[EpisodeArrays]
+    norms: NormalizerSet
+
+
+def _to(x: torch.Tensor, device: torch.device) -> torch.Tensor:
+    return x.to(device, non_blocking=True)
+
+
+# -- stage 1 ------------------------------------------------------------------------------------------
+def train_vqvae(model: DpaftgModel, data: StageData, cfg: DpaftgConfig, device: torch.device,
+                gen: torch.Generator, *, state_dir: Path | None, resume: bool, progress: bool
+                ) -> tuple[StageResult, dict[str, Any]]:
+    v, vq = cfg.vqvae, model.vqvae
+    horizon, stride = cfg.data.horizon, cfg.data.window_stride
+    tr = build_windows(data.train, data.norms, horizon, stride)
+    va = build_windows(data.val, data.norms, horizon, stride) if data.val else None
+    resuming = resume and state_dir is not None and (state_dir / "state.json").is_file()
+    if vq.quantize and v.kmeans_init and not resuming:
+        pick = torch.randperm(len(tr), generator=gen)[:8192]
+        with torch.no_grad():
+            z = vq.encode(_to(tr.act[pick], device), _to(tr.force[pick], device))
+        vq.codebook.init_from(z, v.kmeans_iters, v.train.batch_size, gen if device.type == "cpu" else None)
+
+    def step_on(ws: WindowSet) -> Any:
+        def step(idx: torch.Tensor) -> dict[str, torch.Tensor]:
+            return vq(_to(ws.act[idx], device), _to(ws.force[idx], device), force_weight=v.force_weight,
+                      commitment=v.commitment)
+        return step
+
+    restarts = [0]
+
+    def after(global_step: int, out: dict[str, torch.Tensor]) -> None:
+        if vq.quantize and global_step % v.restart_every == 0:
+            restarts[0] += vq.codebook.restart_dead(out["z_e"], v.dead_code_threshold,
+                                                    gen if device.type == "cpu" else None)
+
+    result = train_loop("vqvae", vq, vq.parameters(), step_on(tr), len(tr), cfg=v.train, generator=gen,
+                        val_step=step_on(va) if va else None, n_val=len(va) if va else 0, state_dir=state_dir,
+                        resume=resume, progress=progress, after_step=after)
+    vq.eval()
+    info: dict[str, Any] = {"codebook_usage": codebook_usage(vq, tr.act, tr.force), "dead_code_restarts": restarts[0],
+                            "train_windows": len(tr)}
+    if va:
+        info["codebook_usage_val"] = codebook_usage(vq, va.act, va.force)
+    return result, info
+
+
+@torch.no_grad()
+def window_latents(model: DpaftgModel, episodes: list[EpisodeArrays], norms: NormalizerSet, starts: torch.Tensor,
+                   episode_idx: torch.Tensor, *, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """Latents (and code indices) of the skill windows starting at ``starts`` (N, L) of ``episode_idx`` (N,)."""
+    from dpaftg_ctrl.policies.data.windows import normalised_rows
+
+    model.vqvae.eval()
+    horizon = model.cfg.data.horizon
+    rows = [normalised_rows(ep, norms) for ep in episodes]
+    flat_starts = starts.reshape(len(starts), -1)
+    act, force = [], []
+    for e, s_row in zip(episode_idx.tolist(), flat_starts.tolist(), strict=True):
+        idx = np.asarray(s_row)[:, None] + np.arange(horizon)[None, :]
+        act.append(rows[e]["act"][idx])
+        force.append(rows[e]["force"][idx])
+    a = torch.from_numpy(np.stack(act)).reshape(-1, horizon, rows[0]["act"].shape[1])
+    f = torch.from_numpy(np.stack(force)).reshape(-1, horizon, rows[0]["force"].shape[1])
+    zs, ids = [], []
+    for s in range(0, a.shape[0], 4096):
+        z, i = model.vqvae.latents(_to(a[s:s + 4096], device), _to(f[s:s + 4096], device))
+        zs.append(z.cpu())
+        ids.append(i.cpu())
+    shape = flat_starts.shape
+    return torch.cat(zs).reshape(*shape, -1), torch.cat(ids).reshape(shape)
+
+
+# -- stage 2 ------------------------------------------------------------------------------------------
+def _contexts(data: StageData, cfg: DpaftgConfig, episodes: list[EpisodeArrays]) -> SlowContexts:
+    return build_slow_contexts(episodes, data.spec, data.norms, horizon=cfg.data.horizon,
+                               history_steps=cfg.data.history_steps, latent_horizon=cfg.planner.latent_horizon)
+
+
+def train_planner(model: DpaftgModel, data: StageData, cfg: DpaftgConfig, device: torch.device,
+                  gen: torch.Generator, *, state_dir: Path | None, resume: bool, progress: bool
+                  ) -> tuple[StageResult, dict[str, Any]]:
+    planner = model.planner
+    assert planner is not None
+    sets = {"train": _contexts(data, cfg, data.train)}
+    if data.val:
+        sets["val"] = _contexts(data, cfg, data.val)
+    targets: dict[str, torch.Tensor] = {}
+    for key, ctx in sets.items():
+        eps = data.train if key == "train" else data.val
+        targets[key], _ = window_latents(model, eps, data.norms, ctx.target_starts, ctx.episode, device=device)
+    flat = targets["train"].reshape(-1, targets["train"].shape[-1]).numpy()
+    latent_norm = Normalizer.fit(flat)
+    data.norms["latent"] = latent_norm
+    for key, tgt in targets.items():
+        targets[key] = latent_norm.torch_normalize(tgt.double()).float()
+    feats: dict[str, torch.Tensor | None] = {k: None for k in sets}
+    if planner.encoder.frozen and planner.encoder.cameras:  # frozen backbone: features once per frame
+        planner.encoder.eval()
+        for key, ctx in sets.items():
+            with torch.no_grad():
+                feats[key] = torch.cat([planner.encoder.image_features(_to(ctx.images[s:s + 64], device)).cpu()
+                                        for s in range(0, len(ctx), 64)])
+
+    def step_on(key: str) -> Any:
+        ctx, tgt, ft = sets[key], targets[key], feats[key]
+
+        def step(idx: torch.Tensor) -> dict[str, torch.Tensor]:
+            cond = planner.condition(None if ft is not None else _to(ctx.images[idx], device),
+                                     _to(ctx.force_hist[idx], device), _to(ctx.q_hist[idx], device),
+                                     None if ft is None else _to(ft[idx], device))
+            return {"loss": planner.loss(cond, _to(tgt[idx], device))}
+        return step
+
+    result = train_loop("planner", planner, planner.parameters(), step_on("train"), len(sets["train"]),
+                        cfg=cfg.planner.train, generator=gen, val_step=step_on("val") if "val" in sets else None,
+                        n_val=len(sets["val"]) if "val" in sets else 0, state_dir=state_dir, resume=resume,
+                        progress=progress)
+    return result, {"planner_samples": len(sets["train"])}
+
+
+# -- stage 3 ------------------------------------------------------------------------------------------
+def _motion_set(model: DpaftgModel, data: StageData, cfg: DpaftgConfig, episodes: list[EpisodeArrays],
+                device: torch.device) -> tuple[WindowSet, torch.Tensor, torch.Tensor]:
+    """Sequences of W skill windows, their per-step latents (N, W H, D_z) and fast inputs (N, W H, fast_dim)."""
+    h = cfg.data.horizon
+    w = 1 if cfg.motion.hidden_reset == "plan" else cfg.motion.sequence_windows
+    ws = build_windows(episodes, data.norms, w * h, cfg.data.window_stride)
+    starts = ws.start[:, None] + h * torch.arange(w)[None, :]
+    z, _ = window_latents(model, episodes, data.norms, starts, ws.episode, device=device)
+    z_steps = z.repeat_interleave(h, dim=1)
+    parts = ([ws.force] if model.dims.use_force_fast else []) + [ws.q, ws.qd]
+    return ws, z_steps, torch.cat(parts, dim=-1)
+
+
+def train_motion(model: DpaftgModel, data: StageData, cfg: DpaftgConfig, device: torch.device,
+                 gen: torch.Generator, *, state_dir: Path | None, resume: bool, progress: bool
+                 ) -> tuple[StageResult, dict[str, Any]]:
+    motion = model.motion
+    resuming = resume and state_dir is not None and (state_dir / "state.json").is_file()
+    if not cfg.ablation.no_transfer and not resuming:
+        motion.transfer_from(model.vqvae.decoder)
+    sets = {"train": _motion_set(model, data, cfg, data.train, device)}
+    if data.val:
+        sets["val"] = _motion_set(model, data, cfg, data.val, device)
+
+    def step_on(key: str) -> Any:
+        ws, z, fast = sets[key]
+
+        def step(idx: torch.Tensor) -> dict[str, torch.Tensor]:
+            pred, _ = motion(_to(z[idx], device), _to(fast[idx], device))
+            return {"loss": F.mse_loss(pred, _to(ws.act[idx], device))}
+        return step
+
+    result = train_loop("motion", motion, motion.parameters(), step_on("train"), len(sets["train"][0]),
+                        cfg=cfg.motion.train, generator=gen, val_step=step_on("val") if "val" in sets else None,
+                        n_val=len(sets["val"][0]) if "val" in sets else 0, state_dir=state_dir, resume=resume,
+                        progress=progress)
+    return result, {"motion_sequences": len(sets["train"][0]), "transferred": not cfg.ablation.no_transfer}

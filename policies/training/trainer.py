@@ -1,0 +1,171 @@
+"""A small, reusable trainer loop: shuffled index batches, AdamW, gradient clipping, per-epoch validation,
+tqdm progress, resumable per-epoch state (safetensors + JSON), optional time budget, DDP by gradient all-reduce.
+
+Data stay as tensors; a stage supplies ``step(indices) -> {"loss": tensor, ...}`` that gathers its batch.
+Under torchrun every rank takes its own shard of each epoch's permutation and gradients are averaged over
+ranks before the optimiser step (the effect of DistributedDataParallel, without wrapping the modules, since
+the stages call several sub-module methods per step).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from dpaftg_ctrl.policies.config import TrainConfig
+from torch import nn
+
+__all__ = ["StageResult", "is_main_process", "train_loop", "world"]
+
+StepFn = Callable[[torch.Tensor], dict[str, torch.Tensor]]
+
+
+def world() -> tuple[int, int]:
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        return torch.distributed.get_rank(), torch.distributed.get_world_size()
+    return 0, 1
+
+
+def is_main_process() -> bool:
+    return world()[0] == 0
+
+
+@dataclass
+class StageResult:
+    history: dict[str, list[float]] = field(default_factory=dict)  # per-epoch means; "val_*" for validation
+    epochs: int = 0
+    minutes: float = 0.0
+    stopped: str = ""  # "" | "time budget"
+
+
+def _save_state(path: Path, module: nn.Module, opt: torch.optim.Optimizer, gen: torch.Generator,
+                result: StageResult) -> None:
+    from safetensors.torch import save_file
+
+    path.mkdir(parents=True, exist_ok=True)
+    tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in module.state_dict().items()}
+    osd = opt.state_dict()
+    scalars: dict[str, dict[str, float]] = {}
+    for pid, st in osd["state"].items():
+        for name, val in st.items():
+            if torch.is_tensor(val) and val.ndim > 0:
+                tensors[f"optim.{pid}.{name}"] = val.detach().cpu().contiguous()
+            else:
+                scalars.setdefault(str(pid), {})[name] = float(val)
+    tensors["rng"] = gen.get_state()
+    save_file(tensors, str(path / "state.safetensors.tmp"))
+    (path / "state.safetensors.tmp").replace(path / "state.safetensors")
+    meta = {"epochs": result.epochs, "history": result.history, "minutes": result.minutes,
+            "optim_scalars": scalars, "param_groups": osd["param_groups"]}
+    (path / "state.json").write_text(json.dumps(meta))
+
+
+def _load_state(path: Path, module: nn.Module, opt: torch.optim.Optimizer, gen: torch.Generator) -> StageResult:
+    from safetensors.torch import load_file
+
+    meta = json.loads((path / "state.json").read_text())
+    tensors = load_file(str(path / "state.safetensors"))
+    module.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")}, strict=True)
+    state: dict[int, dict[str, Any]] = {}
+    for k, v in tensors.items():
+        if k.startswith("optim."):
+            _, pid, name = k.split(".", 2)
+            state.setdefault(int(pid), {})[name] = v
+    for pid, sc in meta["optim_scalars"].items():
+        for name, val in sc.items():
+            state.setdefault(int(pid), {})[name] = torch.tensor(val)
+    opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+    gen.set_state(tensors["rng"])
+    return StageResult(history=meta["history"], epochs=meta["epochs"], minutes=meta["minutes"])
+
+
+def _allreduce_grads(params: list[nn.Parameter]) -> None:
+    _, size = world()
+    if size == 1:
+        return
+    for p in params:
+        if p.grad is not None:
+            torch.distributed.all_reduce(p.grad)
+            p.grad /= size
+
+
+def train_loop(name: str, module: nn.Module, params: Iterable[nn.Parameter], step: StepFn, n_train: int, *,
+               cfg: TrainConfig, generator: torch.Generator, val_step: StepFn | None = None, n_val: int = 0,
+               state_dir: Path | None = None, resume: bool = False, progress: bool = True,
+               after_step: Callable[[int, dict[str, torch.Tensor]], None] | None = None) -> StageResult:
+    """Train ``module`` (whose ``params`` the optimiser updates) for ``cfg.epochs`` epochs of ``step``."""
+    from tqdm.auto import tqdm
+
+    params = [p for p in params if p.requires_grad]
+    if not params:
+        raise ValueError(f"stage {name}: nothing to train")
+    if n_train == 0:
+        raise ValueError(f"stage {name}: no training samples")
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    result = StageResult()
+    if resume and state_dir is not None and (state_dir / "state.json").is_file():
+        result = _load_state(state_dir, module, opt, generator)
+    rank, size = world()
+    batches = max(1, math.ceil(n_train / size / cfg.batch_size))
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(1.0, s / max(1, cfg.epochs * batches)))))
+    for _ in range(result.epochs * batches):
+        sched.step()
+    start = time.monotonic() - 60.0 * result.minutes
+    global_step = result.epochs * batches
+    bar = tqdm(total=cfg.epochs, initial=result.epochs, desc=name, disable=not (progress and rank == 0),
+               leave=True, dynamic_ncols=True)
+    while result.epochs < cfg.epochs:
+        module.train()
+        perm = torch.randperm(n_train, generator=generator)[rank::size]
+        sums: dict[str, float] = {}
+        for b in range(batches):
+            idx = perm[b * cfg.batch_size:(b + 1) * cfg.batch_size]
+            if idx.numel() == 0:
+                continue
+            out = step(idx)
+            opt.zero_grad(set_to_none=True)
+            out["loss"].backward()
+            _allreduce_grads(params)
+            if cfg.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+            opt.step()
+            sched.step()
+            global_step += 1
+            if after_step is not None:
+                after_step(global_step, out)
+            for k, v in out.items():
+                if torch.is_tensor(v) and v.ndim == 0:
+                    sums[k] = sums.get(k, 0.0) + float(v.detach())
+        for k, v in sums.items():
+            result.history.setdefault(k, []).append(v / batches)
+        if val_step is not None and n_val > 0:
+            module.eval()
+            vsums: dict[str, float] = {}
+            nb = 0
+            with torch.no_grad():
+                for s in range(0, n_val, cfg.batch_size):
+                    vout = val_step(torch.arange(s, min(n_val, s + cfg.batch_size)))
+                    nb += 1
+                    for k, v in vout.items():
+                        if torch.is_tensor(v) and v.ndim == 0:
+                            vsums[k] = vsums.get(k, 0.0) + float(v)
+            for k, v in vsums.items():
+                result.history.setdefault(f"val_{k}", []).append(v / nb)
+        result.epochs += 1
+        result.minutes = (time.monotonic() - start) / 60.0
+        bar.update(1)
+        bar.set_postfix({k: f"{v[-1]:.4g}" for k, v in result.history.items() if k in ("loss", "val_loss")})
+        if state_dir is not None and rank == 0:
+            _save_state(state_dir, module, opt, generator, result)
+        if cfg.max_minutes is not None and result.minutes >= cfg.max_minutes and result.epochs < cfg.epochs:
+            result.stopped = "time budget"
+            break
+    bar.close()
+    return result
