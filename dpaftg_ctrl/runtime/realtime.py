@@ -1,0 +1,279 @@
+"""Real time: the 60 Hz loop paced by the wall clock, the planner on its own thread or in another process.
+
+- ``mode="thread"``: a :class:`PlannerThread` builds the slow observation from the shared history and
+  publishes each plan into the plan buffer the moment it is computed.
+- ``mode="process"``: plans arrive over zenoh from ``dpaftg planner-node`` (:class:`~dpaftg_ctrl.bus.nodes.
+  RemotePlans`); the loop's telemetry is what the planner node observes. With ``hold_on_plan_timeout`` (the
+  control node) a plan timeout stops the arms and the loop waits; fresh plans resume it.
+
+On a simulated cell the world is stepped by ``dt`` inside each tick (its cost is counted as physics, not as
+tick cost). Period jitter is the lateness of each tick's start; an overrun is a tick that ended after the
+next one was due.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from dpaftg_ctrl.clock import WallClock
+from dpaftg_ctrl.policy import Policy
+from dpaftg_ctrl.runtime.lockstep import EpisodeResult, episode_attrs
+from dpaftg_ctrl.runtime.plan_buffer import PlanBuffer
+from dpaftg_ctrl.runtime.planning import SlowObservationBuilder, call_planner
+from dpaftg_ctrl.runtime.recorder import TickRecorder
+from dpaftg_ctrl.runtime.shield import default_monitor, default_shield
+from dpaftg_ctrl.runtime.stats import TimingStats
+from dpaftg_ctrl.runtime.tick import ControlCore, TickInfo
+from dpaftg_ctrl.types import FastObservation, SafetyEvent, SafetyEventKind, Severity
+
+__all__ = ["PlannerThread", "RealtimeRunner"]
+
+log = logging.getLogger(__name__)
+_perf = time.perf_counter
+STARTUP_TIMEOUT_S = 2.0
+
+
+class PlannerThread(threading.Thread):
+    """Calls ``policy.plan`` at f_plan on the newest history; plans become visible as soon as they exist.
+
+    Events and plan records go through ``outbox`` to the control thread (the recorder is single-threaded).
+    """
+
+    def __init__(self, policy: Policy, builder: SlowObservationBuilder, buffer: PlanBuffer, clock: Any,
+                 period: float) -> None:
+        super().__init__(name="dpaftg-planner", daemon=True)
+        self.policy = policy
+        self.builder = builder
+        self.buffer = buffer
+        self.clock = clock
+        self.period = period
+        self.outbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        self._halt = threading.Event()
+        self.plans = 0
+
+    def run(self) -> None:
+        wall = time.perf_counter
+        t_next = wall()
+        while not self._halt.is_set():
+            now = self.clock.now()
+            try:
+                slow = self.builder.build(now)
+            except RuntimeError:  # no history yet
+                slow = None
+            if isinstance(slow, SafetyEvent):
+                self.outbox.put(("event", slow))
+            elif slow is not None:
+                self.outbox.put(("frames", dict(self.builder.last_frames)))
+                outcome = call_planner(self.policy, slow, now)
+                if outcome.event is not None:
+                    self.outbox.put(("event", outcome.event))
+                if outcome.plan is not None and not self._halt.is_set():
+                    slot = self.buffer.publish(outcome.plan, self.clock.now(), outcome.wall_s)
+                    if slot is not None:
+                        self.plans += 1
+                        self.outbox.put(("plan", slot))
+            t_next += self.period
+            delay = t_next - wall()
+            if delay < 0:
+                t_next = wall()
+            elif self._halt.wait(delay):
+                return
+
+    def stop(self) -> None:
+        self._halt.set()
+
+
+class RealtimeRunner:
+    """Real-time two-rate loop on ``cell`` (hardware, or a simulated world stepped in real time)."""
+
+    def __init__(self, cell: Any, policy: Policy, safety_filter: Any = None, monitor: Any = None, *,
+                 mode: str | None = None, recorder: Any = None, telemetry: Any = None,
+                 plan_buffer: PlanBuffer | None = None, hold_on_plan_timeout: bool = False) -> None:
+        cfg = cell.config
+        mode = mode or cfg.runtime.mode
+        if mode not in ("thread", "process"):
+            raise ValueError(f"RealtimeRunner runs mode 'thread' or 'process', not '{mode}'")
+        if safety_filter is None:
+            safety_filter, default_mon = default_shield(cfg)
+            monitor = monitor if monitor is not None else default_mon
+        elif monitor is None:
+            monitor = default_monitor(cfg)
+        self.cell = cell
+        self.policy = policy
+        self.mode = mode
+        self.dt = 1.0 / cfg.rates.control_hz
+        self.stats = TimingStats()
+        self.recorder = None if recorder is None else TickRecorder(
+            recorder, list(cell.robots), list(cell.force_sensors), list(cell.grippers),
+            {n: g.max_width for n, g in cell.grippers.items()})
+        self.telemetry = telemetry
+        self.core = ControlCore(cell, policy, safety_filter, monitor, recorder=self.recorder, telemetry=telemetry,
+                                stats=self.stats)
+        self.buffer = plan_buffer or PlanBuffer()
+        self.hold_on_plan_timeout = hold_on_plan_timeout
+        self.wall = WallClock()
+        self.holding = False
+        self.resumes = 0
+
+    def request_estop(self, reason: str = "e-stop") -> None:
+        self.core.request_estop(reason)
+
+    def _drain(self, planner: PlannerThread | None) -> None:
+        if planner is None:
+            return
+        while True:
+            try:
+                what, item = planner.outbox.get_nowait()
+            except queue.Empty:
+                return
+            if what == "event":
+                self.core.emit(item)
+                if item.severity >= Severity.STOP and self.core.stopped is None:
+                    self.core.safe_stop(item)
+            elif what == "plan" and self.recorder is not None:
+                self.recorder.plan(item.plan.stamp, item.visible_t, item.plan.payload, item.skill, item.latency)
+            elif what == "frames" and self.recorder is not None:
+                self.recorder.frames(item)
+
+    def _wait_first_samples(self, stepper: Any) -> FastObservation | SafetyEvent:
+        deadline = self.wall.now() + STARTUP_TIMEOUT_S
+        while True:
+            if stepper is not None:
+                stepper.advance(self.dt)
+            obs = self.core.sense(self.cell.clock.now())
+            if isinstance(obs, FastObservation) or self.wall.now() > deadline:
+                return obs
+            self.wall.sleep_until(self.wall.now() + self.dt)
+
+    def run(self, duration: float, seed: int = 0,
+            on_tick: Callable[[TickInfo], bool] | None = None) -> EpisodeResult:
+        if not (math.isfinite(duration) and duration > 0):
+            raise ValueError(f"duration must be a positive number of seconds, got {duration}")
+        cell, core, stats = self.cell, self.core, self.stats
+        if not cell.connected:
+            cell.connect()
+        reset = cell.context.resources.get("episode_reset")
+        if callable(reset):
+            reset(seed)
+        self.policy.reset(seed)
+        stepper = cell.stepper
+        clock = cell.clock
+        if self.recorder is not None:
+            self.recorder.attrs(**episode_attrs(cell, self.policy, seed), mode=self.mode)
+        core.start(clock.now())
+        first = self._wait_first_samples(stepper)
+        planner: PlannerThread | None = None
+        completed = False
+        if isinstance(first, SafetyEvent):
+            core.safe_stop(first)
+        else:
+            core.start(clock.now())
+            if self.mode == "thread":
+                builder = SlowObservationBuilder(core.history, cell.cameras, self.policy.requirements,
+                                                 cell.context.resources.get("task_context"),
+                                                 cell.config.safety.stale_camera_s)
+                core.record_history(first)
+                planner = PlannerThread(self.policy, builder, self.buffer, clock, 1.0 / cell.config.rates.planner_hz)
+                planner.start()
+            try:
+                completed = self._loop(duration, stepper, planner, on_tick)
+            finally:
+                if planner is not None:
+                    planner.stop()
+                    planner.join(timeout=1.0)  # a hung planner stays behind as a daemon thread
+                self._drain(planner)
+        cell.stop()
+        stopped = core.stopped
+        result = EpisodeResult(
+            duration=stats.ticks * self.dt, ticks=stats.ticks, events=list(core.events),
+            aborted=stopped is not None,
+            abort_reason="" if stopped is None else f"{stopped.kind.value}: {stopped.message}",
+            stats=stats.summary(), completed=completed, plans=planner.plans if planner is not None else 0,
+            seed=seed, suppressed_events=core.suppressed_events, extra={"resumes": self.resumes})
+        if self.recorder is not None:
+            self.recorder.close(metrics={"duration": result.duration, "ticks": result.ticks,
+                                         "aborted": result.aborted, "abort_reason": result.abort_reason,
+                                         "completed": completed, "timing": result.stats})
+        self.stats = TimingStats()
+        core.stats = self.stats
+        return result
+
+    def _loop(self, duration: float, stepper: Any, planner: PlannerThread | None,
+              on_tick: Callable[[TickInfo], bool] | None) -> bool:
+        core, stats, wall, clock = self.core, self.stats, self.wall, self.cell.clock
+        n_ticks = max(1, round(duration / self.dt))
+        t_due = wall.now()
+        for k in range(n_ticks):
+            wall.sleep_until(t_due)
+            start = wall.now()
+            stats.add("jitter", start - t_due)
+            if stepper is not None:
+                stepper.advance(self.dt)
+                stats.add("physics", wall.now() - start)
+            t_s = _perf()
+            now = clock.now()
+            obs = core.sense(now)
+            if not isinstance(obs, FastObservation):
+                core.safe_stop(obs)
+                return False
+            core.record_history(obs)
+            sense_cost = _perf() - t_s
+            self._drain(planner)
+            if self.holding:
+                self._hold_tick(k, now, obs)
+                if not self.holding and core.stopped is not None:
+                    return False
+            elif core.stopped is not None:
+                return False
+            else:
+                info = core.control(k, now, obs, self.buffer.latest(), sense_cost)
+                core.account(info)
+                if info.stopped:
+                    if not (self.hold_on_plan_timeout and core.stopped is not None
+                            and core.stopped.kind is SafetyEventKind.PLAN_TIMEOUT):
+                        return False
+                    self._enter_hold()
+                if on_tick is not None and on_tick(info):
+                    return True
+            t_due += self.dt
+            end = wall.now()
+            if end > t_due:
+                stats.overruns += 1
+                t_due = end  # start again from now rather than firing a burst of late ticks
+        return False
+
+    # -- hold (control node waiting for the planner) -----------------------------------------------------
+    def _enter_hold(self) -> None:
+        self.holding = True
+        self._hold_version = self.buffer.version
+        if self.telemetry is not None:
+            self.telemetry.holding = True
+        log.warning("holding: the arms are stopped until fresh plans arrive")
+
+    def _hold_tick(self, k: int, now: float, obs: FastObservation) -> None:
+        """Arms stopped; telemetry goes on (the planner node needs it); resume on a fresh plan."""
+        core = self.core
+        slot = self.buffer.latest()
+        if core.estop_requested:
+            core.stopped = None  # the e-stop, not the plan timeout, is why the run ends
+            core.safe_stop(SafetyEvent(now, SafetyEventKind.ESTOP, Severity.STOP, "bus", "e-stop while holding"))
+            self.holding = False
+            return
+        if slot is not None and slot.version > self._hold_version and slot.age(now) <= core.plan_timeout:
+            core.reset_after_stop()
+            self.holding = False
+            self.resumes += 1
+            if self.telemetry is not None:
+                self.telemetry.holding = False
+            core.emit(SafetyEvent(now, SafetyEventKind.PLAN_TIMEOUT, Severity.INFO, "runtime",
+                                  f"fresh plan (version {slot.version}): control resumed"))
+            return
+        if self.telemetry is not None:
+            zero = {name: core._prev_cmd[name] * 0 for name in core.dofs}
+            self.telemetry.publish_tick(TickInfo(k, now, obs, None, zero, slot, (), True, False, {}))

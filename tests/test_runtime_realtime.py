@@ -1,0 +1,84 @@
+"""Real-time thread mode: the loop runs at 60 Hz on the wall clock with the planner on its own thread."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+from test_runtime_support import ClipFilter, ForceMonitor, MemoryWriter, SinePolicy, make_cell
+
+from dpaftg_ctrl.clock import SimClock
+from dpaftg_ctrl.runtime.realtime import RealtimeRunner
+from dpaftg_ctrl.types import SafetyEventKind
+
+DT = 1 / 60
+
+
+def make_runner(policy, timeout=0.6, **kw):
+    cell = make_cell(mode="thread", timeout=timeout, clock=SimClock())
+    return cell, RealtimeRunner(cell, policy, ClipFilter(), ForceMonitor(), **kw)
+
+
+def test_thread_mode_runs_both_loops_and_reports_timing() -> None:
+    writer = MemoryWriter()
+    policy = SinePolicy()
+    cell, r = make_runner(policy, recorder=writer)
+    with cell:
+        res = r.run(1.0, seed=1)
+    assert not res.aborted, res.abort_reason
+    assert res.ticks == 60
+    assert 3 <= res.plans <= 7  # 5 Hz on the wall clock
+    assert sum(ps is not None for _, ps in policy.acts) > 30
+    stats = res.stats
+    assert stats["jitter_ms"]["n"] == 60 and "p99" in stats["tick_cost_us"]
+    assert set(stats["stage_cost_us"]) >= {"sense", "act", "filter", "monitor", "command"}
+    assert len(writer.rows["plan"]) == res.plans and writer.attrs["mode"] == "thread"
+
+
+def test_hanging_planner_holds_then_stops_at_the_timeout() -> None:
+    release = threading.Event()
+
+    class Hangs(SinePolicy):
+        def plan(self, slow_obs):
+            if len(self.plans) >= 1:
+                release.wait(5.0)
+            return super().plan(slow_obs)
+
+    policy = Hangs()
+    cell, r = make_runner(policy, timeout=0.4)
+    try:
+        with cell:
+            res = r.run(3.0, seed=0)
+    finally:
+        release.set()
+    ev = res.events[-1]
+    assert res.aborted and ev.kind is SafetyEventKind.PLAN_TIMEOUT
+    first_obs = policy.plans[0].stamp
+    assert first_obs + 0.4 < ev.stamp <= first_obs + 0.4 + DT + 1e-6
+    # until then the fast loop kept acting on the one plan (zero-order hold)
+    assert sum(ps == first_obs for _, ps in policy.acts) >= 0.3 / DT
+
+
+def test_estop_from_another_thread_stops_within_one_tick() -> None:
+    cell, r = make_runner(SinePolicy())
+    stamps = {}
+
+    def on_tick(info):
+        if info.index == 20:
+            stamps["pressed"] = info.t
+            threading.Thread(target=r.request_estop, args=("test button",)).start()
+        return False
+
+    with cell:
+        res = r.run(2.0, seed=0, on_tick=on_tick)
+        stops = cell.robots["chisel_arm"].stops
+    ev = res.events[-1]
+    assert res.aborted and ev.kind is SafetyEventKind.ESTOP and "test button" in ev.message
+    assert ev.stamp - stamps["pressed"] <= 2 * DT + 1e-6  # the next tick (a thread start may cost one)
+    assert stops >= 1
+
+
+def test_mode_must_be_real_time() -> None:
+    cell = make_cell(clock=SimClock())
+    with pytest.raises(ValueError, match="thread"):
+        RealtimeRunner(cell, SinePolicy(), ClipFilter(), ForceMonitor(), mode="lockstep")
