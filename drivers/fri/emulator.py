@@ -359,9 +359,6 @@ class FriControllerEmulator:
 
     # -- replies --------------------------------------------------------------------------------------
     def _on_reply(self, data: bytes, t_rx: float) -> None:
-        if self.reply_loss and self._rng.random() < self.reply_loss:
-            self.log.dropped_in += 1
-            return
         try:
             msg = decode_command(unpack_datagram(data, self.version), self.version, self.dof)
         except DecodeError:
@@ -370,11 +367,14 @@ class FriControllerEmulator:
         if msg.header.message_identifier != COMMAND_MESSAGE_ID:
             self.log.wrong_id += 1
             return
-        self.log.replies += 1
         seq = msg.header.sequence_counter
         if self._last_client_seq is not None and seq != (self._last_client_seq + 1) & 0xFFFFFFFF:
             self.log.sequence_errors += 1
         self._last_client_seq = seq
+        if self.reply_loss and self._rng.random() < self.reply_loss:  # lost after the client's counter check
+            self.log.dropped_in += 1
+            return
+        self.log.replies += 1
         pending = self._pending.pop(msg.header.reflected_sequence_counter, None)
         if pending is None:
             self.log.unknown_reflection += 1  # or late: its period had already expired

@@ -391,7 +391,7 @@ def _decode_joints(payload: bytes, dof: int, name: str) -> Joints:
                 values.extend(wire.doubles_from(wt, value))
     if len(values) != dof:
         raise DecodeError(f"{name}: expected {dof} joint values, got {len(values)}")
-    if not math.isfinite(sum(values)):  # NaN and inf propagate through the sum
+    if not all(map(math.isfinite, values)):
         raise DecodeError(f"{name}: non-finite joint value in {values}")
     return tuple(values)
 

@@ -119,7 +119,13 @@ class CommandIntegrator:
                 target, accel = self._target, lim.qdd_max
             qd = self._qd + np.clip(target - self._qd, -accel * dt, accel * dt)
             qd = np.clip(qd, -lim.qd_max, lim.qd_max)
-            # never step past a position limit: the safety filter brakes before it, this is the last guard
+            # brake before a position limit at the stop deceleration (discrete bound sqrt(2 a (d - a dt^2 / 8))),
+            # and never step past it: the safety filter brakes earlier, this is the last guard
+            a = lim.stop_deceleration
+            margin = a * dt * dt / 8
+            up = np.sqrt(2 * a * np.maximum(0.0, lim.q_max - self._q - margin))
+            down = np.sqrt(2 * a * np.maximum(0.0, self._q - lim.q_min - margin))
+            qd = np.clip(qd, -down, up)
             qd = np.clip(qd, (lim.q_min - self._q) / dt, (lim.q_max - self._q) / dt)
             self._q = self._q + qd * dt
             self._qd = qd
@@ -176,9 +182,9 @@ class FriSession:
         if state != SessionState.IDLE and measured is None:
             raise DecodeError(f"monitoring message in {state.name} without measuredJointPosition")
 
+        self._on_quality(quality, state, now)
         if state != self.state:
             self._on_state_change(self.state, state, measured, ipo, now)
-        self._on_quality(quality, now)
 
         if state == SessionState.IDLE:
             return None  # the SDK sends nothing back in IDLE
@@ -220,9 +226,10 @@ class FriSession:
             self._emit(now, SafetyEventKind.DEVICE_FAULT, Severity.INFO, "FRI session COMMANDING_ACTIVE",
                        old=None if old is None else old.name, new=new.name)
 
-    def _on_quality(self, quality: ConnectionQuality, now: float) -> None:
+    def _on_quality(self, quality: ConnectionQuality, state: SessionState, now: float) -> None:
         poor = quality < self.min_quality
-        commanding = self.state in _COMMANDING  # outside command mode a poor quality moves nothing
+        # outside command mode a poor quality moves nothing; a drop that ends command mode is still reported
+        commanding = self.state in _COMMANDING or state in _COMMANDING
         if poor and not self.integrator.hold and commanding:
             self._emit(now, SafetyEventKind.DEVICE_FAULT, Severity.WARNING,
                        f"FRI connection quality {quality.name}: ramping the velocity to zero",
