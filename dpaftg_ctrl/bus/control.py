@@ -1,0 +1,40 @@
+"""Assembly of the control node: a real-time runner fed by plans from the bus, publishing its telemetry."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from dpaftg_ctrl.bus.keys import Keys
+from dpaftg_ctrl.bus.nodes import RemotePlans
+from dpaftg_ctrl.bus.telemetry import ControlTelemetry
+from dpaftg_ctrl.policy import Policy
+from dpaftg_ctrl.runtime.plan_buffer import PlanBuffer
+from dpaftg_ctrl.runtime.realtime import RealtimeRunner
+
+__all__ = ["ControlNode"]
+
+
+@dataclass
+class ControlNode:
+    runner: RealtimeRunner
+    telemetry: ControlTelemetry
+    plans: RemotePlans
+
+    @classmethod
+    def create(cls, cell: Any, policy: Policy, session: Any, *, safety_filter: Any = None, monitor: Any = None,
+               recorder: Any = None, hold_on_plan_timeout: bool = True) -> ControlNode:
+        cfg = cell.config
+        keys = Keys(cfg.bus.key_prefix, cfg.name)
+        telemetry = ControlTelemetry(session, keys, list(cell.robots), list(cell.force_sensors),
+                                     list(cell.grippers))
+        buffer = PlanBuffer()
+        runner = RealtimeRunner(cell, policy, safety_filter, monitor, mode="process", recorder=recorder,
+                                telemetry=telemetry, plan_buffer=buffer, hold_on_plan_timeout=hold_on_plan_timeout)
+        plans = RemotePlans(session, keys, buffer, cell.clock, plan_timeout=cfg.runtime.plan_timeout,
+                            on_estop=runner.request_estop)
+        return cls(runner, telemetry, plans)
+
+    def close(self) -> None:
+        self.plans.close()
+        self.telemetry.close()

@@ -1,0 +1,172 @@
+"""Planner and control split over zenoh (two sessions on TCP loopback, as two processes would be)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+from test_runtime_support import ClipFilter, ForceMonitor, SinePolicy, cell_config, make_cell
+
+from dpaftg_ctrl.bus.codec import EStopMsg, PlanMsg
+from dpaftg_ctrl.bus.control import ControlNode
+from dpaftg_ctrl.bus.keys import Keys
+from dpaftg_ctrl.bus.nodes import PlannerNode
+from dpaftg_ctrl.bus.session import free_tcp_endpoint, open_session, zenoh_config
+from dpaftg_ctrl.clock import SimClock
+from dpaftg_ctrl.types import SafetyEventKind
+
+DT = 1 / 60
+
+
+@pytest.fixture
+def sessions():
+    cfg = cell_config(mode="process")
+    endpoint = free_tcp_endpoint()
+    control = open_session(cfg.bus, listen=(endpoint,), connect=())
+    opened = [control]
+
+    def planner_session():
+        s = open_session(cfg.bus, listen=(), connect=(endpoint,))
+        opened.append(s)
+        return s
+
+    yield control, planner_session
+    for s in reversed(opened):
+        s.close()
+
+
+def start_planner(session, policy=None) -> tuple[PlannerNode, threading.Thread]:
+    cfg = cell_config(mode="process")
+    policy = policy or SinePolicy()
+    policy.reset(0)
+    node = PlannerNode(session, Keys(cfg.bus.key_prefix, cfg.name), cfg, policy, {},
+                       dofs={"chisel_arm": 7, "gripper_arm": 7})
+    thread = threading.Thread(target=node.run, daemon=True)
+    thread.start()
+    return node, thread
+
+
+def control_node(session, timeout=0.6):
+    cell = make_cell(mode="process", timeout=timeout, clock=SimClock())
+    return cell, ControlNode.create(cell, SinePolicy(), session, safety_filter=ClipFilter(), monitor=ForceMonitor())
+
+
+def test_default_bus_config_is_loopback_peer_without_multicast() -> None:
+    cfg = zenoh_config(cell_config().bus)
+    assert cfg["mode"] == "peer" and cfg["scouting"]["multicast"]["enabled"] is False
+    assert cfg["listen"]["endpoints"] == ["tcp/127.0.0.1:0"]
+
+
+def test_plans_cross_the_bus_and_drive_the_control_loop(sessions) -> None:
+    control, planner_session = sessions
+    cell, node = control_node(control)
+    planner, thread = start_planner(planner_session())
+    try:
+        with cell:
+            res = node.runner.run(2.0, seed=0)
+    finally:
+        planner.stop()
+        thread.join(2)
+        node.close()
+    assert node.plans.received >= 4 and node.plans.refused == 0
+    assert res.ticks >= 100 and not res.aborted, res.abort_reason
+    handover = node.plans.handover.summary(1e3)
+    assert 0 < handover["p50"] < 50
+    # the planner's history came from the control node's telemetry
+    assert planner.history.window(6, 2)[1]["chisel_arm"].shape == (6, 7)
+
+
+def test_planner_node_disappears_then_returns(sessions) -> None:
+    control, planner_session = sessions
+    cell, node = control_node(control, timeout=0.4)
+    planner, _thread = start_planner(planner_session())
+    marks: dict[str, float] = {}
+    replacement: list = []
+
+    def on_tick(info):
+        if info.t > 0.8 and "gone" not in marks:
+            marks["gone"] = info.t
+            planner.stop()
+        return False
+
+    def revive():
+        while "gone" not in marks:
+            time.sleep(0.01)
+        time.sleep(1.0)
+        replacement.append(start_planner(planner_session()))
+
+    reviver = threading.Thread(target=revive, daemon=True)
+    reviver.start()
+    try:
+        with cell:
+            res = node.runner.run(3.5, seed=0, on_tick=on_tick)
+    finally:
+        reviver.join(3)
+        for p, t in replacement:
+            p.stop()
+            t.join(2)
+        node.close()
+    kinds = [(e.kind, e.severity.name) for e in res.events]
+    assert (SafetyEventKind.PLAN_TIMEOUT, "STOP") in kinds  # stopped safely when the plans ended
+    assert res.extra["resumes"] >= 1  # and went on when the planner came back
+    assert (SafetyEventKind.PLAN_TIMEOUT, "INFO") in kinds
+    assert cell.robots["chisel_arm"].stops >= 1
+
+
+def test_estop_message_stops_within_one_tick(sessions) -> None:
+    control, planner_session = sessions
+    cell, node = control_node(control)
+    other = planner_session()
+    planner, thread = start_planner(other)
+    keys = Keys("dpaftg", "mem_cell")
+    pub = other.declare_publisher(keys.estop)
+    sent = {}
+
+    def on_tick(info):
+        if info.t > 1.0 and "t" not in sent:
+            sent["t"] = info.t
+            pub.put(EStopMsg(1, info.t, True, "red button").encode())
+        return False
+
+    try:
+        with cell:
+            res = node.runner.run(3.0, seed=0, on_tick=on_tick)
+            stops = cell.robots["chisel_arm"].stops
+    finally:
+        planner.stop()
+        thread.join(2)
+        node.close()
+    ev = res.events[-1]
+    assert res.aborted and ev.kind is SafetyEventKind.ESTOP
+    assert ev.stamp - sent["t"] <= 2 * DT + 1e-6
+    assert stops >= 1
+
+
+def test_bad_plans_from_the_bus_are_refused(sessions) -> None:
+    control, planner_session = sessions
+    cell, node = control_node(control)
+    other = planner_session()
+    pub = other.declare_publisher(Keys("dpaftg", "mem_cell").plan)
+    base = time.time_ns() // 1000
+
+    def on_tick(info):
+        if info.index == 10:
+            pub.put(PlanMsg(base + 1, info.t, np.array([0.2, 0.0])).encode())
+        if info.index == 20:
+            raw = bytearray(PlanMsg(base + 2, info.t, np.array([0.2, 0.0])).encode())
+            raw[-8:] = np.array([np.nan]).tobytes()
+            pub.put(bytes(raw))  # NaN payload
+            pub.put(PlanMsg(base + 3, info.t + 5.0, np.array([0.2, 0.0])).encode())  # from the future
+            pub.put(PlanMsg(base + 4, info.t, np.zeros(3)).encode())  # another shape
+            pub.put(PlanMsg(base + 1, info.t, np.array([0.2, 0.0])).encode())  # replayed sequence
+        return False
+
+    try:
+        with cell:
+            node.runner.run(0.6, seed=0, on_tick=on_tick)
+    finally:
+        node.close()
+    assert node.plans.received == 1
+    assert node.plans.refused == 4
