@@ -1,12 +1,76 @@
-"""Settings of the simulated world (only for cells whose devices are of type ``pybullet``)."""
+"""Settings of the simulated world (only for cells whose devices are of type ``pybullet``).
+
+The workpiece is the paper's magnet fixture: a compliant sheet held on a rigid substrate by magnets spaced
+evenly along its perimeter. ``bonds``, ``sheet`` and ``jitter`` are the cell's defaults; a workpiece file
+(``configs/workpieces/*.yaml``) may override any of them for its own geometry.
+"""
 
 from __future__ import annotations
 
 from pydantic import Field
 
-from dpaftg_ctrl.config.base import PositiveFloat, StrictModel
+from dpaftg_ctrl.config.base import PositiveFloat, StrictModel, Vec3
 
-__all__ = ["SimulationConfig"]
+__all__ = ["BondConfig", "JitterConfig", "SheetConfig", "SimulationConfig", "WorkpieceFileConfig"]
+
+
+class BondConfig(StrictModel):
+    """Magnet bonds. Each bond's strength (N of pull-off tension) is drawn per episode and stays hidden.
+
+    strength_i = mean * (1 + spatial_variation * field(s_i)) * lognormal(spread), ``field`` a smooth random
+    function of the arc position s_i along the perimeter (two random harmonics, amplitude 1).
+    A bond also accumulates fatigue damage under a fluctuating load (an oscillating chisel): each newton of
+    load change above ``fatigue_threshold`` of its strength lowers its remaining strength by
+    ``fatigue_rate`` newtons, down to ``fatigue_floor`` of the drawn strength.
+    """
+
+    count: int = Field(16, ge=3, le=64, description="magnets, evenly spaced along the perimeter")
+    strength_mean: PositiveFloat = Field(9.0, description="mean pull-off strength (N)")
+    strength_spread: float = Field(0.25, ge=0, le=1.5, description="log-normal sigma of the per-bond factor")
+    spatial_variation: float = Field(0.3, ge=0, le=0.9, description="amplitude of the smooth spatial field")
+    strength_min: PositiveFloat = Field(2.0, description="no bond is weaker (N)")
+    shear_factor: float = Field(0.3, ge=0, le=2, description="share of the shear load counted as tension")
+    inset: PositiveFloat = Field(0.008, description="magnet centre inside the sheet edge (m)")
+    fatigue_rate: float = Field(0.08, ge=0, description="strength lost per newton of load fluctuation")
+    fatigue_threshold: float = Field(0.3, ge=0, le=1, description="load share of strength that fatigues")
+    fatigue_floor: float = Field(0.35, gt=0, le=1, description="fatigue never lowers below this share")
+
+
+class SheetConfig(StrictModel):
+    """The compliant sheet: a centre plate plus one hinged flap per magnet, with explicit spring torques."""
+
+    thickness: PositiveFloat = Field(0.001, description="rendered thickness (m)")
+    collision_thickness: PositiveFloat = Field(0.002, description="collision thickness (m)")
+    density: PositiveFloat = Field(2700.0, description="kg/m^3 (aluminium)")
+    flap_width: PositiveFloat = Field(0.025, description="flap depth from the edge to its hinge (m)")
+    standoff: PositiveFloat = Field(0.0015, description="gap between substrate and sheet on the magnets (m)")
+    hinge_stiffness: PositiveFloat = Field(8.0, description="k of each flap hinge (N m/rad)")
+    hinge_coupling: float = Field(2.0, ge=0, description="kc coupling neighbour flaps (N m/rad)")
+    hinge_damping: PositiveFloat = Field(0.005, description="c of each flap hinge (N m s/rad)")
+    hinge_inertia_scale: PositiveFloat = Field(10.0, description="flap inertia multiplier (stability)")
+    friction: PositiveFloat = Field(0.4, description="lateral friction of the sheet")
+
+
+class JitterConfig(StrictModel):
+    """Per-episode randomisation of the workpiece (uniform in +-value)."""
+
+    scale: float = Field(0.05, ge=0, lt=0.5, description="relative size change")
+    xy: float = Field(0.01, ge=0, le=0.1, description="position change on the substrate (m)")
+    yaw: float = Field(0.08, ge=0, le=3.2, description="rotation about the vertical (rad)")
+
+
+class WorkpieceFileConfig(StrictModel):
+    """A workpiece YAML file: a simple polygon in the sheet frame (m, centred near the origin).
+
+    Every other key is optional and falls back to the cell's ``simulation`` section.
+    """
+
+    shape: str = Field("polygon", description="'polygon' or a built-in shape name")
+    name: str | None = None
+    vertices: tuple[tuple[float, float], ...] | None = None
+    bonds: BondConfig | None = None
+    sheet: SheetConfig | None = None
+    jitter: JitterConfig | None = None
 
 
 class SimulationConfig(StrictModel):
@@ -14,3 +78,13 @@ class SimulationConfig(StrictModel):
     gui: bool = False
     seed: int = 0
     workpiece: str = Field("square", description="a built-in shape name or a workpiece YAML file")
+    substrate_center: Vec3 = Field((0.6, 0.0, 0.1), description="top-centre of the substrate (world, m)")
+    substrate_size: tuple[PositiveFloat, PositiveFloat] = Field((0.4, 0.4), description="x, y extent (m)")
+    bonds: BondConfig = Field(default_factory=BondConfig)
+    sheet: SheetConfig = Field(default_factory=SheetConfig)
+    jitter: JitterConfig = Field(default_factory=JitterConfig)
+    solver_iterations: int = Field(30, ge=1, le=500)
+    gouge_force: PositiveFloat = Field(25.0, description="chisel-substrate normal force counted as gouging (N)")
+    gouge_depth: PositiveFloat = Field(0.0008, description="chisel tip below the substrate surface = gouge (m)")
+    separated_height: PositiveFloat = Field(0.03, description="sheet centre lift that counts as separated (m)")
+    render_cameras: bool = Field(True, description="False: cameras return a blank frame (fast conformance)")

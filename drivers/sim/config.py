@@ -18,7 +18,8 @@ class PybulletRobotConfig(RobotConfig):
         (1000.0, 1000.0, 800.0, 800.0, 300.0, 200.0, 100.0),
         description="joint impedance stiffness (N m/rad) tracking the integrated velocity command")
     joint_damping: tuple[PositiveFloat, ...] = Field(
-        (40.0, 40.0, 30.0, 30.0, 10.0, 6.0, 3.0), description="joint impedance damping (N m s/rad)")
+        (40.0, 40.0, 30.0, 30.0, 10.0, 4.0, 1.0),
+        description="joint impedance damping (N m s/rad); explicit at the physics rate: keep D dt / I < 1")
 
 
 class PybulletForceSensorConfig(ForceSensorConfig):

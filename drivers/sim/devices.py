@@ -1,0 +1,235 @@
+"""The four simulated devices (type ``pybullet``), all living in the cell's one :class:`PybulletWorld`.
+
+Samples are made lazily from the world's state of the newest physics step (one object per step, so two reads
+without a step return the same object); a device reports nothing until the world has stepped after its
+``connect()``. Cameras render only when read, and at most once per physics step.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pybullet as p
+from dpaftg_ctrl.drivers.sim.config import (
+    PybulletCameraConfig,
+    PybulletForceSensorConfig,
+    PybulletGripperConfig,
+    PybulletRobotConfig,
+)
+from dpaftg_ctrl.drivers.sim.world import PybulletWorld, get_world
+
+from dpaftg_ctrl.devices import Camera, ForceSensor, Gripper, Robot
+from dpaftg_ctrl.registry import DeviceContext
+from dpaftg_ctrl.types import Frame, GripperCommand, GripperState, Intrinsics, JointState, Wrench
+
+__all__ = ["PybulletCamera", "PybulletForceSensor", "PybulletGripper", "PybulletRobot"]
+
+
+class _WorldDevice:
+    """Mix-in: the world, and the step at which the device was opened."""
+
+    world: PybulletWorld
+    _open_step: int = -1
+    _cache_step: int = -1
+    _cache: Any = None
+
+    def _fresh(self) -> bool:
+        return self.world.step_count > self._open_step
+
+    def _cached(self, make: Any) -> Any:
+        if not self._fresh():
+            return None
+        if self._cache_step != self.world.step_count:
+            self._cache = make()
+            self._cache_step = self.world.step_count
+        return self._cache
+
+
+class PybulletRobot(_WorldDevice, Robot):
+    """An iiwa 7 under joint impedance tracking its integrated velocity command (torques clipped to limits)."""
+
+    def __init__(self, config: PybulletRobotConfig, context: DeviceContext) -> None:
+        self.world = get_world(context)
+        if config.name not in self.world.arms:
+            raise ValueError(f"robot '{config.name}' is not in the simulated world")
+        self.arm = self.world.arms[config.name]
+        Robot.__init__(self, config.name, context.clock, self.arm.model.dof, self.arm.qd_max)
+        self.config = config
+
+    def _open(self) -> None:
+        self._open_step = self.world.step_count
+        self.world.command_velocity(self.name, np.zeros(self.dof))
+
+    def _close(self) -> None:
+        self.world.stop_arm(self.name)
+
+    def _read(self) -> JointState | None:
+        arm = self.arm
+        return self._cached(lambda: JointState(self.world.time, arm.q, arm.qd, arm.tau,
+                                               device_stamp=self.world.time))
+
+    def _command_velocity(self, qd: np.ndarray) -> None:
+        self.world.command_velocity(self.name, qd)
+
+    def _stop(self) -> None:
+        self.world.stop_arm(self.name)
+
+    def _state(self) -> str:
+        if not self.connected:
+            return "closed"
+        return "stopping" if self.arm.stopping else "impedance"
+
+
+class PybulletForceSensor(_WorldDevice, ForceSensor):
+    """6-axis F/T between flange and chisel: the fixed joint's load, plus bias and white noise.
+
+    Samples at ``rate_hz`` (a divisor of the physics rate); :meth:`drain` hands every sample since its last
+    call to a recorder that stores the native rate.
+    """
+
+    def __init__(self, config: PybulletForceSensorConfig, context: DeviceContext) -> None:
+        self.world = get_world(context)
+        if self.world.chisel_arm != config.robot:
+            raise ValueError(f"force sensor '{config.name}': the simulated F/T sits on the chisel arm "
+                             f"'{self.world.chisel_arm}', not on '{config.robot}'")
+        ForceSensor.__init__(self, config.name, context.clock)
+        self.config = config
+        self.bias = np.array(config.bias, dtype=np.float64)
+        self.offset = np.zeros(6)
+        self.decimation = max(1, round(self.world.sim.physics_hz / config.rate_hz))
+        self.rng = np.random.default_rng(self.world.sim.seed + 7919)
+        self.errors.inc("dropped", 0)
+
+    def _open(self) -> None:
+        self._open_step = self.world.step_count
+        self._drained_step = self.world.step_count
+
+    def _close(self) -> None:
+        pass
+
+    def _sample_step(self) -> int:
+        return self.world.step_count - self.world.step_count % self.decimation
+
+    def _make(self, wrench_sensor: np.ndarray, stamp: float) -> Wrench:
+        noise = np.zeros(6)
+        if self.config.noise_std > 0:
+            noise[:3] = self.rng.normal(0.0, self.config.noise_std, 3)
+            noise[3:] = self.rng.normal(0.0, self.config.noise_std * 0.02, 3)
+        return Wrench.from_vector(stamp, wrench_sensor + self.bias + noise - self.offset, "ft_sensor", stamp)
+
+    def _read(self) -> Wrench | None:
+        if self._sample_step() <= self._open_step:
+            return None
+        step = self._sample_step()
+        if self._cache_step != step:
+            stamp = self.world._t0 + step * self.world.h
+            self._cache = self._make(self.world.ft_sensor_frame(), stamp)
+            self._cache_step = step
+        return self._cache
+
+    def _tare(self) -> None:
+        self.offset = self.world.ft_sensor_frame() + self.bias
+
+    def drain(self) -> list[Wrench]:
+        """Every sample since the last call (native rate), from the world's per-step log."""
+        self._require_connected()
+        rot = self.world.ft_rotation()
+        out = []
+        for step, w in self.world.ft_history:
+            if step <= self._drained_step or step % self.decimation:
+                continue
+            sensor = np.concatenate([rot.T @ w[:3], rot.T @ w[3:]])
+            out.append(self._make(sensor, self.world._t0 + step * self.world.h))
+        if self.world.ft_history:
+            self._drained_step = max(self._drained_step, self.world.ft_history[-1][0])
+        return out
+
+
+class PybulletCamera(_WorldDevice, Camera):
+    """A pinhole camera rendered with the tiny renderer when read (world- or flange-mounted)."""
+
+    def __init__(self, config: PybulletCameraConfig, context: DeviceContext) -> None:
+        self.world = get_world(context)
+        Camera.__init__(self, config.name, context.clock, config.width, config.height)
+        self.config = config
+        if config.mount != "world" and config.mount not in self.world.arms:
+            raise ValueError(f"camera '{config.name}': mount '{config.mount}' is not a simulated robot")
+        self.pose = config.pose.matrix()
+        fy = 0.5 * config.height / math.tan(math.radians(config.fov_deg) / 2)
+        self.intrinsics = Intrinsics(config.width, config.height, fy, fy, config.width / 2, config.height / 2)
+        self.projection = p.computeProjectionMatrixFOV(config.fov_deg, config.width / config.height, 0.01, 3.0)
+        self.frames = 0
+
+    def _open(self) -> None:
+        self._open_step = self.world.step_count
+
+    def _close(self) -> None:
+        pass
+
+    def camera_pose(self) -> np.ndarray:
+        if self.config.mount == "world":
+            return self.pose
+        arm = self.world.arms[self.config.mount]
+        pos, orn = self.world.c.getLinkState(arm.body, arm.links["iiwa_flange"], computeForwardKinematics=True)[4:6]
+        mount = np.eye(4)
+        mount[:3, :3] = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        mount[:3, 3] = pos
+        return mount @ self.pose
+
+    def _render(self) -> Frame:
+        pose = self.camera_pose()
+        eye = pose[:3, 3]
+        forward, down = pose[:3, 2], pose[:3, 1]
+        view = p.computeViewMatrix(eye.tolist(), (eye + forward).tolist(), (-down).tolist())
+        w, h = self.config.width, self.config.height
+        if self.world.sim.render_cameras:
+            img = self.world.c.getCameraImage(w, h, view, self.projection, renderer=p.ER_TINY_RENDERER,
+                                              flags=p.ER_NO_SEGMENTATION_MASK)
+            color = np.asarray(img[2], dtype=np.uint8).reshape(h, w, 4)[:, :, :3].copy()
+        else:
+            color = np.zeros((h, w, 3), dtype=np.uint8)
+        self.frames += 1
+        stamp = self.world.time
+        return Frame(stamp, color, self.intrinsics, device_stamp=stamp, frame_number=self.frames)
+
+    def _read(self) -> Frame | None:
+        return self._cached(self._render)
+
+    def _latest_stamp(self) -> float | None:
+        return self._cache.stamp if self._cache is not None else None
+
+
+class PybulletGripper(_WorldDevice, Gripper):
+    """Parallel fingers under position control with a force limit; the grasp is a friction model."""
+
+    def __init__(self, config: PybulletGripperConfig, context: DeviceContext) -> None:
+        self.world = get_world(context)
+        if self.world.gripper_arm != config.robot:
+            raise ValueError(f"gripper '{config.name}': the simulated gripper sits on "
+                             f"'{self.world.gripper_arm}', not on '{config.robot}'")
+        Gripper.__init__(self, config.name, context.clock, config.max_width)
+        self.config = config
+
+    def _open(self) -> None:
+        self._open_step = self.world.step_count
+
+    def _close(self) -> None:
+        pass
+
+    def _read(self) -> GripperState | None:
+        def make() -> GripperState:
+            width = min(max(self.world.gripper_width(), 0.0), self.max_width)
+            grasped = self.world.grasp is not None
+            force = self.world.gripper_force_cmd if grasped else 0.0
+            return GripperState(self.world.time, width, self.world.gripper_velocity(), force, grasped,
+                                device_stamp=self.world.time)
+
+        return self._cached(make)
+
+    def _command(self, cmd: GripperCommand) -> None:
+        self.world.command_gripper(cmd.width, cmd.max_force)
+
+    def _stop(self) -> None:
+        self.world.command_gripper(self.world.gripper_width(), self.world.gripper_force_cmd)
