@@ -1,0 +1,53 @@
+"""The body of ``dpaftg train`` (the core CLI module resolves this by name and calls ``run(args)``)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", required=True, help="policy YAML, e.g. configs/policies/dpaftg.yaml")
+    p.add_argument("--data", required=True, help="episode store (zarr directory) of demonstrations")
+    p.add_argument("--out", required=True, help="checkpoint directory to write")
+    p.add_argument("--stage", choices=("vqvae", "planner", "motion"), action="append",
+                   help="train only this stage (repeatable); default: all three in order")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p.add_argument("--device", help="override the config's device (cpu, cuda, cuda:1)")
+    p.add_argument("--seed", type=int, help="override the config's seed")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def run(args: argparse.Namespace) -> int:
+    from dpaftg_ctrl.config.errors import ConfigError
+    from dpaftg_ctrl.policies.config import load_policy_config
+    from dpaftg_ctrl.policies.training.pipeline import run_training
+    from dpaftg_ctrl.policies.training.stages import STAGES
+
+    try:
+        cfg = load_policy_config(args.config)
+    except ConfigError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    if args.seed is not None:
+        cfg = cfg.model_copy(update={"seed": args.seed})
+    start = time.monotonic()
+    try:
+        meta = run_training(cfg, args.data, args.out, stages=tuple(args.stage or STAGES), resume=args.resume,
+                            device=args.device, progress=not args.no_progress)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"dpaftg train: {exc}", file=sys.stderr)
+        return 2
+    summary = {"out": str(args.out), "stages_done": meta["stages_done"], "minutes": (time.monotonic() - start) / 60,
+               "stage_info": {k: {kk: vv for kk, vv in v.items() if kk != "codebook_usage_val"}
+                              for k, v in meta["stage_info"].items()}}
+    usage = meta["stage_info"].get("vqvae", {}).get("codebook_usage")
+    if usage:
+        summary["stage_info"]["vqvae"]["codebook_usage"] = {k: usage[k] for k in ("used", "size", "used_fraction",
+                                                                                  "perplexity")}
+    print(json.dumps(summary, indent=1))
+    return 0
