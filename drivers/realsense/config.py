@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from dpaftg_ctrl.config.base import PositiveFloat
 from dpaftg_ctrl.config.devices import CameraConfig
@@ -19,3 +19,12 @@ class RealsenseConfig(CameraConfig):
     sync_mode: Literal["default", "master", "slave"] = Field("default", description="hardware sync (D415)")
     frame_timeout: PositiveFloat = Field(1.0, description="no frame for this long -> reconnect (s)")
     playback_file: str | None = Field(None, description="play a recording instead of a device")
+    playback_repeat: bool = Field(True, description="loop the recording")
+    global_time: bool = Field(True, description="device time stamps in the host's time domain (global time)")
+    reconnect_backoff_max: PositiveFloat = Field(5.0, description="longest wait between reconnection tries (s)")
+
+    @model_validator(mode="after")
+    def _sync_needs_a_sync_connector(self) -> RealsenseConfig:
+        if self.sync_mode != "default" and self.product == "D405":
+            raise ValueError("the D405 has no hardware sync connector: sync_mode must be 'default'")
+        return self

@@ -1,0 +1,73 @@
+"""The RealSense driver through the real pyrealsense2 pipeline, playing recordings of librealsense's software
+device (no camera needed). Skipped, with the reason, where pyrealsense2 or libusb is missing."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from dpaftg_ctrl.drivers.realsense.camera import RealsenseCamera, import_pyrealsense2
+from dpaftg_ctrl.drivers.realsense.config import RealsenseConfig
+from dpaftg_ctrl.drivers.realsense.recording import record_synthetic
+
+from dpaftg_ctrl.clock import WallClock
+from dpaftg_ctrl.devices import DeviceError
+from dpaftg_ctrl.registry import DeviceContext
+
+try:
+    import_pyrealsense2()
+except DeviceError as exc:
+    pytest.skip(str(exc), allow_module_level=True)
+
+W, H, FPS, N = 64, 48, 30, 12
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    return record_synthetic(tmp_path_factory.mktemp("rs") / "synthetic.db3", W, H, FPS, N, depth=True)
+
+
+def make_camera(path, **kw) -> RealsenseCamera:
+    cfg = RealsenseConfig(name="global_left", serial="000000000001", width=W, height=H, fps=FPS,
+                          playback_file=str(path), **kw)
+    return RealsenseCamera(cfg, DeviceContext(clock=WallClock()))
+
+
+def collect(cam: RealsenseCamera, seconds: float) -> list:
+    seen, end = [], time.monotonic() + seconds
+    while time.monotonic() < end:
+        f = cam.read()
+        if f is not None and (not seen or seen[-1] is not f):
+            seen.append(f)
+        time.sleep(0.002)
+    return seen
+
+
+def test_playback_delivers_the_recorded_pixels_stamps_and_depth(recording):
+    with make_camera(recording, depth=True, playback_repeat=False) as cam:
+        frames = collect(cam, 0.8)
+    assert len({f.frame_number for f in frames}) >= N // 2
+    for f in frames:
+        assert f.color.shape == (H, W, 3) and f.depth.shape == (H, W)
+        assert f.color[0, 0, 0] == f.frame_number  # the synthetic pattern encodes its frame number
+        assert f.device_stamp == pytest.approx(1.0 + f.frame_number / FPS, abs=1e-6)
+        assert abs(int(f.depth[0, 0]) - (500 + f.frame_number)) <= 1  # the syncer may pair a neighbour
+        assert f.intrinsics.fx == pytest.approx(0.9 * W) and f.intrinsics.cx == pytest.approx(W / 2)
+    assert [f.stamp for f in frames] == sorted(f.stamp for f in frames)
+
+
+def test_a_silent_stream_is_reconnected(recording):
+    with make_camera(recording, playback_repeat=False, frame_timeout=0.2) as cam:
+        assert collect(cam, 0.6)  # the recording ends after 0.4 s ...
+        assert cam.health().errors["reconnects"] >= 1  # ... the driver restarted it
+        before = cam.read().stamp
+        time.sleep(0.1)
+        assert cam.read().stamp > before
+
+
+def test_a_missing_camera_fails_clearly():
+    cfg = RealsenseConfig(name="global_left", serial="999999999999", width=W, height=H, fps=FPS)
+    cam = RealsenseCamera(cfg, DeviceContext(clock=WallClock()))
+    with pytest.raises(DeviceError, match="serial 999999999999"):
+        cam.connect()
+    assert not cam.connected
