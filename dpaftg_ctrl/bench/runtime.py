@@ -1,0 +1,153 @@
+"""``dpaftg bench runtime``: the 60 Hz loop with the planner running concurrently, in thread and process mode.
+
+Reports period jitter p50/p99/max, overruns, the tick-cost breakdown (sensors + act + filter + monitor +
+commands; physics of a simulated cell excluded and reported apart) and, in process mode, the plan hand-over
+latency over zenoh between the planner-node process and this one. ``--soak S`` instead runs S seconds of
+lockstep simulation and reports the memory growth. JSON:
+``{"thread": {...}, "process": {"jitter_ms": {"p50", "p99", "max"}, "overruns", "tick_cost_us": {"p50", "p99"},
+"handover_ms": {"p50", "p99"}}}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["register", "summarise"]
+
+DEFAULT_CELL = "configs/cells/sim_pair.yaml"
+
+
+def summarise(res: Any, handover: dict[str, float] | None = None) -> dict[str, Any]:
+    s = res.stats
+    out = {
+        "ticks": res.ticks, "duration_s": res.duration, "aborted": res.aborted, "abort_reason": res.abort_reason,
+        "jitter_ms": {k: s.get("jitter_ms", {}).get(k, float("nan")) for k in ("p50", "p99", "max")},
+        "overruns": s["overruns"],
+        "tick_cost_us": {k: s["tick_cost_us"][k] for k in ("p50", "p99", "max")},
+        "stage_cost_us": {name: {"p50": v["p50"], "p99": v["p99"]} for name, v in s["stage_cost_us"].items()},
+    }
+    if "physics_ms" in s:
+        out["physics_ms"] = {k: s["physics_ms"][k] for k in ("p50", "p99")}
+    if "plan_ms" in s:
+        out["plan_ms"] = {k: s["plan_ms"][k] for k in ("p50", "p99")}
+    if handover is not None:
+        out["handover_ms"] = {k: handover[k] for k in ("p50", "p99", "max")}
+    return out
+
+
+def _print(mode: str, r: dict[str, Any]) -> None:
+    j, c = r["jitter_ms"], r["tick_cost_us"]
+    line = (f"{mode:8s} ticks {r['ticks']:6d}  jitter p50 {j['p50']:.3f} p99 {j['p99']:.3f} max {j['max']:.3f} ms  "
+            f"overruns {r['overruns']}  tick cost p50 {c['p50']:.0f} p99 {c['p99']:.0f} us")
+    if "handover_ms" in r:
+        h = r["handover_ms"]
+        line += f"  hand-over p50 {h['p50']:.3f} p99 {h['p99']:.3f} ms"
+    if r["aborted"]:
+        line += f"  STOPPED: {r['abort_reason']}"
+    print(line, flush=True)
+    print("         stages (us p50/p99): " + ", ".join(f"{k} {v['p50']:.0f}/{v['p99']:.0f}"
+                                                       for k, v in r["stage_cost_us"].items()), flush=True)
+
+
+def run_thread(cell_path: str, policy_spec: str, duration: float) -> dict[str, Any]:
+    from dpaftg_ctrl.cell import Cell
+    from dpaftg_ctrl.cli.run import _load_cell, load_policy
+    from dpaftg_ctrl.runtime.realtime import RealtimeRunner
+
+    cfg = _load_cell(cell_path)
+    cell = Cell.from_config(cfg)
+    with cell:
+        runner = RealtimeRunner(cell, load_policy(policy_spec, cfg), mode="thread")
+        return summarise(runner.run(duration))
+
+
+def run_process(cell_path: str, policy_spec: str, duration: float) -> dict[str, Any]:
+    from dpaftg_ctrl.bus.control import ControlNode
+    from dpaftg_ctrl.bus.session import free_tcp_endpoint, open_session
+    from dpaftg_ctrl.cell import Cell
+    from dpaftg_ctrl.cli.run import _load_cell, load_policy
+
+    cfg = _load_cell(cell_path)
+    endpoint = free_tcp_endpoint()
+    session = open_session(cfg.bus, listen=(endpoint,), connect=())
+    child = subprocess.Popen([sys.executable, "-m", "dpaftg_ctrl", "planner-node", "--cell", cell_path,
+                              "--policy", policy_spec, "--connect", endpoint], stdout=subprocess.DEVNULL)
+    try:
+        cell = Cell.from_config(cfg)
+        with cell:
+            node = ControlNode.create(cell, load_policy(policy_spec, cfg), session, hold_on_plan_timeout=True)
+            time.sleep(2.0)  # the planner process imports, loads its policy and connects
+            try:
+                res = node.runner.run(duration)
+            finally:
+                node.close()
+        return summarise(res, node.plans.handover.summary(1e3)) | {"plans_received": node.plans.received,
+                                                                   "resumes": res.extra.get("resumes", 0)}
+    finally:
+        child.terminate()
+        child.wait(10)
+        session.close()
+
+
+def _rss_bytes() -> int:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) * 1024
+    return 0
+
+
+def run_soak(cell_path: str, policy_spec: str, duration: float) -> dict[str, Any]:
+    """Lockstep for ``duration`` simulated seconds in one episode; RSS after warm-up vs at the end."""
+    from dpaftg_ctrl.cell import Cell
+    from dpaftg_ctrl.cli.run import _load_cell, load_policy
+    from dpaftg_ctrl.runtime.lockstep import LockstepRunner
+
+    cfg = _load_cell(cell_path)
+    cell = Cell.from_config(cfg)
+    samples: list[tuple[float, int]] = []
+    with cell:
+        runner = LockstepRunner(cell, load_policy(policy_spec, cfg), planner_latency=0.05)
+
+        def on_tick(info: Any) -> bool:
+            if info.index % 600 == 0:
+                samples.append((info.t, _rss_bytes()))
+            return False
+
+        res = runner.run_episode(duration, seed=0, on_tick=on_tick)
+    warm = next((rss for t, rss in samples if t >= min(60.0, duration / 10)), samples[0][1])
+    end = samples[-1][1]
+    return {"sim_s": res.duration, "ticks": res.ticks, "aborted": res.aborted, "abort_reason": res.abort_reason,
+            "overruns": res.stats["overruns"], "rss_warm_mb": warm / 2**20, "rss_end_mb": end / 2**20,
+            "rss_growth_pct": 100.0 * (end - warm) / warm}
+
+
+def _cmd(args: argparse.Namespace) -> int:
+    report: dict[str, Any] = {}
+    if args.soak:
+        report["soak"] = run_soak(args.cell, args.policy, args.soak)
+        print(json.dumps(report["soak"], indent=1), flush=True)
+    else:
+        for mode in args.modes:
+            fn = run_thread if mode == "thread" else run_process
+            report[mode] = fn(args.cell, args.policy, args.duration)
+            _print(mode, report[mode])
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("runtime", help="60 Hz loop jitter, overruns, tick cost and zenoh plan hand-over")
+    p.add_argument("--cell", default=DEFAULT_CELL, help=f"cell YAML (default {DEFAULT_CELL})")
+    p.add_argument("--policy", default="expert", help="checkpoint directory or policy name (default expert)")
+    p.add_argument("--duration", type=float, default=60.0, help="seconds per mode (acceptance: 300)")
+    p.add_argument("--modes", nargs="+", choices=("thread", "process"), default=["thread", "process"])
+    p.add_argument("--soak", type=float, default=None, help="instead: S seconds of lockstep, memory growth")
+    p.add_argument("--json", help="write the figures as JSON")
+    p.set_defaults(func=_cmd)
