@@ -47,6 +47,13 @@ class SafetyConfig(StrictModel):
     stale_force_s: PositiveFloat = Field(0.05, description="wrenches older than this stop the cell")
     stale_camera_s: PositiveFloat = Field(0.5, description="camera frames older than this stop the cell")
     stale_gripper_s: PositiveFloat = Field(0.5)
+    limit_tolerance: float = Field(
+        0.01, ge=0, description="q beyond a margin-shrunk joint limit by more than this (rad): filter brakes")
+    distance_rows: int = Field(2, ge=1, description="closest capsule pairs that get a distance row")
+    monitor_joint_margin: float = Field(
+        0.01, ge=0, description="safety monitor: q this close to the model's joint limit (rad) stops the cell")
+    monitor_workspace_margin: float = Field(
+        0.03, ge=0, description="safety monitor: tool point this far outside its workspace box (m) stops")
 
     @model_validator(mode="after")
     def _barrier_below_abort(self) -> SafetyConfig:

@@ -1,0 +1,54 @@
+"""Per-tick kinematic context shared by all limits: each arm's model updated once, tool frames, dt.
+
+The filter calls :meth:`ArmKinematics.update` once per tick per arm (one Pinocchio pass); every limit then
+reads the cached tool pose and Jacobian (or asks the updated model for other frames) instead of running its
+own kinematics.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dpaftg_ctrl.robot_model import RobotModel
+from dpaftg_ctrl.types import Wrench
+
+__all__ = ["ArmKinematics", "TickContext"]
+
+
+class ArmKinematics:
+    """One arm: its model placed at the base pose, its tool frame, its columns in the decision vector."""
+
+    def __init__(self, name: str, model: RobotModel, tool_frame: str, columns: slice) -> None:
+        self.name = name
+        self.model = model
+        self.tool_frame = tool_frame
+        self.tool_id = model.frame_id(tool_frame)
+        self.columns = columns
+        self.dof = model.dof
+        self.q = np.zeros(self.dof)
+        self.tool_position = np.zeros(3)
+        self.tool_jacobian = np.zeros((6, self.dof))
+
+    def update(self, q: np.ndarray) -> None:
+        self.q = q
+        self.model.update(q)
+        self.tool_position = self.model.frame_position(self.tool_id)
+        self.tool_jacobian = self.model.frame_jacobian(self.tool_id)
+
+    def frame_rotation(self, frame_id: int) -> np.ndarray:
+        """World orientation of a model frame at the last update (cheaper than ``RobotModel.frame_pose``)."""
+        return self.model.base[:3, :3] @ self.model.data.oMf[frame_id].rotation
+
+
+@dataclass
+class TickContext:
+    """Everything a limit may read at one tick. ``qd_prev`` is the previous filtered command, concatenated."""
+
+    stamp: float
+    dt: float
+    arms: dict[str, ArmKinematics]
+    qd_prev: np.ndarray
+    wrenches: Mapping[str, Wrench] = field(default_factory=dict)  # newest sample per force sensor (sensor frame)

@@ -1,0 +1,304 @@
+"""The safety filter: every joint-velocity command passes here before it is commanded.
+
+``filter(state, nominal)`` never raises and never returns a non-finite or out-of-box command. Its steps:
+
+1. Inputs: every q, previous command, nominal command and wrench must be there, of the right size and finite
+   (a NaN must not reach a solver: solvers answer it with NaN marked "solved", or drop the row silently).
+2. Kinematics: each arm's model is updated once; the limits read tool poses and Jacobians from it.
+3. Rows: the limits' rows are stacked. A state beyond a joint limit (more than ``limit_tolerance``) or an
+   empty hard box (position, velocity and acceleration rows in conflict) brakes without solving.
+4. A nominal command that already meets every row is returned unchanged, without a solve.
+5. Solve, then accept only a success status with finite values whose box rows, checked independently, hold
+   to 1e-4; the residue is projected exactly (clipped) onto the box so every hard row holds to machine
+   precision. Anything else brakes and resets the solver's warm start.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from dpaftg_ctrl.safety.backends import QPBackend, make_backend
+from dpaftg_ctrl.safety.braking import ArmBrake
+from dpaftg_ctrl.safety.context import ArmKinematics, TickContext
+from dpaftg_ctrl.safety.limits import (
+    ArmDistance,
+    ContactForceBarrier,
+    JointAccelerationLimit,
+    JointPositionLimit,
+    JointVelocityLimit,
+    Limit,
+    WorkspaceBox,
+    iiwa_capsules,
+)
+from dpaftg_ctrl.safety.qp import SafetyQP
+from dpaftg_ctrl.safety.rows import VariableLayout
+
+from dpaftg_ctrl.config.cell import CellConfig
+from dpaftg_ctrl.config.safety import SafetyConfig
+from dpaftg_ctrl.robot_model import RobotModel
+from dpaftg_ctrl.types import SafetyEvent, SafetyEventKind, Severity, Wrench
+
+__all__ = ["FilterResult", "FilterState", "SafetyFilter"]
+
+SOURCE = "safety_filter"
+PROJECTION_TOLERANCE = 1e-4  # a solver answer further than this outside the hard box is rejected, not clipped
+CHANGED = 1e-9  # |command - nominal| above this counts as modified
+BOX_ROUNDING = 1e-9  # a hard box "empty" by less than this is a single point up to rounding
+
+
+@dataclass(frozen=True)
+class FilterState:
+    """What the filter needs at one tick. ``qd_prev`` is the previous *filtered* command per robot;
+    ``wrenches`` the newest sample per force sensor name, in the sensor frame."""
+
+    stamp: float
+    q: Mapping[str, np.ndarray]
+    qd_prev: Mapping[str, np.ndarray]
+    wrenches: Mapping[str, Wrench] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class FilterResult:
+    command: dict[str, np.ndarray]
+    modified: bool
+    active: tuple[str, ...]
+    event: SafetyEvent | None
+    braking: bool
+    solve_time_s: float  # the solver alone (0 when no solve was needed)
+    total_time_s: float = 0.0  # the whole filter call
+    soft_violation: float = 0.0  # largest violation of a softened row (m/s), 0 when all hold
+
+
+class _Fault(Exception):
+    """Internal: leave the normal path and brake with this event."""
+
+    def __init__(self, kind: SafetyEventKind, message: str, severity: Severity = Severity.WARNING,
+                 **data: Any) -> None:
+        super().__init__(message)
+        self.kind, self.message, self.severity, self.data = kind, message, severity, data
+
+
+class SafetyFilter:
+    def __init__(self, config: SafetyConfig, robots: list[tuple[str, RobotModel, str]], control_hz: float,
+                 force_sensors: list[tuple[str, str, str]] = (), backend: QPBackend | str | None = None) -> None:
+        """``robots``: (name, model placed at its base, tool frame); ``force_sensors``: (name, robot, frame)."""
+        self.config = config
+        self.dt = 1.0 / float(control_hz)
+        self.layout = VariableLayout(tuple(r[0] for r in robots), tuple(r[1].dof for r in robots))
+        self.arms: dict[str, ArmKinematics] = {
+            name: ArmKinematics(name, model, tool, self.layout.columns(name)) for name, model, tool in robots}
+        self.limits: list[Limit] = []
+        self.brakes: dict[str, ArmBrake] = {}
+        for name, arm in self.arms.items():
+            lim = arm.model.limits
+            accel = np.broadcast_to(np.asarray(config.acceleration_limit, dtype=np.float64), (arm.dof,))
+            pos = JointPositionLimit(name, arm.columns, lim.q_min, lim.q_max, margin=config.position_margin,
+                                     accel=accel)
+            vel = JointVelocityLimit(name, arm.columns, lim.qd_max, config.velocity_fraction)
+            acc = JointAccelerationLimit(name, arm.columns, accel)
+            self.limits += [pos, vel, acc]
+            self.brakes[name] = ArmBrake(pos, vel, acc)
+        for sensor, robot, frame in force_sensors:
+            arm = self.arms[robot]
+            self.limits.append(ContactForceBarrier(
+                sensor, robot, arm.columns, sensor_frame_id=arm.model.frame_id(frame),
+                force_limit=config.force_limit, gain=config.force_barrier_gain,
+                activation=config.force_activation, cutoff_hz=config.force_filter_hz))
+        for robot, box in config.workspace.items():
+            if robot in self.arms:
+                self.limits.append(WorkspaceBox(robot, self.arms[robot].columns, np.array(box.min),
+                                                np.array(box.max), config.workspace_rate))
+        names = list(self.arms)
+        for i, a in enumerate(names):
+            for b in names[i + 1:]:
+                arm_a, arm_b = self.arms[a], self.arms[b]
+                self.limits.append(ArmDistance(
+                    arm_a, arm_b, iiwa_capsules(arm_a.tool_frame), iiwa_capsules(arm_b.tool_frame),
+                    min_distance=config.min_arm_distance, rate=config.distance_rate, count=config.distance_rows))
+        tol = config.limit_tolerance
+        self._lower_tol = np.concatenate([b.position.lower for b in self.brakes.values()]) - tol
+        self._upper_tol = np.concatenate([b.position.upper for b in self.brakes.values()]) + tol
+        self._build_qp(backend if backend is not None else config.backend)
+        self._last = np.zeros(self.layout.size)
+
+    def _build_qp(self, backend: QPBackend | str) -> None:
+        weights = np.ones(self.layout.size)
+        if self.config.command_weights is not None:
+            weights = np.tile(np.asarray(self.config.command_weights, dtype=np.float64), len(self.arms))
+        solver = make_backend(backend) if isinstance(backend, str) else backend
+        self.qp = SafetyQP(self.layout.size, self.limits, weights, self.config.slack_penalty, solver)
+
+    @classmethod
+    def from_config(cls, cell: CellConfig, backend: QPBackend | str | None = None) -> SafetyFilter:
+        robots = [(r.name, RobotModel(r.base_pose.matrix(), name=r.model), r.tool_frame) for r in cell.robots]
+        sensors = [(s.name, s.robot, s.frame) for s in cell.force_sensors]
+        return cls(cell.safety, robots, cell.rates.control_hz, sensors, backend)
+
+    # -- public API -------------------------------------------------------------------------------
+    @property
+    def robot_names(self) -> list[str]:
+        return list(self.layout.robot_names)
+
+    @property
+    def dofs(self) -> dict[str, int]:
+        return dict(zip(self.layout.robot_names, self.layout.dofs, strict=True))
+
+    @property
+    def backend_name(self) -> str:
+        return self.qp.backend.name
+
+    def reset(self) -> None:
+        """Forget the warm start, the force filters and the remembered last command."""
+        self.qp.backend.reset()
+        for lim in self.limits:
+            lim.reset()
+        self._last = np.zeros(self.layout.size)
+
+    def filter(self, state: FilterState, nominal: Mapping[str, np.ndarray]) -> FilterResult:
+        start = time.perf_counter()
+        solve_time = 0.0
+        try:
+            q, prev = self._read_state(state)
+            qn = self._gather(nominal, "nominal command")
+            ctx = self._context(state, q, prev)
+            problem = self.qp.assemble(ctx)
+            if not problem.finite():
+                raise _Fault(SafetyEventKind.NON_FINITE_INPUT, "constraint rows are not finite")
+            gap = problem.box_gap()
+            if 0.0 < gap <= BOX_ROUNDING:  # rounding of a box that is tight by construction: one point
+                problem.close_rounding_gaps()
+            elif gap > 0.0:
+                raise _Fault(SafetyEventKind.INFEASIBLE, f"hard limits conflict (box empty by {gap:.3g} rad/s)",
+                             gap=gap)
+            if self.qp.satisfies(problem, qn):
+                x = qn.copy()
+            else:
+                t0 = time.perf_counter()
+                try:
+                    outcome = self.qp.solve(problem, qn)
+                except Exception as exc:  # a solver must never take the control loop down
+                    self.qp.backend.reset()
+                    raise _Fault(SafetyEventKind.SOLVER_FAILURE, f"{self.backend_name} raised: {exc!r}") from exc
+                finally:
+                    solve_time = time.perf_counter() - t0
+                x = self._accept(outcome, problem)
+            self._last = x
+            command = self.layout.split(x)
+            modified = bool(np.max(np.abs(x - qn)) > CHANGED)
+            return FilterResult(command, modified, self.qp.active(problem, x), None, False, solve_time,
+                                time.perf_counter() - start, self.qp.soft_violation(problem, x))
+        except _Fault as fault:
+            return self._braking_result(state, fault, start, solve_time)
+        except Exception as exc:  # a bug here must still end in a braking command, not in the control loop
+            fault = _Fault(SafetyEventKind.SOLVER_FAILURE, f"internal error in the safety filter: {exc!r}")
+            self.qp.backend.reset()
+            return self._braking_result(state, fault, start, solve_time)
+
+    def brake(self, state: FilterState) -> dict[str, np.ndarray]:
+        """Braking command for ``state`` (decelerate within the acceleration limit, back inside the position
+        limits); uses the filter's own last command where the state's previous command is missing or bad."""
+        out: dict[str, np.ndarray] = {}
+        for name, arm in self.arms.items():
+            q = _finite_vector(state.q.get(name) if state.q is not None else None, arm.dof)
+            prev = _finite_vector(state.qd_prev.get(name) if state.qd_prev is not None else None, arm.dof)
+            if prev is None:
+                prev = self._last[arm.columns]
+            out[name] = self.brakes[name].command(q, prev, self.dt)
+        self._last = self.layout.join(out)
+        return out
+
+    # -- steps --------------------------------------------------------------------------------------
+    def _gather(self, values: Mapping[str, np.ndarray] | None, what: str) -> np.ndarray:
+        try:
+            out = np.concatenate([np.asarray(values[name], dtype=np.float64).reshape(-1) for name in self.arms])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise _Fault(SafetyEventKind.NON_FINITE_INPUT, f"{what} is missing or malformed: {exc!r}") from None
+        if out.shape != (self.layout.size,):
+            raise _Fault(SafetyEventKind.NON_FINITE_INPUT, f"{what} has {out.shape[0]} values, expected "
+                         f"{self.dofs}")
+        if not np.isfinite(out).all():
+            bad = [name for name, arm in self.arms.items() if not np.isfinite(out[arm.columns]).all()]
+            raise _Fault(SafetyEventKind.NON_FINITE_INPUT, f"{what} is not finite for {bad}", robots=bad)
+        return out
+
+    def _read_state(self, state: FilterState) -> tuple[np.ndarray, np.ndarray]:
+        if not np.isfinite(state.stamp):
+            raise _Fault(SafetyEventKind.NON_FINITE_INPUT, "state stamp is not finite", Severity.STOP)
+        try:
+            q = self._gather(state.q, "measured q")
+        except _Fault as fault:
+            fault.severity = Severity.STOP  # a bad joint measurement is a sensor fault
+            raise
+        prev = self._gather(state.qd_prev, "previous command")
+        for sensor, wrench in (state.wrenches or {}).items():
+            force = np.asarray(getattr(wrench, "force", np.nan), dtype=np.float64)
+            if force.shape != (3,) or not np.isfinite(force).all() or not _is_finite_number(wrench.stamp):
+                raise _Fault(SafetyEventKind.NON_FINITE_INPUT, f"wrench of '{sensor}' is not finite",
+                             sensor=sensor)
+        beyond = (q < self._lower_tol) | (q > self._upper_tol)
+        if beyond.any():
+            where = {name: [int(j) for j in np.flatnonzero(beyond[arm.columns])]
+                     for name, arm in self.arms.items() if beyond[arm.columns].any()}
+            raise _Fault(SafetyEventKind.BEYOND_LIMIT, f"joints beyond their limits (less the margin): {where}",
+                         joints=where)
+        return q, prev
+
+    def _context(self, state: FilterState, q: np.ndarray, prev: np.ndarray) -> TickContext:
+        for arm in self.arms.values():
+            arm.update(q[arm.columns])
+        return TickContext(float(state.stamp), self.dt, self.arms, prev, state.wrenches or {})
+
+    def _accept(self, outcome: Any, problem: Any) -> np.ndarray:
+        if not outcome.ok or outcome.x is None:
+            self.qp.backend.reset()
+            raise _Fault(SafetyEventKind.SOLVER_FAILURE, f"{self.backend_name}: {outcome.status}",
+                         status=outcome.status)
+        x = outcome.x
+        if x.shape != (self.layout.size,) or not np.all(np.isfinite(x)):
+            self.qp.backend.reset()
+            raise _Fault(SafetyEventKind.SOLVER_FAILURE, f"{self.backend_name} returned a non-finite answer")
+        clipped = np.clip(x, problem.lb, problem.ub)
+        off = float(np.max(np.abs(clipped - x)))
+        if off > PROJECTION_TOLERANCE:
+            self.qp.backend.reset()
+            raise _Fault(SafetyEventKind.CONSTRAINT_CHECK_FAILED,
+                         f"{self.backend_name} answer is {off:.3g} rad/s outside the hard limits", violation=off)
+        hard = self.qp.hard_general_violation(problem, clipped)
+        if hard > 1e-6:
+            self.qp.backend.reset()
+            raise _Fault(SafetyEventKind.CONSTRAINT_CHECK_FAILED,
+                         f"{self.backend_name} answer violates hard rows by {hard:.3g}", violation=hard)
+        return clipped
+
+    def _braking_result(self, state: FilterState, fault: _Fault, start: float, solve_time: float) -> FilterResult:
+        try:
+            command = self.brake(state)
+        except Exception:  # even a malformed state gets a command: decelerate from the last one
+            step = np.concatenate([b.acceleration.accel for b in self.brakes.values()]) * self.dt
+            x = self._last - np.clip(self._last, -step, step)
+            self._last = x
+            command = self.layout.split(x)
+        event = SafetyEvent(float(state.stamp) if _is_finite_number(state.stamp) else 0.0, fault.kind,
+                            fault.severity, SOURCE, fault.message, fault.data)
+        return FilterResult(command, True, ("braking",), event, True, solve_time, time.perf_counter() - start)
+
+
+def _finite_vector(value: Any, size: int) -> np.ndarray | None:
+    if value is None:
+        return None
+    try:
+        v = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    return v if v.shape == (size,) and np.all(np.isfinite(v)) else None
+
+
+def _is_finite_number(value: Any) -> bool:
+    try:
+        return bool(np.isfinite(float(value)))
+    except (TypeError, ValueError):
+        return False

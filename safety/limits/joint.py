@@ -1,0 +1,93 @@
+"""Hard per-joint limits: position (with the discrete braking bound), velocity, acceleration.
+
+All three are box rows, so the filter can check and project them exactly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from dpaftg_ctrl.safety.context import TickContext
+from dpaftg_ctrl.safety.limits.base import Limit
+from dpaftg_ctrl.safety.rows import Rows
+
+__all__ = ["JointAccelerationLimit", "JointPositionLimit", "JointVelocityLimit", "braking_velocity"]
+
+
+def braking_velocity(distance: np.ndarray, accel: np.ndarray, dt: float) -> np.ndarray:
+    """Largest velocity toward a limit ``distance`` away that still lets the joint stop before it.
+
+    Discrete time: a command is held for ``dt``, then the velocity can drop by ``accel * dt`` per step. The
+    stopping distance after commanding v is bounded by ``v^2 / (2 a) + v dt / 2 + a dt^2 / 8`` (the
+    continuous one plus the worst gap of its piecewise-linear discrete version), so the bound is the root of
+    that at ``distance``: ``(-a dt + sqrt(a^2 dt^2 + 8 a (d - a dt^2 / 8))) / 2 = sqrt(2 a d) - a dt / 2``,
+    with the square-root argument clamped at zero. It is negative (-a dt / 2) at and beyond the limit, and
+    ``braking_velocity(d - v dt) >= v - a dt``: whatever it allowed, the next step can brake within ``accel``.
+    """
+    return np.sqrt(np.maximum(8.0 * accel * distance, 0.0)) * 0.5 - 0.5 * accel * dt
+
+
+class JointPositionLimit(Limit):
+    """``q_min + margin <= q <= q_max - margin``, enforced as velocity bounds that can always be braked."""
+
+    is_box = True
+
+    def __init__(self, robot: str, columns: slice, q_min: np.ndarray, q_max: np.ndarray, *, margin: float,
+                 accel: np.ndarray) -> None:
+        self.name = f"joint_position[{robot}]"
+        self.robot = robot
+        self.columns = columns
+        self.count = columns.stop - columns.start
+        self.lower = np.asarray(q_min, dtype=np.float64) + margin
+        self.upper = np.asarray(q_max, dtype=np.float64) - margin
+        if np.any(self.lower >= self.upper):
+            raise ValueError(f"{self.name}: position margin {margin} rad leaves no joint range")
+        self.accel = np.broadcast_to(np.asarray(accel, dtype=np.float64), (self.count,)).copy()
+        self._8a = np.tile(8.0 * self.accel, 2)
+        self._half_a = np.tile(0.5 * self.accel, 2)
+        self._d = np.empty(2 * self.count)
+
+    def bounds(self, q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Velocity interval the position limit allows at ``q`` (also used by the braking command)."""
+        # braking_velocity for both sides at once: sqrt(max(8 a d, 0)) / 2 - a dt / 2
+        n = self.count
+        self._d[:n] = self.upper - q
+        self._d[n:] = q - self.lower
+        v = np.sqrt(np.maximum(self._d * self._8a, 0.0)) * 0.5 - self._half_a * dt
+        return -v[n:], v[:n]
+
+    def rows(self, ctx: TickContext) -> Rows:
+        lo, hi = self.bounds(ctx.arms[self.robot].q, ctx.dt)
+        return Rows(self.name, self.columns, lo, hi)
+
+
+class JointVelocityLimit(Limit):
+    """``|qd| <= fraction * qd_max`` of the robot model."""
+
+    is_box = True
+
+    def __init__(self, robot: str, columns: slice, qd_max: np.ndarray, fraction: float) -> None:
+        self.name = f"joint_velocity[{robot}]"
+        self.columns = columns
+        self.count = columns.stop - columns.start
+        self.hi = np.asarray(qd_max, dtype=np.float64) * fraction
+        self.lo = -self.hi
+
+    def rows(self, ctx: TickContext) -> Rows:
+        return Rows(self.name, self.columns, self.lo, self.hi)
+
+
+class JointAccelerationLimit(Limit):
+    """``|qd - qd_prev| <= accel * dt`` relative to the previous filtered command."""
+
+    is_box = True
+
+    def __init__(self, robot: str, columns: slice, accel: np.ndarray) -> None:
+        self.name = f"joint_acceleration[{robot}]"
+        self.columns = columns
+        self.count = columns.stop - columns.start
+        self.accel = np.broadcast_to(np.asarray(accel, dtype=np.float64), (self.count,)).copy()
+
+    def rows(self, ctx: TickContext) -> Rows:
+        prev = ctx.qd_prev[self.columns]
+        step = self.accel * ctx.dt
+        return Rows(self.name, self.columns, prev - step, prev + step)
