@@ -443,6 +443,14 @@ class PybulletWorld:
                 b.released_at = self.time
                 self.signals.event(self.time, "bond_release", bond=b.index, load=round(load, 3))
 
+    def bond_tensions(self) -> np.ndarray:
+        """Tension (N, positive pulling the sheet off its magnet) of every bond; NaN where released."""
+        out = np.full(len(self.bonds), np.nan)
+        for b in self.bonds:
+            if b.constraint is not None:
+                out[b.index] = P2P_TENSION_SIGN * self.c.getConstraintState(b.constraint)[2]
+        return out
+
     def _update_fatigue(self) -> None:
         bc = self.workpiece.bonds
         for b in self.bonds:
