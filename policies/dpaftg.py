@@ -194,8 +194,12 @@ class DpaftgPolicy(Policy):
             self.stepper.start_plan(z, reset_hidden=reset)
             self._active_plan, self._started = plan, True
         fast = self._fast_vector(fast_obs)
+        if not np.all(np.isfinite(fast)):  # refused before it can poison the hidden state
+            raise ValueError("dpaftg.act: non-finite fast observation (q, qdot or wrench)")
+        h_before = self.stepper.h
         out = self.stepper.step(fast) * self._out_std + self._out_mean
         if not np.all(np.isfinite(out)):
+            self.stepper.h = h_before
             raise ValueError("dpaftg.act: pi_motion produced a non-finite action")
         a = spec.action_dim
         vel, i = {}, 0

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import pytest
 import torch
-
 from dpaftg_ctrl.policies.config import PlannerConfig
 from dpaftg_ctrl.policies.diffusion import NoiseSchedule, ddim_sample, ddpm_sample
 from dpaftg_ctrl.policies.diffusion.ddim import ddim_timesteps

@@ -1,0 +1,58 @@
+# DPA-FTG (the paper's method) -- the default model. Train with:
+#   dpaftg train --config configs/policies/dpaftg.yaml --data DEMOS.zarr --out runs/dpaftg
+# Cell-dependent sizes (robots, dofs, force sensors, grippers, cameras) come from the dataset, not from here.
+policy: dpaftg
+seed: 0
+device: cpu                     # or cuda / cuda:1; several GPUs: torchrun --nproc-per-node N -m dpaftg_ctrl train ...
+data:
+  horizon: 12                   # H: one planner period (60 Hz / 5 Hz)
+  history_steps: 12             # T_h of the planner's joint and force history
+  image_size: [96, 96]
+  cameras: null                 # null: every camera of the dataset
+  window_stride: 2
+  val_fraction: 0.1
+vqvae:
+  codebook_size: 16             # K
+  latent_dim: 16                # D_z
+  encoder_channels: 64
+  hidden_dim: 128               # GRU of the decoder = GRU of pi_motion
+  head_hidden: 128
+  force_weight: 0.5             # lambda
+  commitment: 0.25              # beta
+  codebook_update: ema
+  ema_decay: 0.95
+  kmeans_init: true
+  kmeans_iters: 20
+  dead_code_threshold: 1.0
+  restart_every: 50
+  train: {epochs: 40, batch_size: 256, lr: 0.002}
+planner:
+  latent_horizon: 1             # one latent per plan (see docs/learning.md)
+  unet_channels: [64, 128]
+  kernel_size: 3
+  step_embed_dim: 64
+  image_encoder: shared         # one ResNet-18-GN over the batch of cameras; per_camera: one each
+  image_feature_dim: 64
+  image_encoder_weights: null   # a local safetensors file: frozen ResNet-18 weights; null: trained
+  image_groups: 8
+  force_feature_dim: 32
+  force_channels: 32
+  train_steps: 100
+  beta_schedule: squaredcos_cap_v2
+  sampler: ddim
+  ddim_steps: 8
+  ddim_eta: 0.0
+  clip_sample: 3.0
+  train: {epochs: 60, batch_size: 64, lr: 0.0003, weight_decay: 1.0e-6, max_minutes: 15}
+motion:
+  noise_force: 0.1
+  noise_q: 0.05
+  noise_qd: 0.1
+  hidden_reset: plan
+  sequence_windows: 2
+  train: {epochs: 20, batch_size: 256, lr: 0.0005}
+ablation:
+  fixed_skill: null             # an int or most_used: no task selection
+  no_force: false               # no F_t in pi_motion
+  no_vq: false                  # continuous latent to the controller
+  no_transfer: false            # pi_motion from scratch

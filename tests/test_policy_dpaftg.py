@@ -1,0 +1,157 @@
+"""DPA-FTG as a two-rate policy: checkpoint round trip, refusals, safe outputs, the paper's ablations."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from dpaftg_ctrl.policies.checkpoint import CheckpointError
+from dpaftg_ctrl.policies.dpaftg import load_policy
+from dpaftg_ctrl.policies.training.pipeline import run_training
+from policy_toys import DOF, toy_config, write_toy_store
+
+from dpaftg_ctrl.policy import Plan
+from dpaftg_ctrl.registry import policy_factory
+from dpaftg_ctrl.types import FastObservation, Frame, GripperState, Intrinsics, JointState, SlowObservation, Wrench
+
+FAST_EPOCHS = {"vqvae": {"codebook_size": 8, "latent_dim": 4, "encoder_channels": 16, "hidden_dim": 32,
+                         "head_hidden": 32, "train": {"epochs": 3, "batch_size": 32}}}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("dpaftg")
+    write_toy_store(root / "store", episodes=4, windows=6, camera=True)
+    run_training(toy_config(**FAST_EPOCHS), root / "store", root / "ckpt", progress=False)
+    return root
+
+
+def _obs(seed: int = 0):
+    rng = np.random.default_rng(seed)
+    intr = Intrinsics(16, 16, 20.0, 20.0, 8.0, 8.0)
+    slow = SlowObservation(1.0, {"cam": [Frame(1.0, rng.integers(0, 255, (16, 16, 3), dtype=np.uint8), intr)]},
+                           {"arm": rng.normal(size=(12, DOF)) * 0.1}, {"ft": rng.normal(size=(12, 6))}, np.zeros(12))
+    fast = FastObservation(1.0, {"arm": JointState(1.0, rng.normal(size=DOF) * 0.1, rng.normal(size=DOF) * 0.1)},
+                           {"ft": Wrench(1.0, rng.normal(size=3), rng.normal(size=3))},
+                           {"grip": GripperState(1.0, 0.04)})
+    return slow, fast
+
+
+def _rollout(policy, steps: int = 30):
+    slow, fast = _obs()
+    policy.reset(seed=3)
+    outs, plan = [], None
+    for i in range(steps):
+        if i % 12 == 0:
+            plan = policy.plan(slow)
+        a = policy.act(plan, fast)
+        outs.append(np.concatenate([a.to_vector(["arm"]), [a.gripper["grip"].width]]))
+    return plan, np.stack(outs)
+
+
+def test_registered_factory_loads_the_checkpoint_and_repeats_exactly(trained):
+    factory = policy_factory("dpaftg")
+    p1 = factory(None, trained / "ckpt")
+    p2 = load_policy(None, trained / "ckpt")
+    plan1, out1 = _rollout(p1)
+    plan2, out2 = _rollout(p2)
+    np.testing.assert_array_equal(plan1.payload, plan2.payload)
+    np.testing.assert_array_equal(out1, out2)
+    assert np.all(np.isfinite(out1))
+    assert 0 <= plan1.info["skill"] < 8
+    codebook = p1.model.vqvae.codebook.embed.detach().double().numpy()
+    assert np.min(np.abs(codebook - plan1.payload[None]).sum(1)) == 0.0  # published latent is a code
+    assert p1.requirements.cameras == ("cam",) and p1.requirements.history_steps == 12
+
+
+def test_ddpm_and_ddim_both_plan(trained):
+    slow, _ = _obs()
+    for sampler in ("ddpm", "ddim"):
+        plan = load_policy(None, trained / "ckpt", sampler=sampler).plan(slow)
+        assert plan.info["sampler"] == sampler and plan.payload.shape == (4,)
+
+
+def test_checkpoint_with_a_mismatching_config_is_refused(trained, tmp_path):
+    bad = tmp_path / "bad"
+    shutil.copytree(trained / "ckpt", bad)
+    meta = json.loads((bad / "config.json").read_text())
+    meta["config"]["vqvae"]["hidden_dim"] = 48
+    (bad / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match=r"do not match.*hidden|do not match"):
+        load_policy(None, bad)
+    meta["config"]["vqvae"]["hidden_dim"] = "many"
+    (bad / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="invalid policy config"):
+        load_policy(None, bad)
+    meta["policy"] = "rdp"
+    (bad / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="policy 'rdp'"):
+        load_policy(None, bad)
+
+
+def test_a_cell_of_other_dimensions_is_refused(trained):
+    from dpaftg_ctrl.config import load_cell_config
+
+    cell = load_cell_config("configs/cells/sim_pair.yaml")
+    with pytest.raises(ValueError, match="does not match the policy"):
+        load_policy(cell, trained / "ckpt")
+
+
+def test_bad_fast_input_raises_and_no_plan_gives_zero_velocity(trained):
+    policy = load_policy(None, trained / "ckpt")
+    slow, fast = _obs()
+    a = policy.act(None, fast)
+    assert np.all(a.joint_velocities["arm"] == 0) and a.gripper["grip"].width == pytest.approx(0.04)
+    plan = policy.plan(slow)
+    nan_fast = FastObservation(1.0, {"arm": JointState(1.0, np.zeros(DOF), np.zeros(DOF))},
+                               {"ft": Wrench(1.0, np.zeros(3), np.zeros(3))})
+    object.__setattr__(nan_fast.joints["arm"], "q", np.array([np.nan, 0.0, 0.0]))
+    before = policy.act(plan, fast)
+    h = policy.stepper.h.copy()
+    with pytest.raises(ValueError, match="non-finite fast observation"):
+        policy.act(plan, nan_fast)
+    np.testing.assert_array_equal(policy.stepper.h, h)  # state untouched: the next tick is clean
+    assert np.all(np.isfinite(policy.act(plan, fast).joint_velocities["arm"])) and before is not None
+    with pytest.raises(ValueError, match="payload"):
+        policy.act(Plan(1.0, np.array([np.nan] * 4)), fast)
+    missing = FastObservation(1.0, {}, {})
+    with pytest.raises(ValueError, match="no device"):
+        policy.act(plan, missing)
+
+
+def test_partially_trained_checkpoint_is_not_a_policy(tmp_path):
+    write_toy_store(tmp_path / "store", episodes=3, windows=4)
+    run_training(toy_config(**FAST_EPOCHS), tmp_path / "store", tmp_path / "ckpt", stages=("vqvae",),
+                 progress=False)
+    with pytest.raises(CheckpointError, match="not fully trained"):
+        load_policy(None, tmp_path / "ckpt")
+    with pytest.raises(ValueError, match="needs stage 'planner'"):
+        run_training(toy_config(**FAST_EPOCHS), tmp_path / "store", tmp_path / "ckpt", stages=("motion",),
+                     progress=False)
+
+
+@pytest.mark.parametrize("ablation", [{"fixed_skill": 2}, {"fixed_skill": "most_used"}, {"no_force": True},
+                                      {"no_vq": True}, {"no_transfer": True}])
+def test_each_ablation_trains_and_acts(tmp_path, ablation):
+    write_toy_store(tmp_path / "store", episodes=3, windows=4)
+    cfg = toy_config(**FAST_EPOCHS, ablation=ablation,
+                     planner={**toy_config().planner.model_dump(), "train": {"epochs": 1, "batch_size": 32}},
+                     motion={"train": {"epochs": 1, "batch_size": 32}})
+    meta = run_training(cfg, tmp_path / "store", tmp_path / "ckpt", progress=False)
+    policy = load_policy(None, tmp_path / "ckpt")
+    slow, fast = _obs()
+    plan = policy.plan(slow)
+    a = policy.act(plan, fast)
+    assert np.all(np.isfinite(a.joint_velocities["arm"]))
+    if "fixed_skill" in ablation:
+        assert "planner" not in meta["stages_done"] and policy.requirements.cameras == ()
+        expected = 2 if ablation["fixed_skill"] == 2 else meta["fixed_skill"]
+        assert plan.info["skill"] == expected
+    if ablation.get("no_force"):
+        assert policy.model.motion.fast_dim == 2 * DOF
+    if ablation.get("no_vq"):
+        assert plan.info["skill"] == -1
+    if ablation.get("no_transfer"):
+        assert meta["stage_info"]["motion"]["transferred"] is False

@@ -1,0 +1,77 @@
+"""``dpaftg train`` and ``dpaftg bench policy`` end to end through the CLI; resume; the default config file."""
+
+from __future__ import annotations
+
+import json
+
+from dpaftg_ctrl.policies.config import DpaftgConfig, load_policy_config
+from policy_toys import write_toy_store
+
+from dpaftg_ctrl.cli import main
+
+SMALL = """
+policy: dpaftg
+data: {horizon: 12, history_steps: 12, window_stride: 6, val_fraction: 0.25, image_size: [16, 16]}
+vqvae: {codebook_size: 8, latent_dim: 4, encoder_channels: 8, hidden_dim: 16, head_hidden: 16,
+        train: {epochs: 2, batch_size: 32}}
+planner: {unet_channels: [16, 32], step_embed_dim: 8, image_feature_dim: 4, force_feature_dim: 4,
+          force_channels: 4, train_steps: 20, ddim_steps: 4, train: {epochs: 2, batch_size: 16}}
+motion: {train: {epochs: 2, batch_size: 32}}
+"""
+
+
+def test_default_config_file_is_the_built_in_default():
+    assert load_policy_config("configs/policies/dpaftg.yaml").model_dump() == DpaftgConfig(
+        planner={"train": {"epochs": 60, "batch_size": 64, "lr": 3e-4, "weight_decay": 1e-6, "max_minutes": 15}}
+    ).model_dump()
+
+
+def test_train_command_runs_all_stages_writes_plots_and_resumes(tmp_path, capsys):
+    write_toy_store(tmp_path / "store", episodes=4, windows=5, camera=True)
+    (tmp_path / "p.yaml").write_text(SMALL)
+    args = ["train", "--config", str(tmp_path / "p.yaml"), "--data", str(tmp_path / "store"), "--out",
+            str(tmp_path / "out"), "--no-progress"]
+    assert main(args) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["stages_done"] == ["vqvae", "planner", "motion"]
+    for stage in ("vqvae", "planner", "motion"):
+        assert (tmp_path / "out" / "plots" / f"{stage}.png").stat().st_size > 0
+        assert (tmp_path / "out" / "state" / stage / "state.safetensors").is_file()
+    meta = json.loads((tmp_path / "out" / "config.json").read_text())
+    assert meta["policy"] == "dpaftg" and meta["format_version"] == 1
+    assert set(meta["normalizers"]) >= {"action", "gripper", "wrench", "q", "qd", "latent"}
+    assert len(meta["history"]["vqvae"]["loss"]) == 2 and "val_loss" in meta["history"]["motion"]
+    assert not list((tmp_path / "out").rglob("*.pt")) and not list((tmp_path / "out").rglob("*.pkl"))
+    # resume: every stage is done, nothing retrained, same weights
+    before = (tmp_path / "out" / "model.safetensors").read_bytes()
+    assert main([*args, "--resume"]) == 0
+    assert (tmp_path / "out" / "model.safetensors").read_bytes() == before
+    # one stage again by name (retrained from the stored VQ-VAE and planner)
+    assert main([*args, "--stage", "motion"]) == 0
+    assert (tmp_path / "out" / "model.safetensors").read_bytes() != before
+
+
+def test_train_command_reports_a_bad_config_with_its_line(tmp_path, capsys):
+    (tmp_path / "bad.yaml").write_text("vqvae:\n  codebook_size: 1\n")
+    assert main(["train", "--config", str(tmp_path / "bad.yaml"), "--data", str(tmp_path), "--out",
+                 str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "bad.yaml" in err and "codebook_size" in err and ":2" in err
+
+
+def test_train_command_refuses_a_missing_store(tmp_path, capsys):
+    (tmp_path / "p.yaml").write_text(SMALL)
+    assert main(["train", "--config", str(tmp_path / "p.yaml"), "--data", str(tmp_path / "none"), "--out",
+                 str(tmp_path / "o"), "--no-progress"]) == 2
+    assert "no episode store" in capsys.readouterr().err
+
+
+def test_bench_policy_writes_the_documented_json(tmp_path, capsys):
+    out = tmp_path / "b.json"
+    assert main(["bench", "policy", "--ticks", "300", "--plans", "2", "--ddpm-plans", "1", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert set(res["motion_tick_us"]) >= {"median", "p99"}
+    assert set(res["planner_ms"]["ddpm100"]) >= {"median", "p99"}
+    assert set(res["planner_ms"]["ddim"]) >= {"steps", "median", "p99"} and res["planner_ms"]["ddim"]["steps"] == 8
+    assert res["setup"]["cameras"] == ["global_left", "global_right", "chisel_wrist", "gripper_wrist"]
+    assert "pi_motion tick" in capsys.readouterr().out
