@@ -11,17 +11,20 @@ inject arbitrary datagrams. Run it alone as a virtual sensor::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import http.server
 import socket
 import threading
 import time
 from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from .rdt import RDT_PORT, RdtCommand, RdtDecodeError, decode_request, encode_record
 
-__all__ = ["AtiRdtEmulator", "calibration_xml", "main"]
+__all__ = ["AtiRdtEmulator", "calibration_xml", "emulate_device", "main"]
 
 
 def calibration_xml(counts_per_force: float, counts_per_torque: float, rate_hz: float) -> str:
@@ -278,3 +281,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+def emulate_device(config: Any, stack: contextlib.ExitStack, workdir: Path) -> Any:
+    """Start an emulator for ``config`` (an AtiNetFtConfig) on loopback; return the config pointing at it."""
+    emu = stack.enter_context(AtiRdtEmulator("127.0.0.1", 0, config.rate_hz, noise=0.02))
+    emu.set_load([0.5, -0.3, 4.0, 0.01, 0.02, -0.01])
+    return config.model_copy(update={"host": "127.0.0.1", "port": emu.port, "bind_host": "127.0.0.1",
+                                     "calibration_xml": emu.xml_url, "counts_per_force": None,
+                                     "counts_per_torque": None})

@@ -21,6 +21,8 @@ import math
 import threading
 import time
 from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
 
 import can
 
@@ -41,7 +43,7 @@ from .cansimple import (
     decode,
 )
 
-__all__ = ["OdriveEmulator", "main"]
+__all__ = ["OdriveEmulator", "emulate_device", "main"]
 
 
 class OdriveEmulator:
@@ -234,3 +236,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+def emulate_device(config: Any, stack: contextlib.ExitStack, workdir: Path) -> Any:
+    """Start an in-process ODrive emulator on a virtual bus for ``config``; return the config using that bus."""
+    channel = f"dpaftg-emulated-{config.name}"
+    emu = stack.enter_context(OdriveEmulator(channel, config.node_id, "virtual",
+                                             position=config.calibration.open_position))
+    emu.closing_direction = math.copysign(1.0, config.calibration.closed_position - config.calibration.open_position)
+    return config.model_copy(update={"interface": "virtual", "channel": channel})

@@ -8,14 +8,16 @@ Frames are fed at the stream's rate, because playback replays the recorder's arr
 
 from __future__ import annotations
 
+import contextlib
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from .camera import import_pyrealsense2
 
-__all__ = ["record_synthetic", "synthetic_color", "synthetic_depth"]
+__all__ = ["emulate_device", "record_synthetic", "synthetic_color", "synthetic_depth"]
 
 
 def synthetic_color(i: int, width: int, height: int) -> np.ndarray:
@@ -81,3 +83,11 @@ def record_synthetic(path: str | Path, width: int, height: int, fps: float, fram
         sensor.close()
     del recorder, sensors, device  # the recorder writes the file out when released
     return path
+
+
+def emulate_device(config: Any, stack: contextlib.ExitStack, workdir: Path) -> Any:
+    """Record a synthetic clip at ``config``'s size and rate; return the config playing it in a loop."""
+    frames = max(10, int(config.fps // 2))
+    path = record_synthetic(Path(workdir) / f"{config.name}.db3", config.width, config.height, config.fps, frames,
+                            depth=config.depth)
+    return config.model_copy(update={"playback_file": str(path), "playback_repeat": True})

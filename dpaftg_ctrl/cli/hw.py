@@ -1,0 +1,286 @@
+"""``dpaftg check-hw --cell CONFIG [--emulate]``: connect to every device of a cell and report its figures.
+
+For each device: type, measured rate (Hz), latency p50/p99 (device-to-host where the device time-stamps in
+the host's clock, else the age of the newest sample when read, which is what a controller sees), health
+state, error counters and one sample. Exit code 0 when every device delivered fresh samples in a healthy
+state, 1 on any fault, 2 when the config is refused. Nothing is commanded: robots, grippers only stream.
+
+``--emulate`` first starts, on loopback, an emulator for every device and points the config at it: the FRI
+controller emulator per arm (UDP), the RDT emulator per F/T sensor (UDP + its calibration page over HTTP),
+an ODrive emulator per gripper on an in-process python-can virtual bus, and a synthetic librealsense
+recording per camera, played back through pyrealsense2. Drivers and emulators are reached by import strings
+(as the registry reaches drivers), never imported statically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import socket
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["EMULATORS", "DeviceReport", "check_devices", "register"]
+
+# device type -> "module:function(config, exit_stack, workdir) -> config pointing at a started emulator"
+EMULATORS: dict[str, str] = {
+    "kuka_fri": "dpaftg_ctrl.cli.hw:emulate_fri",
+    "ati_netft": "dpaftg_ctrl.drivers.ati.emulator:emulate_device",
+    "can_gripper": "dpaftg_ctrl.drivers.can_gripper.emulator:emulate_device",
+    "realsense": "dpaftg_ctrl.drivers.realsense.recording:emulate_device",
+}
+FRI_EMULATOR = "dpaftg_ctrl.drivers.fri.emulator:FriControllerEmulator"
+BAD_STATES = ("closed", "connection_lost", "waiting", "waiting_for_controller", "stale", "reconnecting", "IDLE",
+              "bus error")
+MAX_AGE_S = 0.5  # a sample older than this at the end of the check is a fault whatever the driver says
+POLL_HZ = 500.0
+
+
+def _resolve(ref: str) -> Any:
+    import importlib
+
+    module, _, attr = ref.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def emulate_fri(config: Any, stack: contextlib.ExitStack, workdir: Path) -> Any:
+    """The FRI controller emulator for one arm, sending to a free loopback port the driver then binds."""
+    import numpy as np
+
+    port = _free_udp_port()
+    q0 = np.array(config.initial_q) if config.initial_q is not None else np.zeros(7)
+    cls = _resolve(FRI_EMULATOR)
+    stack.enter_context(cls(("127.0.0.1", port), version=config.fri_version, send_period_ms=config.send_period_ms,
+                            initial_q=q0, stage_cycles=3))
+    return config.model_copy(update={"bind_host": "127.0.0.1", "port": port, "controller_host": "127.0.0.1"})
+
+
+@dataclass
+class DeviceReport:
+    name: str
+    kind: str
+    type: str
+    ok: bool = False
+    error: str | None = None
+    rate_hz: float | None = None
+    latency_p50_s: float | None = None
+    latency_p99_s: float | None = None
+    latency_kind: str = "age"  # "device": capture-to-receive, "age": sample age when read
+    state: str = ""
+    age_s: float | None = None
+    samples: int = 0
+    errors: dict[str, int] = field(default_factory=dict)
+    sample: str = ""
+    faults: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+def describe_sample(sample: Any) -> str:
+    from dpaftg_ctrl.types import Frame, GripperState, JointState, Wrench
+
+    if isinstance(sample, Wrench):
+        f, t = sample.force, sample.torque
+        return f"F=[{f[0]:+.3f} {f[1]:+.3f} {f[2]:+.3f}] N  T=[{t[0]:+.4f} {t[1]:+.4f} {t[2]:+.4f}] N m"
+    if isinstance(sample, JointState):
+        return "q=[" + " ".join(f"{v:+.3f}" for v in sample.q) + "] rad"
+    if isinstance(sample, Frame):
+        depth = "" if sample.depth is None else f" + depth {sample.depth.shape[1]}x{sample.depth.shape[0]}"
+        return (f"{sample.color.shape[1]}x{sample.color.shape[0]} RGB{depth}, frame {sample.frame_number}, "
+                f"mean {float(sample.color.mean()):.1f}")
+    if isinstance(sample, GripperState):
+        return f"width {sample.width * 1000:.1f} mm, force {sample.force:.1f} N, grasped {sample.grasped}"
+    return repr(sample)[:100]
+
+
+class _Poller:
+    """Reads every device at POLL_HZ on one thread: distinct samples and the age of the newest when read."""
+
+    def __init__(self, devices: dict[str, Any], clock: Any) -> None:
+        self.devices = devices
+        self.clock = clock
+        self.ages: dict[str, list[float]] = {n: [] for n in devices}
+        self.distinct: dict[str, int] = dict.fromkeys(devices, 0)
+        self.first_last: dict[str, list[float]] = {}
+        self._last: dict[str, Any] = {}
+        self._stop = threading.Event()
+
+    def run(self, duration: float) -> None:
+        end = time.monotonic() + duration
+        period = 1.0 / POLL_HZ
+        while time.monotonic() < end:
+            now = self.clock.now()
+            for name, dev in self.devices.items():
+                try:
+                    s = dev.read()
+                except Exception:
+                    continue
+                if s is None:
+                    continue
+                self.ages[name].append(max(0.0, now - s.stamp))
+                if s is not self._last.get(name):
+                    self._last[name] = s
+                    self.distinct[name] += 1
+                    self.first_last.setdefault(name, [s.stamp, s.stamp])[1] = s.stamp
+            time.sleep(period)
+
+
+def _percentiles(values: list[float]) -> tuple[float | None, float | None]:
+    if not values:
+        return None, None
+    import numpy as np
+
+    arr = np.array(values)
+    return float(np.percentile(arr, 50)), float(np.percentile(arr, 99))
+
+
+def check_devices(cell: Any, duration: float = 2.0, registry: Any = None) -> list[DeviceReport]:
+    """Connect to every device of ``cell`` (a CellConfig), sample for ``duration`` s, close; one report each."""
+    from dpaftg_ctrl.clock import WallClock
+    from dpaftg_ctrl.registry import DeviceContext, default_registry
+
+    registry = registry or default_registry()
+    clock = WallClock()
+    context = DeviceContext(clock=clock, cell=cell)
+    reports: dict[str, DeviceReport] = {}
+    devices: dict[str, Any] = {}
+    try:
+        for cfg in cell.devices():
+            rep = reports[cfg.name] = DeviceReport(cfg.name, cfg.kind, cfg.type)
+            try:
+                dev = registry.create(cfg, context)
+                dev.connect()
+            except Exception as exc:
+                rep.error = f"{type(exc).__name__}: {exc}"
+                rep.faults.append("connect failed")
+                continue
+            devices[cfg.name] = dev
+        poller = _Poller(devices, clock)
+        poller.run(duration)
+        for name, dev in devices.items():
+            rep = reports[name]
+            health = dev.health()
+            rep.state, rep.age_s, rep.errors = health.state, health.age_s, dict(health.errors)
+            rep.samples = poller.distinct[name]
+            detail = dict(health.detail)
+            rate = detail.get("rate_hz")
+            if rate is None and name in poller.first_last and rep.samples > 1:
+                first, last = poller.first_last[name]
+                rate = (rep.samples - 1) / (last - first) if last > first else None
+            rep.rate_hz = rate
+            if detail.get("latency_p50_s") is not None:
+                rep.latency_p50_s, rep.latency_p99_s = detail["latency_p50_s"], detail["latency_p99_s"]
+                rep.latency_kind = "device"
+            else:
+                rep.latency_p50_s, rep.latency_p99_s = _percentiles(poller.ages[name])
+            sample = dev.read()
+            rep.sample = "" if sample is None else describe_sample(sample)
+            if sample is None:
+                rep.faults.append("no sample")
+            if health.age_s is not None and health.age_s > MAX_AGE_S:
+                rep.faults.append(f"newest sample {health.age_s:.3f} s old")
+            if health.state in BAD_STATES or health.state.startswith("fault"):
+                rep.faults.append(f"state {health.state}")
+    finally:
+        for dev in devices.values():
+            with contextlib.suppress(Exception):
+                dev.close()
+    for rep in reports.values():
+        rep.ok = not rep.faults
+    return list(reports.values())
+
+
+def emulated_cell(cell: Any, stack: contextlib.ExitStack, workdir: Path) -> Any:
+    """Start an emulator for every device of ``cell``; the returned config points every device at its own."""
+    updates: dict[str, tuple[Any, ...]] = {}
+    for section in ("robots", "force_sensors", "cameras", "grippers"):
+        out = []
+        for cfg in getattr(cell, section):
+            ref = EMULATORS.get(cfg.type)
+            if ref is None:
+                raise ValueError(f"no emulator for device type '{cfg.type}' ({cfg.name})")
+            out.append(_resolve(ref)(cfg, stack, workdir))
+        updates[section] = tuple(out)
+    return cell.model_copy(update=updates)
+
+
+def _fmt_s(v: float | None) -> str:
+    return "-" if v is None else f"{v * 1000:.2f} ms"
+
+
+def print_report(reports: list[DeviceReport], out: Any = None) -> None:
+    out = out or sys.stdout
+    for r in reports:
+        verdict = "OK   " if r.ok else "FAULT"
+        rate = "-" if r.rate_hz is None else f"{r.rate_hz:.1f} Hz"
+        print(f"{verdict} {r.kind:<12} {r.name:<14} type {r.type:<11} rate {rate:<10} "
+              f"latency({r.latency_kind}) p50 {_fmt_s(r.latency_p50_s)} p99 {_fmt_s(r.latency_p99_s)}  "
+              f"state {r.state or '-'}", file=out)
+        nonzero = {k: v for k, v in r.errors.items() if v}
+        if nonzero:
+            print(f"      counters {nonzero}", file=out)
+        if r.sample:
+            print(f"      sample   {r.sample}", file=out)
+        if r.error:
+            print(f"      error    {r.error}", file=out)
+        if r.faults:
+            print(f"      faults   {'; '.join(r.faults)}", file=out)
+    bad = [r.name for r in reports if not r.ok]
+    print(f"{len(reports) - len(bad)}/{len(reports)} devices OK" + (f"; faults: {', '.join(bad)}" if bad else ""),
+          file=out)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from dpaftg_ctrl.config.cell import load_cell_config
+    from dpaftg_ctrl.config.errors import ConfigError
+
+    try:
+        cell = load_cell_config(args.cell)
+    except (ConfigError, OSError) as exc:
+        print(f"check-hw: {exc}", file=sys.stderr)
+        return 2
+    if args.only:
+        wanted = set(args.only)
+        unknown = wanted - {d.name for d in cell.devices()}
+        if unknown:
+            print(f"check-hw: no device named {sorted(unknown)} in {args.cell}", file=sys.stderr)
+            return 2
+        cell = cell.model_copy(update={s: tuple(d for d in getattr(cell, s) if d.name in wanted)
+                                       for s in ("robots", "force_sensors", "cameras", "grippers")})
+    with contextlib.ExitStack() as stack:
+        if args.emulate:
+            workdir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="dpaftg-check-hw-")))
+            try:
+                cell = emulated_cell(cell, stack, workdir)
+            except Exception as exc:
+                print(f"check-hw: cannot start the emulators: {type(exc).__name__}: {exc}", file=sys.stderr)
+                return 1
+            print(f"emulators started on loopback for {len(cell.devices())} devices", flush=True)
+        reports = check_devices(cell, args.duration)
+    print_report(reports)
+    if args.json:
+        Path(args.json).write_text(json.dumps([r.to_dict() for r in reports], indent=1))
+    return 0 if all(r.ok for r in reports) else 1
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("check-hw", help="connect to every device of a cell and report rate, latency, health")
+    p.add_argument("--cell", required=True, help="cell config (YAML)")
+    p.add_argument("--emulate", action="store_true", help="start every device's emulator on loopback first")
+    p.add_argument("--duration", type=float, default=2.0, help="seconds of sampling per run (default 2)")
+    p.add_argument("--only", nargs="+", metavar="NAME", help="check only these devices")
+    p.add_argument("--json", default=None, help="also write the reports here")
+    p.set_defaults(func=_run)
