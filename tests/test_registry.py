@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 
@@ -27,13 +29,22 @@ PLUGIN = textwrap.dedent('''
 ''')
 
 
-def test_builtin_config_classes_resolve_without_heavy_imports():
+def test_builtin_config_classes_resolve():
     reg = Registry(load_entry_points=False)
     for spec in BUILTIN_DRIVERS:
         cls = reg.config_class(spec.kind, spec.type)
         assert cls.kind == spec.kind
         assert cls.model_fields["type"].default == spec.type
-    assert "pyrealsense2" not in sys.modules
+
+
+def test_validating_a_cell_imports_no_device_library():
+    """Checking a config must not import pybullet, pyrealsense2, python-can or torch (fresh interpreter)."""
+    probe = ("import sys; from dpaftg_ctrl.config import load_cell_config\n"
+             "for f in sys.argv[1:]: load_cell_config(f)\n"
+             "print(sorted(m for m in ('pybullet', 'pyrealsense2', 'can', 'torch', 'zenoh') if m in sys.modules))")
+    cells = sorted(str(p) for p in (Path(__file__).parents[1] / "configs" / "cells").glob("*.yaml"))
+    out = subprocess.run([sys.executable, "-c", probe, *cells], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
 
 
 def test_unknown_type_lists_the_known_ones():
