@@ -75,3 +75,21 @@ def test_bench_policy_writes_the_documented_json(tmp_path, capsys):
     assert set(res["planner_ms"]["ddim"]) >= {"steps", "median", "p99"} and res["planner_ms"]["ddim"]["steps"] == 8
     assert res["setup"]["cameras"] == ["global_left", "global_right", "chisel_wrist", "gripper_wrist"]
     assert "pi_motion tick" in capsys.readouterr().out
+
+
+def test_time_budget_stops_a_stage_mid_epoch():
+    import torch
+    from dpaftg_ctrl.policies.config import TrainConfig
+    from dpaftg_ctrl.policies.training.trainer import train_loop
+
+    lin = torch.nn.Linear(2, 1)
+    calls = []
+
+    def step(idx):
+        calls.append(len(idx))
+        return {"loss": lin(torch.randn(len(idx), 2)).pow(2).mean()}
+
+    res = train_loop("t", lin, lin.parameters(), step, 1000, cfg=TrainConfig(epochs=5, batch_size=10,
+                                                                             max_minutes=1e-9),
+                     generator=torch.Generator().manual_seed(0), progress=False)
+    assert res.stopped == "time budget" and res.epochs == 1 and len(calls) <= 1

@@ -85,6 +85,10 @@ def _load_state(path: Path, module: nn.Module, opt: torch.optim.Optimizer, gen: 
     return StageResult(history=meta["history"], epochs=meta["epochs"], minutes=meta["minutes"])
 
 
+def _over_budget(cfg: TrainConfig, start: float) -> bool:
+    return cfg.max_minutes is not None and (time.monotonic() - start) / 60.0 >= cfg.max_minutes
+
+
 def _allreduce_grads(params: list[nn.Parameter]) -> None:
     _, size = world()
     if size == 1:
@@ -125,10 +129,15 @@ def train_loop(name: str, module: nn.Module, params: Iterable[nn.Parameter], ste
         module.train()
         perm = torch.randperm(n_train, generator=generator)[rank::size]
         sums: dict[str, float] = {}
+        done = 0
         for b in range(batches):
             idx = perm[b * cfg.batch_size:(b + 1) * cfg.batch_size]
             if idx.numel() == 0:
                 continue
+            if _over_budget(cfg, start) and size == 1:  # mid-epoch stop (single process: no rank to wait for)
+                result.stopped = "time budget"
+                break
+            done += 1
             out = step(idx)
             opt.zero_grad(set_to_none=True)
             out["loss"].backward()
@@ -144,7 +153,7 @@ def train_loop(name: str, module: nn.Module, params: Iterable[nn.Parameter], ste
                 if torch.is_tensor(v) and v.ndim == 0:
                     sums[k] = sums.get(k, 0.0) + float(v.detach())
         for k, v in sums.items():
-            result.history.setdefault(k, []).append(v / batches)
+            result.history.setdefault(k, []).append(v / max(done, 1))
         if val_step is not None and n_val > 0:
             module.eval()
             vsums: dict[str, float] = {}
@@ -164,7 +173,7 @@ def train_loop(name: str, module: nn.Module, params: Iterable[nn.Parameter], ste
         bar.set_postfix({k: f"{v[-1]:.4g}" for k, v in result.history.items() if k in ("loss", "val_loss")})
         if state_dir is not None and rank == 0:
             _save_state(state_dir, module, opt, generator, result)
-        if cfg.max_minutes is not None and result.minutes >= cfg.max_minutes and result.epochs < cfg.epochs:
+        if result.stopped or (_over_budget(cfg, start) and result.epochs < cfg.epochs):
             result.stopped = "time budget"
             break
     bar.close()
