@@ -30,9 +30,18 @@ force_sensors:
     type: ati_netft
     robot: chisel_arm
     frame: ft_sensor
-    host: 192.168.1.1
-    port: 49152
-    rate_hz: 1000
+    host: 192.168.1.1            # the Axia80's address (factory default 192.168.1.1)
+    port: 49152                  # RDT
+    bind_host: 0.0.0.0           # the robot PC's interface on the sensor network
+    rate_hz: 1000                # set the same RDT rate on the sensor's web page
+    # calibration read from http://192.168.1.1/netftapi2.xml at connect; or a saved copy / overrides:
+    # calibration_xml: configs/calibration/FT12345_netftapi2.xml
+    # counts_per_force: 1000000  # counts per N
+    # counts_per_torque: 1000000 # counts per N m
+    stale_after: 0.01            # no record for 10 ms = stale (less than one 60 Hz control period)
+    bias: software               # tare() in the driver; "device" sends the RDT bias command
+    restart_after: 0.5
+    connect_timeout: 1.0
 cameras:
   - name: global_left
     type: realsense
@@ -42,6 +51,8 @@ cameras:
     width: 640
     height: 480
     fps: 30
+    frame_timeout: 1.0           # no frame for 1 s -> restart the pipeline (with back-off)
+    global_time: true
     mount: world
     pose: {xyz: [0.6, -0.9, 0.7], rpy: [-2.2, 0.0, 0.0]}
   - name: global_right
@@ -80,7 +91,16 @@ grippers:
     bitrate: 1000000
     node_id: 0
     max_width: 0.085
-    calibration: {open_position: 0.0, closed_position: -8.0}
+    calibration: {open_position: 0.0, closed_position: -8.0}   # turns at max_width and at 0 (measure!)
+    heartbeat_timeout: 0.25      # ODrive heartbeat every 100 ms
+    current_limit: 10.0          # A
+    velocity_limit: 20.0         # turns/s
+    input_mode: pos_filter
+    force_per_amp: 8.0           # N of jaw force per A of Iq (calibrate with a force gauge)
+    grasp_current: 3.0           # |Iq| above this = holding
+    grasp_position_error: 0.003  # or: stalled 3 mm wider than commanded while closing
+    connect_timeout: 1.0
+    idle_on_close: false         # keep holding the part when the program ends
 safety:
   backend: osqp
   velocity_fraction: 0.5
