@@ -4,13 +4,6 @@
 """
 
 from dpaftg_ctrl.safety.filter import FilterResult, FilterState, SafetyFilter
+from dpaftg_ctrl.safety.monitor import SafetyMonitor
 
 __all__ = ["FilterResult", "FilterState", "SafetyFilter", "SafetyMonitor"]
-
-
-def __getattr__(name: str):  # the monitor module is added below; keep import cheap and cycle-free
-    if name == "SafetyMonitor":
-        from dpaftg_ctrl.safety.monitor import SafetyMonitor
-
-        return SafetyMonitor
-    raise AttributeError(name)

@@ -71,6 +71,7 @@ class FilterResult:
     solve_time_s: float  # the solver alone (0 when no solve was needed)
     total_time_s: float = 0.0  # the whole filter call
     soft_violation: float = 0.0  # largest violation of a softened row (m/s), 0 when all hold
+    acceleration_relaxed: float = 0.0  # largest step beyond accel*dt taken to keep a position row (rad/s)
 
 
 class _Fault(Exception):
@@ -118,10 +119,13 @@ class SafetyFilter:
                 arm_a, arm_b = self.arms[a], self.arms[b]
                 self.limits.append(ArmDistance(
                     arm_a, arm_b, iiwa_capsules(arm_a.tool_frame), iiwa_capsules(arm_b.tool_frame),
-                    min_distance=config.min_arm_distance, rate=config.distance_rate, count=config.distance_rows))
+                    min_distance=config.min_arm_distance, rate=config.distance_rate, count=config.distance_rows,
+                    activation=config.distance_activation))
         tol = config.limit_tolerance
         self._lower_tol = np.concatenate([b.position.lower for b in self.brakes.values()]) - tol
         self._upper_tol = np.concatenate([b.position.upper for b in self.brakes.values()]) + tol
+        self._relax = config.acceleration_relax * self.dt * np.concatenate(
+            [b.acceleration.accel for b in self.brakes.values()])
         self._build_qp(backend if backend is not None else config.backend)
         self._last = np.zeros(self.layout.size)
 
@@ -165,7 +169,7 @@ class SafetyFilter:
             q, prev = self._read_state(state)
             qn = self._gather(nominal, "nominal command")
             ctx = self._context(state, q, prev)
-            problem = self.qp.assemble(ctx)
+            problem = self.qp.assemble(ctx, self._relax)
             if not problem.finite():
                 raise _Fault(SafetyEventKind.NON_FINITE_INPUT, "constraint rows are not finite")
             gap = problem.box_gap()
@@ -174,7 +178,8 @@ class SafetyFilter:
             elif gap > 0.0:
                 raise _Fault(SafetyEventKind.INFEASIBLE, f"hard limits conflict (box empty by {gap:.3g} rad/s)",
                              gap=gap)
-            if self.qp.satisfies(problem, qn):
+            gx = problem.G @ qn
+            if self.qp.satisfies(problem, qn, gx):
                 x = qn.copy()
             else:
                 t0 = time.perf_counter()
@@ -186,11 +191,17 @@ class SafetyFilter:
                 finally:
                     solve_time = time.perf_counter() - t0
                 x = self._accept(outcome, problem)
+                gx = problem.G @ x
             self._last = x
             command = self.layout.split(x)
             modified = bool(np.max(np.abs(x - qn)) > CHANGED)
-            return FilterResult(command, modified, self.qp.active(problem, x), None, False, solve_time,
-                                time.perf_counter() - start, self.qp.soft_violation(problem, x))
+            active = self.qp.active(problem, x, gx)
+            relaxed = 0.0
+            if problem.relaxed is not None:
+                relaxed = float(problem.relaxed.max())
+                active = (*active, "acceleration_relaxed")
+            return FilterResult(command, modified, active, None, False, solve_time, time.perf_counter() - start,
+                                self.qp.soft_violation(problem, gx), relaxed)
         except _Fault as fault:
             return self._braking_result(state, fault, start, solve_time)
         except Exception as exc:  # a bug here must still end in a braking command, not in the control loop
@@ -267,7 +278,7 @@ class SafetyFilter:
             self.qp.backend.reset()
             raise _Fault(SafetyEventKind.CONSTRAINT_CHECK_FAILED,
                          f"{self.backend_name} answer is {off:.3g} rad/s outside the hard limits", violation=off)
-        hard = self.qp.hard_general_violation(problem, clipped)
+        hard = self.qp.hard_general_violation(problem, problem.G @ clipped)
         if hard > 1e-6:
             self.qp.backend.reset()
             raise _Fault(SafetyEventKind.CONSTRAINT_CHECK_FAILED,

@@ -34,6 +34,7 @@ class Assembled:
     gu: np.ndarray
     box_lo: np.ndarray  # every box row stacked (before intersecting), for the active set
     box_hi: np.ndarray
+    relaxed: np.ndarray | None = None  # per joint: acceleration bound given up for the position bound (rad/s)
 
     def box_gap(self) -> float:
         """Largest ``lb - ub``: > 0 means the hard box is empty (infeasible)."""
@@ -47,9 +48,9 @@ class Assembled:
         self.ub[bad] = mid
 
     def finite(self) -> bool:
-        """No NaN anywhere (infinite bounds are fine: they mean "no bound")."""
-        return not (np.isnan(self.lb).any() or np.isnan(self.ub).any() or np.isnan(self.G).any()
-                    or np.isnan(self.gl).any() or np.isnan(self.gu).any())
+        """No NaN anywhere (a NaN poisons the sums; infinite bounds are allowed only as +-inf in lb/ub)."""
+        total = self.G.sum() + self.gl.sum() + self.gu.sum()
+        return bool(np.isfinite(total) and not np.isnan(self.lb.sum() + self.ub.sum()))
 
 
 class SafetyQP:
@@ -83,28 +84,45 @@ class SafetyQP:
         self._c = np.zeros(size + n_slack)
         self._lb = np.full(size + n_slack, -np.inf)
         self._ub = np.full(size + n_slack, np.inf)
-        # Every box row, stacked, with the column it bounds and the limit it belongs to (for the active set).
-        self._box_offsets = np.cumsum([0] + [lim.count for lim in self.box_limits])
-        self._box_cols = np.concatenate([np.arange(lim.columns.start, lim.columns.stop)
-                                         for lim in self.box_limits]) if self.box_limits else np.zeros(0, int)
-        self._box_owner = np.repeat(np.arange(len(self.box_limits)), [lim.count for lim in self.box_limits])
-        self._general_owner = np.repeat(np.arange(len(self.general_limits)),
-                                        [lim.count for lim in self.general_limits])
+        # Box rows live in (limits, size) matrices, +-inf outside each limit's columns: the intersection is
+        # one max and one min per priority group.
+        nbox = len(self.box_limits)
+        self._box_lo = np.full((nbox, size), -np.inf)
+        self._box_hi = np.full((nbox, size), np.inf)
+        later = np.array([getattr(lim, "yields_to_position", False) for lim in self.box_limits], dtype=bool)
+        self._first = np.flatnonzero(~later)
+        self._later = np.flatnonzero(later)
+        self._general_starts = np.array(self.offsets, dtype=np.int64)
         self.backend = backend
         backend.setup(np.concatenate([self.weights, np.ones(n_slack)]), mask)
 
-    def assemble(self, ctx: TickContext) -> Assembled:
-        nb = int(self._box_offsets[-1])
-        box_lo = np.empty(nb)
-        box_hi = np.empty(nb)
-        for lim, off in zip(self.box_limits, self._box_offsets, strict=False):
+    def assemble(self, ctx: TickContext, relax: np.ndarray | None = None) -> Assembled:
+        """Stack this tick's rows. Box rows intersect in priority order: position and velocity rows first,
+        then the acceleration rows; where an acceleration row misses the position/velocity interval by at
+        most ``relax`` (per joint, rad/s) the joint takes the nearest point of that interval instead (the
+        previous command was at the braking bound and the measured q moved on by encoder noise)."""
+        box_lo, box_hi = self._box_lo, self._box_hi  # (limits, size), +-inf outside each limit's columns
+        for i, lim in enumerate(self.box_limits):
             r = lim.rows(ctx)
-            box_lo[off:off + lim.count] = r.lo
-            box_hi[off:off + lim.count] = r.hi
-        lb = np.full(self.size, -np.inf)
-        ub = np.full(self.size, np.inf)
-        np.maximum.at(lb, self._box_cols, box_lo)
-        np.minimum.at(ub, self._box_cols, box_hi)
+            box_lo[i, r.columns] = r.lo
+            box_hi[i, r.columns] = r.hi
+        first, later = self._first, self._later
+        lb = box_lo[first].max(axis=0)
+        ub = box_hi[first].min(axis=0)
+        relaxed = None
+        if later.size:
+            llo = box_lo[later].max(axis=0)
+            lhi = box_hi[later].min(axis=0)
+            miss = np.maximum(llo - ub, lb - lhi)  # > 0: the later interval misses [lb, ub] by this much
+            if relax is not None and miss.max() > 0.0:
+                ok = (miss > 0.0) & (miss <= relax)
+                if ok.any():
+                    relaxed = np.where(ok, miss, 0.0)
+                    point = np.where(llo > ub, ub, lb)  # nearest point of [lb, ub] to the later interval
+                    llo = np.where(ok, point, llo)
+                    lhi = np.where(ok, point, lhi)
+            np.maximum(lb, llo, out=lb)
+            np.minimum(ub, lhi, out=ub)
         gl = np.empty(self.m)
         gu = np.empty(self.m)
         G = self._G
@@ -114,7 +132,7 @@ class SafetyQP:
             G[off:end, r.columns] = r.A
             gl[off:end] = r.lo
             gu[off:end] = r.hi
-        return Assembled(lb, ub, G, gl, gu, box_lo, box_hi)
+        return Assembled(lb, ub, G, gl, gu, box_lo.copy(), box_hi.copy(), relaxed)
 
     def solve(self, problem: Assembled, nominal: np.ndarray) -> SolveOutcome:
         n = self.size
@@ -126,36 +144,34 @@ class SafetyQP:
             out.x = out.x[:n]
         return out
 
-    def satisfies(self, problem: Assembled, x: np.ndarray, tol: float = 0.0) -> bool:
-        """Whether ``x`` meets every row (soft ones with zero slack) to ``tol``."""
-        if not ((x >= problem.lb - tol) & (x <= problem.ub + tol)).all():
-            return False
-        gx = problem.G @ x
-        return bool(((gx >= problem.gl - tol) & (gx <= problem.gu + tol)).all())
+    def satisfies(self, problem: Assembled, x: np.ndarray, gx: np.ndarray, tol: float = 0.0) -> bool:
+        """Whether ``x`` (with ``gx = G x``) meets every row (soft ones with zero slack) to ``tol``."""
+        return bool(((x >= problem.lb - tol) & (x <= problem.ub + tol)).all()
+                    and ((gx >= problem.gl - tol) & (gx <= problem.gu + tol)).all())
 
-    def hard_general_violation(self, problem: Assembled, x: np.ndarray) -> float:
+    def hard_general_violation(self, problem: Assembled, gx: np.ndarray) -> float:
         """Largest violation of the general rows that have no slack (0 when there are none)."""
         worst = 0.0
         for lim, off in zip(self.general_limits, self.offsets, strict=True):
             if lim.soft:
                 continue
             end = off + lim.count
-            gx = problem.G[off:end] @ x
-            worst = max(worst, float(np.max(problem.gl[off:end] - gx, initial=0.0)),
-                        float(np.max(gx - problem.gu[off:end], initial=0.0)))
+            worst = max(worst, float(np.max(problem.gl[off:end] - gx[off:end], initial=0.0)),
+                        float(np.max(gx[off:end] - problem.gu[off:end], initial=0.0)))
         return worst
 
-    def active(self, problem: Assembled, x: np.ndarray, tol: float = 1e-7) -> tuple[str, ...]:
+    def active(self, problem: Assembled, x: np.ndarray, gx: np.ndarray, tol: float = 1e-7) -> tuple[str, ...]:
         """Names of the limits with at least one row at (or beyond) a bound."""
-        v = x[self._box_cols]
-        box_hit = self._box_owner[(v >= problem.box_hi - tol) | (v <= problem.box_lo + tol)]
-        gx = problem.G @ x
-        general_hit = self._general_owner[(gx >= problem.gu - tol) | (gx <= problem.gl + tol)]
-        return tuple([self.box_limits[i].name for i in np.unique(box_hit)]
-                     + [self.general_limits[i].name for i in np.unique(general_hit)])
+        box_hit = ((x >= problem.box_hi - tol) | (x <= problem.box_lo + tol)).any(axis=1)
+        names = [lim.name for lim, hit in zip(self.box_limits, box_hit, strict=True) if hit]
+        if self.m:
+            rows_hit = (gx >= problem.gu - tol) | (gx <= problem.gl + tol)
+            hit = np.logical_or.reduceat(rows_hit, self._general_starts)
+            names += [lim.name for lim, h in zip(self.general_limits, hit, strict=True) if h]
+        return tuple(names)
 
-    def soft_violation(self, problem: Assembled, x: np.ndarray) -> float:
+    def soft_violation(self, problem: Assembled, gx: np.ndarray) -> float:
+        """Largest violation of a general row (m/s for the built-in soft rows)."""
         if self.m == 0:
             return 0.0
-        gx = problem.G @ x
-        return float(max(np.max(problem.gl - gx), np.max(gx - problem.gu), 0.0))
+        return float(max((problem.gl - gx).max(), (gx - problem.gu).max(), 0.0))

@@ -49,6 +49,10 @@ class SafetyConfig(StrictModel):
     stale_gripper_s: PositiveFloat = Field(0.5)
     limit_tolerance: float = Field(
         0.01, ge=0, description="q beyond a margin-shrunk joint limit by more than this (rad): filter brakes")
+    acceleration_relax: float = Field(
+        0.5, ge=0, description="share of accel*dt by which an acceleration row may yield to a position row")
+    distance_activation: float = Field(
+        0.3, gt=0, description="capsule pairs further than min_arm_distance + this (m) get no distance row")
     distance_rows: int = Field(2, ge=1, description="closest capsule pairs that get a distance row")
     monitor_joint_margin: float = Field(
         0.01, ge=0, description="safety monitor: q this close to the model's joint limit (rad) stops the cell")

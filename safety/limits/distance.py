@@ -124,12 +124,15 @@ class _ArmCapsules:
 
 
 class ArmDistance(Limit):
-    """Keeps the surface distance of two arms' capsules >= ``min_distance``; ``count`` closest pairs."""
+    """Keeps the surface distance of two arms' capsules >= ``min_distance``; rows for the ``count``
+    closest pairs that are within ``activation`` of it (a pair further away could only be reached at an
+    approach speed above ``rate * activation``)."""
 
     soft = True
 
     def __init__(self, arm_a: ArmKinematics, arm_b: ArmKinematics, capsules_a: tuple[Capsule, ...],
-                 capsules_b: tuple[Capsule, ...], *, min_distance: float, rate: float, count: int = 2) -> None:
+                 capsules_b: tuple[Capsule, ...], *, min_distance: float, rate: float, count: int = 2,
+                 activation: float = np.inf) -> None:
         self.name = f"arm_distance[{arm_a.name},{arm_b.name}]"
         self.a = _ArmCapsules(arm_a, capsules_a)
         self.b = _ArmCapsules(arm_b, capsules_b)
@@ -153,6 +156,7 @@ class ArmDistance(Limit):
         self._p1 = p1
         self.count = min(count, len(pairs))
         self.min_distance = float(min_distance)
+        self.activation = float(activation)  # pairs further than min_distance + activation get no row
         self.rate = float(rate)
         self.last_distance = np.inf  # smallest surface distance seen at the last tick (for logs and tests)
 

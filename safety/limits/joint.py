@@ -77,9 +77,14 @@ class JointVelocityLimit(Limit):
 
 
 class JointAccelerationLimit(Limit):
-    """``|qd - qd_prev| <= accel * dt`` relative to the previous filtered command."""
+    """``|qd - qd_prev| <= accel * dt`` relative to the previous filtered command.
+
+    Intersected after the position and velocity rows (``yields_to_position``): when encoder noise moves q a
+    little past the point the previous command was braking for, the position row wins by a small margin.
+    """
 
     is_box = True
+    yields_to_position = True
 
     def __init__(self, robot: str, columns: slice, accel: np.ndarray) -> None:
         self.name = f"joint_acceleration[{robot}]"
