@@ -25,6 +25,7 @@ class TaskSignals:
     t: float = 0.0
     force_world: np.ndarray = field(default_factory=lambda: np.zeros(3))
     force_peak_tick: float = 0.0
+    force_peak_vec: np.ndarray = field(default_factory=lambda: np.zeros(3))
     gouge_force: float = 0.0
     tip_depth: float = 0.0
     gouging: bool = False
@@ -50,11 +51,12 @@ class TaskSignals:
         if kind == "bond_release":
             self._last_release_t = t
 
-    def update(self, world: Any, tick_peak: float) -> None:
+    def update(self, world: Any, tick_peak: float, peak_vec: np.ndarray | None = None) -> None:
         c = world.c
         self.t = world.time
         self.force_world = world.contact_force_world()
         self.force_peak_tick = tick_peak
+        self.force_peak_vec = self.force_world if peak_vec is None else peak_vec
         self.bond_count = len(world.bonds)
         self.released = sum(b.constraint is None for b in world.bonds)
         pos, _ = world.sheet_pose()

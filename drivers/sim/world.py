@@ -343,6 +343,7 @@ class PybulletWorld:
         n = max(1, round(dt / self.h))
         c = self.c
         tick_peak = 0.0
+        peak_vec = np.zeros(3)
         for _ in range(n):
             for arm in self.arms.values():
                 self._arm_torques(arm)
@@ -356,13 +357,16 @@ class PybulletWorld:
                 self.ft_history.append((self.step_count, self.ft_world))
             self._check_bonds()
             self._check_grasp_load()
-            tick_peak = max(tick_peak, float(np.linalg.norm(self.contact_force_world())))
+            f = self.contact_force_world()
+            norm = float(np.linalg.norm(f))
+            if norm > tick_peak:
+                tick_peak, peak_vec = norm, f
             self.clock.set(self.time)
         for arm in self.arms.values():
             self._update_gravity(arm)
         self._update_grasp()
         self._update_fatigue()
-        self.signals.update(self, tick_peak)
+        self.signals.update(self, tick_peak, peak_vec)
 
     def _arm_torques(self, arm: ArmSim) -> None:
         states = self.c.getJointStates(arm.body, arm.joints)

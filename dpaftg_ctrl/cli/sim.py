@@ -1,0 +1,282 @@
+"""``dpaftg sim`` (evaluate a policy in the simulated cell) and ``dpaftg collect`` (record demonstrations).
+
+Both run episodes through the LockstepRunner on a cell built by the registry; the world's task signals end an
+episode when the sheet is separated, and the paper's metrics score it (``dpaftg_ctrl.metrics``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["EpisodeOutcome", "SimSession", "register"]
+
+DEFAULT_CELL = "configs/cells/sim_pair.yaml"
+
+
+@dataclass
+class EpisodeOutcome:
+    record: Any  # metrics.EpisodeRecord
+    result: Any  # runtime.lockstep.EpisodeResult
+    wall_s: float
+    frames: list[Any] = field(default_factory=list)
+
+
+class SimSession:
+    """One simulated cell with one policy; runs episodes on it (the world is rebuilt per episode's draw)."""
+
+    def __init__(self, cell_path: str | Path, policy: str = "expert", shape: str | None = None,
+                 policy_options: dict[str, Any] | None = None, gui: bool = False,
+                 planner_latency: float | None = None, shield: tuple[Any, Any] | None = None) -> None:
+        """``shield``: (safety filter, monitor) to use instead of the cell's (tests); None: the cell's."""
+        from dpaftg_ctrl.cell import Cell
+        from dpaftg_ctrl.config import load_cell_config
+        from dpaftg_ctrl.registry import policy_factory
+
+        cfg = load_cell_config(cell_path)
+        if cfg.simulation is None:
+            raise SystemExit(f"{cell_path}: not a simulated cell (no 'simulation' section)")
+        sim = cfg.simulation
+        updates: dict[str, Any] = {}
+        if shape is not None:
+            updates["workpiece"] = str(shape)
+        if gui:
+            updates["gui"] = True
+        if updates:
+            cfg = cfg.model_copy(update={"simulation": sim.model_copy(update=updates)})
+        self.cfg = cfg
+        self.cell = Cell.from_config(cfg)  # builds the world: a bad workpiece is refused here
+        self.cell.connect()
+        policy_path = Path(policy)
+        if policy_path.is_dir():
+            meta = json.loads((policy_path / "policy.json").read_text()) if (policy_path / "policy.json").exists() \
+                else {}
+            name = meta.get("policy", meta.get("name"))
+            if not name:
+                raise SystemExit(f"{policy_path}: a checkpoint directory needs policy.json naming its policy")
+            self.policy = policy_factory(name)(cfg, policy_path, **(policy_options or {}))
+        else:
+            self.policy = policy_factory(policy)(cfg, None, **(policy_options or {}))
+        self.planner_latency = planner_latency
+        self.shield = shield
+        self.resources = self.cell.context.resources
+
+    @property
+    def shape(self) -> str:
+        return self.resources["task_hidden"]().get("workpiece", self.cfg.simulation.workpiece)
+
+    def run(self, seed: int, max_duration: float = 40.0, recorder: Any = None, video_every: int = 0,
+            video_camera: str | None = None) -> EpisodeOutcome:
+        import time
+
+        import numpy as np
+
+        from dpaftg_ctrl.metrics import EpisodeRecord
+        from dpaftg_ctrl.runtime.lockstep import LockstepRunner
+
+        flt, mon = self.shield if self.shield is not None else (None, None)
+        runner = LockstepRunner(self.cell, self.policy, safety_filter=flt, monitor=mon,
+                                planner_latency=self.planner_latency, recorder=recorder)
+        signals_of = self.resources["task_signals"]
+        ts, forces, phases, frames = [], [], [], []
+        camera = self.cell.cameras.get(video_camera) if video_camera else None
+
+        def on_tick(info: Any) -> bool:
+            sig = signals_of()
+            ts.append(info.t)
+            forces.append(np.array(sig.force_peak_vec, dtype=np.float64))
+            phases.append(int(getattr(self.policy, "phase", -1)))
+            if camera is not None and video_every and info.index % video_every == 0:
+                frame = camera.read()
+                if frame is not None:
+                    frames.append(frame.color)
+            return bool(sig.separated)
+
+        t0 = time.perf_counter()
+        result = runner.run_episode(max_duration, seed=seed, on_tick=on_tick)
+        wall = time.perf_counter() - t0
+        sig = signals_of()
+        events = list(sig.events)
+        phase_names = list(getattr(self.policy, "phase_names", []) or [])
+        record = EpisodeRecord(self.shape, seed, np.array(ts), np.array(forces).reshape(-1, 3),
+                               np.array(phases), phase_names, completed=bool(sig.separated),
+                               aborted=result.aborted, abort_reason=result.abort_reason, events=events,
+                               duration=result.duration)
+        return EpisodeOutcome(record, result, wall, frames)
+
+    def close(self) -> None:
+        self.cell.close()
+
+
+def _plot_force(rec: Any, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(9, 3.2), dpi=120)
+    colors = ["#dddddd", "#ffe0b0", "#c8e6ff", "#ffd0d8", "#d8f5d0"]
+    if len(rec.t):
+        for i, name in enumerate(rec.phase_names):
+            mask = rec.phase == i
+            if np.any(mask):
+                ax.axvspan(rec.t[mask][0], rec.t[mask][-1], color=colors[i % len(colors)], alpha=0.8, lw=0,
+                           label=name.replace("_", " "))
+        for k, lab in enumerate(("$F_x$", "$F_y$", "$F_z$")):
+            ax.plot(rec.t, rec.force[:, k], lw=0.8, label=lab)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("chisel force (N)")
+    ax.set_title(f"{rec.shape}, seed {rec.seed}")
+    ax.legend(loc="upper left", fontsize=7, ncol=4)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _write_video(frames: list[Any], path: Path, fps: float) -> Path:
+    from PIL import Image
+
+    imgs = [Image.fromarray(f) for f in frames]
+    if not imgs:
+        return path
+    imgs[0].save(path, save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0)
+    return path
+
+
+def _parse_options(items: list[str] | None) -> dict[str, Any]:
+    import yaml
+
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--option expects KEY=VALUE, got '{item}'")
+        out[key] = yaml.safe_load(value)
+    return out
+
+
+def _reference_times(path: str | None) -> dict[str, float]:
+    if not path:
+        return {}
+    rows = json.loads(Path(path).read_text())
+    acc: dict[str, list[float]] = {}
+    for r in rows:
+        if r.get("completed"):
+            acc.setdefault(r["shape"], []).append(float(r["duration_s"]))
+    return {k: sum(v) / len(v) for k, v in acc.items()}
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from dpaftg_ctrl.metrics import episode_metrics, summarize
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    shape = args.workpiece or args.shape
+    try:
+        session = SimSession(args.cell, args.policy, shape, _parse_options(args.option), gui=args.gui,
+                             planner_latency=args.planner_latency)
+    except Exception as exc:  # a refused workpiece or config: one clear line, nothing built
+        print(f"dpaftg sim: {exc}", file=sys.stderr)
+        return 2
+    refs = _reference_times(args.reference)
+    outcomes = []
+    try:
+        for i in tqdm(range(args.episodes), desc=f"sim {session.shape}", unit="ep", disable=args.quiet):
+            seed = args.seed + i
+            outcomes.append(session.run(seed, args.max_duration, video_every=6 if args.video and i == 0 else 0,
+                                        video_camera=args.video_camera))
+    finally:
+        session.close()
+    shape_name = outcomes[0].record.shape if outcomes else str(shape)
+    if shape_name not in refs and args.policy == "expert":
+        done = [o.record.time for o in outcomes if o.record.completed and not o.record.aborted]
+        if done:
+            refs[shape_name] = sum(done) / len(done)
+    rows = [episode_metrics(o.record, refs.get(o.record.shape)) for o in outcomes]
+    for row, o in zip(rows, outcomes, strict=True):
+        row["wall_s"] = round(o.wall_s, 3)
+        row["real_time_factor"] = round(o.record.time / o.wall_s, 3) if o.wall_s > 0 else None
+        row["released"] = sum(1 for e in o.record.events if e.get("kind") == "bond_release")
+    (out / "results.json").write_text(json.dumps(rows, indent=1))
+    (out / "summary.json").write_text(json.dumps(summarize(rows), indent=1))
+    if outcomes:
+        _plot_force(outcomes[0].record, out / "force_profile.png")
+        if args.video and outcomes[0].frames:
+            _write_video(outcomes[0].frames, out / "episode.gif", 10.0)
+    s = summarize(rows)
+    print(f"{s['trials']} episodes of {shape_name}: completion {s['completion']:.0%}, success {s['success']:.0%}, "
+          f"mean quality {s['mean_quality']:.2f}, mean peak force {s['mean_peak_force_n']} N -> {out}")
+    return 0
+
+
+def cmd_collect(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from dpaftg_ctrl.metrics import episode_metrics
+    from dpaftg_ctrl.recording import EpisodeStore
+
+    shapes = [s.strip() for s in args.shapes.split(",") if s.strip()]
+    store = EpisodeStore(args.out, mode="a")
+    bar = tqdm(total=len(shapes) * args.episodes_per_shape, desc="demonstrations", unit="ep", disable=args.quiet)
+    kept = 0
+    try:
+        for shape in shapes:
+            try:
+                session = SimSession(args.cell, "expert", shape, _parse_options(args.option))
+            except Exception as exc:
+                print(f"dpaftg collect: {exc}", file=sys.stderr)
+                return 2
+            try:
+                for i in range(args.episodes_per_shape):
+                    seed = args.seed + 1000 * shapes.index(shape) + i
+                    writer = store.create_episode({"shape": shape, "seed": seed})
+                    outcome = session.run(seed, args.max_duration, recorder=writer)
+                    m = episode_metrics(outcome.record)
+                    writer.set_attrs(shape=shape, metrics=m, strategy=session.policy.strategy.to_dict(),
+                                     phase_names=list(session.policy.phase_names))
+                    kept += 1
+                    bar.update(1)
+                    bar.set_postfix(shape=shape, success=m["success"])
+            finally:
+                session.close()
+    finally:
+        bar.close()
+    print(f"{kept} demonstrations -> {args.out}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="run a policy in the simulated cell and score it with the paper's metrics")
+    p.add_argument("--cell", default=DEFAULT_CELL)
+    p.add_argument("--policy", default="expert", help="a policy name or a checkpoint directory")
+    p.add_argument("--shape", default=None, help="square, circle, octagon, hexagon, triangle")
+    p.add_argument("--workpiece", default=None, help="a workpiece YAML (shape: polygon, vertices: ...)")
+    p.add_argument("--episodes", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True)
+    p.add_argument("--max-duration", type=float, default=40.0, help="simulated seconds per episode")
+    p.add_argument("--video", action="store_true", help="write the first episode as an animated GIF")
+    p.add_argument("--video-camera", default="global_left")
+    p.add_argument("--reference", default=None, help="expert results.json for the speed metric")
+    p.add_argument("--option", action="append", help="policy option KEY=VALUE (e.g. force_reaction=false)")
+    p.add_argument("--planner-latency", type=float, default=None)
+    p.add_argument("--gui", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_sim)
+    c = sub.add_parser("collect", help="record scripted-expert demonstrations to a zarr episode store")
+    c.add_argument("--cell", default=DEFAULT_CELL)
+    c.add_argument("--shapes", default="square,circle,octagon")
+    c.add_argument("--episodes-per-shape", type=int, default=17)
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--out", required=True)
+    c.add_argument("--max-duration", type=float, default=40.0)
+    c.add_argument("--option", action="append")
+    c.add_argument("--quiet", action="store_true")
+    c.set_defaults(func=cmd_collect)

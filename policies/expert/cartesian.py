@@ -1,0 +1,67 @@
+"""Differential inverse kinematics for the scripted expert: a tool-frame pose target -> joint velocities.
+
+qd = J^+ [k_p (p* - p) + v_ff; k_r log(R* R^T)] + N (k_n (q_home - q)), damped least squares, clipped to a
+share of the velocity limits. Gains are rates (1/s), independent of the control rate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from dpaftg_ctrl.robot_model import RobotModel
+
+__all__ = ["CartesianController", "tool_rotation"]
+
+
+def tool_rotation(heading: np.ndarray, attack: float, roll: float = 0.0) -> np.ndarray:
+    """World <- chisel_tip rotation: z along the shaft, pointing along ``heading`` (xy) pitched ``attack`` rad
+    down; x perpendicular to it, up (the flange side of the cranked tool); ``roll`` about z."""
+    h = np.array([heading[0], heading[1], 0.0])
+    h /= np.linalg.norm(h)
+    z = np.array([h[0] * np.cos(attack), h[1] * np.cos(attack), -np.sin(attack)])
+    x = np.array([h[0] * np.sin(attack), h[1] * np.sin(attack), np.cos(attack)])
+    y = np.cross(z, x)
+    rot = np.stack([x, y, z], axis=1)
+    if roll:
+        c, s = np.cos(roll), np.sin(roll)
+        rot = rot @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    return rot
+
+
+class CartesianController:
+    def __init__(self, model: RobotModel, frame: str, q_home: np.ndarray, *, k_pos: float = 12.0,
+                 k_rot: float = 8.0, k_null: float = 1.0, damping: float = 1e-3, speed_share: float = 0.6):
+        self.model = model
+        self.frame = model.frame_id(frame)
+        self.q_home = np.asarray(q_home, dtype=np.float64)
+        self.k_pos, self.k_rot, self.k_null = k_pos, k_rot, k_null
+        self.damping = damping
+        self.qd_max = model.limits.qd_max * speed_share
+
+    def pose(self, q: np.ndarray) -> np.ndarray:
+        self.model.update(q)
+        return self.model.frame_pose(self.frame)
+
+    def velocities(self, q: np.ndarray, target_pos: np.ndarray, target_rot: np.ndarray,
+                   v_ff: np.ndarray | None = None, *, max_lin: float = 0.25) -> np.ndarray:
+        self.model.update(q)
+        pose = self.model.frame_pose(self.frame)
+        err_p = target_pos - pose[:3, 3]
+        v = self.k_pos * err_p
+        n = np.linalg.norm(v)
+        if n > max_lin:
+            v *= max_lin / n
+        if v_ff is not None:
+            v = v + v_ff
+        w = self.k_rot * pin.log3(target_rot @ pose[:3, :3].T)
+        jac = self.model.frame_jacobian(self.frame)
+        jjt = jac @ jac.T + self.damping * np.eye(6)
+        pinv = jac.T @ np.linalg.solve(jjt, np.eye(6))
+        qd = pinv @ np.concatenate([v, w])
+        null = np.eye(len(q)) - pinv @ jac
+        qd += null @ (self.k_null * (self.q_home - q))
+        scale = np.max(np.abs(qd) / self.qd_max)
+        if scale > 1:
+            qd /= scale
+        return qd

@@ -1,0 +1,296 @@
+"""The scripted expert: the paper's five phases under the two-rate protocol, reacting to force.
+
+It sees what a human demonstrator sees: the observations (joints, wrench, gripper) and the workpiece's
+geometry and pose (``SlowObservation.context``: outline, edge points, which edges have visibly lifted), never
+the hidden bond strengths. ``plan`` (5 Hz) runs the phase machine and chooses the segment's target and
+primitive; ``act`` (60 Hz) turns them into joint velocities through differential IK, with the oscillation and
+the force reaction (regulating the contact on the substrate, backing off on spikes) closed at the fast rate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+from dpaftg_ctrl.policies.expert.cartesian import CartesianController, tool_rotation
+from dpaftg_ctrl.policies.expert.strategy import Strategy, sample_strategy
+
+from dpaftg_ctrl.config.cell import CellConfig
+from dpaftg_ctrl.policy import Plan, Policy, PolicyRequirements
+from dpaftg_ctrl.robot_model import RobotModel
+from dpaftg_ctrl.types import Action, FastObservation, GripperCommand, SlowObservation
+
+__all__ = ["PHASE_NAMES", "ScriptedExpert"]
+
+PHASE_NAMES = ["approach", "chiseling", "gripper_approach", "chisel_and_peel", "separation"]
+APPROACH, CHISELING, GRIPPER_APPROACH, CHISEL_AND_PEEL, SEPARATION = range(5)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / max(float(np.linalg.norm(v)), 1e-12)
+
+
+class ScriptedExpert(Policy):
+    name = "expert"
+    phase_names = PHASE_NAMES
+
+    def __init__(self, cell: CellConfig, strategy: Strategy | None = None, **overrides: Any) -> None:
+        if not cell.force_sensors or not cell.grippers:
+            raise ValueError("the scripted expert needs a force sensor (chisel arm) and a gripper in the cell")
+        self.cell = cell
+        self.chisel_arm = cell.force_sensors[0].robot
+        self.gripper_arm = cell.grippers[0].robot
+        self.sensor = cell.force_sensors[0].name
+        self.gripper = cell.grippers[0].name
+        self.fixed_strategy = strategy
+        self.overrides = overrides
+        self.dt = 1.0 / cell.rates.control_hz
+        self.models = {}
+        self.ctl = {}
+        for rc in cell.robots:
+            model = RobotModel(rc.base_pose.matrix(), rc.model)
+            q_home = np.array(rc.initial_q if rc.initial_q is not None else np.zeros(model.dof))
+            self.models[rc.name] = model
+            frame = "chisel_tip" if rc.name == self.chisel_arm else "gripper_tcp"
+            self.ctl[rc.name] = CartesianController(model, frame, q_home)
+        self.ft_model = RobotModel(cell.robot(self.chisel_arm).base_pose.matrix())
+        self.reset(0)
+
+    @property
+    def requirements(self) -> PolicyRequirements:
+        return PolicyRequirements(needs_context=True, history_steps=1)
+
+    def reset(self, seed: int | None = None) -> None:
+        self.rng = np.random.default_rng(seed)
+        self.strategy = self.fixed_strategy or sample_strategy(self.rng, **self.overrides)
+        if self.overrides and self.fixed_strategy is not None:
+            self.strategy = replace(self.fixed_strategy, **self.overrides)
+        self.primitive = self.strategy.primitive
+        self.phase = APPROACH
+        self.ctx: dict[str, Any] | None = None
+        self.t_phase = 0.0
+        self.t = 0.0
+        self.bias: np.ndarray | None = None
+        self.bias_n = 0
+        self.bias_acc = np.zeros(3)
+        self.flap: int | None = None
+        self.grasp_flap: int | None = None
+        self.depth = -0.008  # chisel insertion along the heading, from the edge (negative: outside)
+        self.z_off = 0.012  # chisel tip above the substrate
+        self.heading: np.ndarray | None = None
+        self.pry = 0.0
+        self.done_flaps: list[int] = []
+        self.moving = 0.0  # time left sliding to the next flap
+        self.grip_width = 0.085
+        self.grip_t = 0.0
+        self.peel = 0.0
+        self.regrasps = 0
+        self.last_force = np.zeros(3)
+
+    # -- slow loop: the phase machine -------------------------------------------------------------
+    def plan(self, slow_obs: SlowObservation) -> Plan:
+        ctx = dict(slow_obs.context)
+        if not ctx:
+            raise RuntimeError("the scripted expert needs the task context (a simulated cell provides it)")
+        self.ctx = ctx
+        flaps = ctx["flaps"]
+        if self.flap is None:
+            self.flap = self._first_flap(flaps)
+            self.heading = -np.array(flaps[self.flap]["normal"])
+        lifted = [f["lifted"] for f in flaps]
+        n = len(flaps)
+        if self.phase == CHISELING and sum(lifted) >= 2:
+            self._set_phase(GRIPPER_APPROACH)
+            self.grasp_flap = self._grasp_candidate(lifted)
+        elif self.phase in (GRIPPER_APPROACH, CHISEL_AND_PEEL) and sum(lifted) >= n - 1:
+            self._set_phase(SEPARATION)
+        if self.phase in (CHISELING, GRIPPER_APPROACH, CHISEL_AND_PEEL) and lifted[self.flap] and self.moving <= 0:
+            self._next_flap(flaps)
+            if self.rng.random() < self.strategy.switch_prob:  # a new segment, maybe a new primitive
+                self.primitive = "lever_pry" if self.primitive == "oscillate_forward" else "oscillate_forward"
+        return Plan(slow_obs.stamp, np.array([float(self.phase), float(self.flap)]),
+                    {"phase": self.phase, "primitive": self.primitive, "skill": -1})
+
+    def _set_phase(self, phase: int) -> None:
+        self.phase = phase
+        self.t_phase = 0.0
+
+    def _first_flap(self, flaps: list[dict]) -> int:
+        facing = [float(np.dot(f["normal"], [0.0, -1.0])) for f in flaps]
+        best = max(facing)
+        candidates = [i for i, v in enumerate(facing) if v > best - 0.05]
+        mid = np.mean([flaps[i]["edge_point"][0] for i in candidates])
+        return min(candidates, key=lambda i: abs(flaps[i]["edge_point"][0] - mid))
+
+    def _next_flap(self, flaps: list[dict]) -> None:
+        n = len(flaps)
+        self.done_flaps.append(self.flap)
+        nxt = (self.flap + self.strategy.direction) % n
+        if len(self.done_flaps) >= self.strategy.flaps_to_chisel or flaps[nxt]["lifted"]:
+            back = (self.done_flaps[0] - self.strategy.direction) % n
+            nxt = back if not flaps[back]["lifted"] else nxt
+        new_heading = -np.array(flaps[nxt]["normal"])
+        turn = math.degrees(math.acos(float(np.clip(np.dot(new_heading, self.heading), -1, 1))))
+        self.corner = turn > 15.0
+        self.flap = nxt
+        self.moving = 0.6 if not self.corner else (1.0 if self.strategy.corner == "pivot" else 0.8)
+        self.depth = -0.006 if not self.corner or self.strategy.corner == "sweep" else -0.015
+        self.target_heading = new_heading
+        if not self.corner or self.strategy.corner == "pivot":
+            self.heading = new_heading
+
+    def _grasp_candidate(self, lifted: list[bool]) -> int:
+        n = len(lifted)
+        behind = [(self.flap - self.strategy.direction * k) % n for k in range(1, n)]
+        for i in behind:
+            if lifted[i] and i != self.flap:
+                return i
+        return self.flap
+
+    # -- fast loop --------------------------------------------------------------------------------
+    def act(self, plan: Plan | None, fast_obs: FastObservation) -> Action:
+        self.t += self.dt
+        self.t_phase += self.dt
+        q_c = fast_obs.joints[self.chisel_arm].q
+        q_g = fast_obs.joints[self.gripper_arm].q
+        force = self._contact_force(q_c, fast_obs)
+        self.last_force = force
+        if self.ctx is None or self.flap is None:
+            zero = {self.chisel_arm: np.zeros(len(q_c)), self.gripper_arm: np.zeros(len(q_g))}
+            return Action(zero, {self.gripper: GripperCommand(self.grip_width, 40.0)})
+        qd_c = self._chisel(q_c, force)
+        qd_g = self._gripper(q_g, fast_obs)
+        return Action({self.chisel_arm: qd_c, self.gripper_arm: qd_g},
+                      {self.gripper: GripperCommand(self.grip_width, 40.0)})
+
+    def _contact_force(self, q: np.ndarray, obs: FastObservation) -> np.ndarray:
+        """Chisel force in world axes less the tool weight (tared in free space during the approach)."""
+        w = obs.wrenches.get(self.sensor)
+        if w is None:
+            return np.zeros(3)
+        self.ft_model.update(q)
+        f = self.ft_model.frame_pose("ft_sensor")[:3, :3] @ w.force
+        if self.bias_n < 20:
+            self.bias_acc += f
+            self.bias_n += 1
+            self.bias = self.bias_acc / self.bias_n
+        return f - self.bias
+
+    def _edge_frame(self) -> tuple[np.ndarray, np.ndarray]:
+        f = self.ctx["flaps"][self.flap]
+        return np.array(f["edge_point"]), -np.array(f["normal"])
+
+    def _chisel(self, q: np.ndarray, force: np.ndarray) -> np.ndarray:
+        s = self.strategy
+        ctx = self.ctx
+        edge, heading_flap = self._edge_frame()
+        if self.moving > 0:
+            self.moving -= self.dt
+            if s.corner == "sweep" and getattr(self, "corner", False):
+                self.heading = _unit(self.heading + (self.target_heading - self.heading) * min(1.0, 6 * self.dt))
+            if self.moving <= 0:
+                self.heading = heading_flap
+        heading = self.heading
+        surface = ctx["surface_z"]
+        attack = math.radians(s.attack_deg)
+        f_along = float(np.dot(force[:2], heading))  # the edge pushing back (negative along heading)
+        f_up = float(force[2])
+        f_norm = float(np.linalg.norm(force))
+        if self.phase == SEPARATION or (self.phase == APPROACH and self.t_phase < 0.05):
+            pass
+        if self.phase == APPROACH:
+            self.depth = -0.008
+            self.z_off = max(0.0015, 0.02 - 0.02 * self.t_phase / 1.2) if self.t_phase > 1.0 else 0.02
+            pos = self.ctl[self.chisel_arm].pose(q)[:3, 3]
+            goal = np.r_[edge + heading * self.depth, surface + 0.0015]
+            if self.t_phase > 2.2 and np.linalg.norm(pos - goal) < 0.004:
+                self._set_phase(CHISELING)
+        elif self.phase == SEPARATION:
+            self.depth = max(self.depth - 0.02 * self.dt, -0.03)
+            self.z_off = min(self.z_off + 0.03 * self.dt, 0.05)
+        elif self.moving > 0:
+            self.z_off = min(self.z_off + 0.02 * self.dt, 0.004)
+        else:
+            # regulate the press on the substrate (admittance on the measured vertical force)
+            self.z_off -= self.dt * 0.002 * (s.contact_force - f_up) if s.force_reaction else 0.0005 * self.dt
+            self.z_off = float(np.clip(self.z_off, -0.0008, 0.006))
+            advance = s.insert_speed
+            if s.force_reaction and f_norm > s.back_off_force:
+                advance = -0.5 * s.insert_speed * (f_norm - s.back_off_force) / 4.0
+                if f_norm > s.retreat_force:
+                    advance = -0.02
+            if self.depth < s.insert_depth or advance < 0:
+                self.depth += advance * self.dt
+            if self.primitive == "lever_pry" and self.depth > 0.6 * s.insert_depth:
+                self.pry = min(self.pry + math.radians(s.pry_deg) * self.dt / 0.6, math.radians(s.pry_deg))
+            else:
+                self.pry = max(self.pry - math.radians(20) * self.dt, 0.0)
+            if self.depth >= s.insert_depth and self.primitive == "oscillate_forward":
+                self.depth = s.insert_depth * 0.6  # step back and go again (a stroke)
+        osc = 0.0
+        if self.phase in (CHISELING, GRIPPER_APPROACH, CHISEL_AND_PEEL) and self.moving <= 0:
+            osc = s.osc_amp * math.sin(2 * math.pi * s.osc_hz * self.t)
+        target = np.r_[edge + heading * (self.depth + osc), surface + self.z_off + 0.0015 * (self.pry > 0)]
+        rot = tool_rotation(heading, attack - self.pry)
+        v_ff = np.r_[heading * (2 * math.pi * s.osc_hz * s.osc_amp * math.cos(2 * math.pi * s.osc_hz * self.t)),
+                     0.0] if osc else None
+        return self.ctl[self.chisel_arm].velocities(q, target, rot, v_ff, max_lin=0.2)
+
+    def _gripper(self, q: np.ndarray, obs: FastObservation) -> np.ndarray:
+        ctl = self.ctl[self.gripper_arm]
+        ctx = self.ctx
+        surface = ctx["surface_z"]
+        gstate = obs.grippers.get(self.gripper)
+        grasped = bool(gstate.grasped) if gstate is not None else False
+        if self.phase < GRIPPER_APPROACH or self.grasp_flap is None:
+            pose = ctl.pose(q)
+            return ctl.velocities(q, np.r_[pose[:3, 3][:2], max(pose[2, 3], surface + 0.12)],
+                                  _down_rotation(np.array([0.0, 1.0])), max_lin=0.15)
+        f = ctx["flaps"][self.grasp_flap]
+        edge, normal = np.array(f["edge_point"]), np.array(f["normal"])
+        rot = _down_rotation(normal, tilt=math.radians(6.0))
+        if self.phase == GRIPPER_APPROACH:
+            self.grip_width = 0.04
+            if self.t_phase < 1.5:
+                target = np.r_[edge, surface + 0.06]
+            elif self.t_phase < 3.0:
+                target = np.r_[edge + normal * 0.002, surface + 0.0125]
+            else:
+                target = np.r_[edge + normal * 0.002, surface + 0.0125]
+                self.grip_width = 0.0
+                if grasped:
+                    self._set_phase(CHISEL_AND_PEEL)
+                elif self.t_phase > 4.5:  # the grasp did not take: open and try again
+                    self.regrasps += 1
+                    self.t_phase = 1.4
+            return ctl.velocities(q, target, rot, max_lin=0.15)
+        if self.phase == CHISEL_AND_PEEL:
+            self.grip_width = 0.0
+            self.peel = min(self.peel + self.dt / 5.0, 1.0)
+            if not grasped and self.peel > 0.05:
+                self._set_phase(GRIPPER_APPROACH)  # slipped: re-grasp
+                self.peel = 0.0
+                self.t_phase = 1.4
+            target = np.r_[edge - normal * 0.04 * self.peel, surface + 0.0125 + 0.06 * self.peel]
+            return ctl.velocities(q, target, rot, max_lin=0.08)
+        # separation: lift the sheet clear
+        pose = ctl.pose(q)
+        target = np.r_[pose[:3, 3][:2], min(pose[2, 3] + 0.05, surface + 0.14)]
+        return ctl.velocities(q, target, rot, max_lin=0.08)
+
+
+def _down_rotation(normal: np.ndarray, tilt: float = 0.0) -> np.ndarray:
+    """World <- gripper_tcp: z (the approach) down, y (the opening axis) along the edge normal, tilted
+    about the edge tangent so the inner finger rides a little higher than the outer one."""
+    n = np.array([normal[0], normal[1], 0.0])
+    n = _unit(n)
+    z = np.array([0.0, 0.0, -1.0])
+    y = n
+    x = np.cross(y, z)
+    rot = np.stack([x, y, z], axis=1)
+    if tilt:
+        c, s = math.cos(tilt), math.sin(tilt)
+        rot = rot @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    return rot

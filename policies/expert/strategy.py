@@ -1,0 +1,53 @@
+"""The expert's strategies: the distinct valid ways a demonstrator separates the sheet, drawn per episode.
+
+Attack angle, the chiseling primitive (oscillate-forward vs lever-pry), the direction around the perimeter,
+and the corner handling (retract-and-pivot vs a gradual sweep) -- the multimodality DPA-FTG's codebook must
+capture. A segment may switch primitive (``switch_prob``), as a human changes technique along an edge.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+__all__ = ["PRIMITIVES", "Strategy", "sample_strategy"]
+
+PRIMITIVES = ("oscillate_forward", "lever_pry")
+
+
+@dataclass(frozen=True)
+class Strategy:
+    attack_deg: float = 14.0  # shaft pitch below horizontal
+    primitive: str = "oscillate_forward"
+    direction: int = 1  # +1: counter-clockwise along the perimeter, -1: clockwise
+    corner: str = "pivot"  # "pivot": retract, turn at the corner, re-insert; "sweep": turn while sliding
+    osc_hz: float = 12.0
+    osc_amp: float = 0.0015  # m along the heading
+    insert_speed: float = 0.008  # m/s
+    insert_depth: float = 0.012  # m under the edge
+    pry_deg: float = 8.0
+    switch_prob: float = 0.25
+    force_reaction: bool = True
+    back_off_force: float = 16.0  # N: stop advancing and back off above this
+    retreat_force: float = 24.0  # N: retreat fast above this
+    contact_force: float = 3.0  # N pressed on the substrate while sliding under the edge
+    flaps_to_chisel: int = 4
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def sample_strategy(rng: np.random.Generator, **overrides: Any) -> Strategy:
+    s = Strategy(
+        attack_deg=float(rng.uniform(10.0, 20.0)),
+        primitive=str(rng.choice(PRIMITIVES)),
+        direction=int(rng.choice([-1, 1])),
+        corner=str(rng.choice(["pivot", "sweep"])),
+        osc_hz=float(rng.uniform(10.5, 14.0)),
+        osc_amp=float(rng.uniform(0.001, 0.002)),
+        insert_speed=float(rng.uniform(0.006, 0.010)),
+        pry_deg=float(rng.uniform(6.0, 10.0)),
+    )
+    return Strategy(**{**s.to_dict(), **overrides}) if overrides else s
