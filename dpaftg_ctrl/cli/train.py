@@ -8,17 +8,33 @@ from __future__ import annotations
 import argparse
 
 TRAINER = "dpaftg_ctrl.policies.training.cli"
+# the baselines' trainer, for a policy YAML whose ``policy`` key names one of them
+BASELINE_TRAINER = "dpaftg_ctrl.policies.baselines.cli"
+BASELINES = ("dp", "dp_force", "rdp", "bc")
+
+
+def _policy_key(path: str) -> object:
+    """The YAML's top-level ``policy`` value (None when unreadable: the trainer then reports the fault)."""
+    import yaml
+
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = yaml.safe_load(fh)
+    except (OSError, yaml.YAMLError):
+        return None
+    return data.get("policy") if isinstance(data, dict) else None
 
 
 def _run(args: argparse.Namespace) -> int:
     from dpaftg_ctrl.registry import _resolve
 
-    return int(_resolve(f"{TRAINER}:run")(args))
+    trainer = BASELINE_TRAINER if _policy_key(args.config) in BASELINES else TRAINER
+    return int(_resolve(f"{trainer}:run")(args))
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     from dpaftg_ctrl.registry import _resolve
 
-    p = sub.add_parser("train", help="train DPA-FTG (VQ-VAE, task planner, motion policy) on demonstrations")
+    p = sub.add_parser("train", help="train a policy on demonstrations (DPA-FTG; the baselines dp, dp_force, rdp, bc)")
     _resolve(f"{TRAINER}:add_arguments")(p)
     p.set_defaults(func=_run)
