@@ -1,5 +1,7 @@
 # Two commands for a fresh machine (README): `make demo` and `make test`. Each creates .venv and installs the
 # pinned versions of requirements/lock.txt (torch as the CPU build; see README for GPU machines).
+# pyrealsense2 (the realsense extra) is installed too; it is imported only by the RealSense driver, and its
+# tests run only where the system's libusb is present (.ci/run installs it; elsewhere they skip).
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
@@ -13,7 +15,7 @@ $(STAMP): pyproject.toml $(LOCK)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -c $(LOCK) "torch==2.13.0"
-	$(BIN)/python -m pip install -q -c $(LOCK) -e ".[dev]"
+	$(BIN)/python -m pip install -q -c $(LOCK) -e ".[dev,realsense]"
 	touch $(STAMP)
 
 setup: $(STAMP)
