@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Literal
 
 from dpaftg_ctrl.policies.config import DataConfig, PlannerConfig, TrainConfig
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from dpaftg_ctrl.config.base import PositiveFloat, StrictModel, validate_source
 from dpaftg_ctrl.config.errors import ConfigError
@@ -74,11 +74,12 @@ class TokenizerConfig(StrictModel):
     latent_reg: float = Field(1e-4, ge=0.0, description="weight of an L2 penalty on the latents")
     train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=40, batch_size=256, lr=1e-3))
 
-    @model_validator(mode="after")
-    def _pow2(self) -> TokenizerConfig:
-        if self.downsample & (self.downsample - 1):
-            raise ValueError(f"downsample must be a power of two, got {self.downsample}")
-        return self
+    @field_validator("downsample")
+    @classmethod
+    def _pow2(cls, v: int) -> int:
+        if v & (v - 1):
+            raise ValueError(f"must be a power of two, got {v}")
+        return v
 
 
 class RdpConfig(StrictModel):
