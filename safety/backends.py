@@ -70,9 +70,17 @@ class QPBackend(abc.ABC):
 
 class OsqpBackend(QPBackend):
     name = "osqp"
+    # Tolerances: the ADMM iterate only has to find the active set; polishing then solves the reduced KKT
+    # system (exact to ~1e-12 in practice) and the filter projects the last residue onto the box rows.
+    # eps_rel matters: with heavily penalised slack the duals reach 1e3-1e4, and a purely absolute dual
+    # tolerance of 1e-6 then needs thousands of iterations. The problem is always feasible (free slack,
+    # non-empty box), so infeasibility detection is made strict.
     SETTINGS: ClassVar[dict[str, Any]] = dict(
-        eps_abs=1e-7, eps_rel=0.0, eps_prim_inf=1e-9, eps_dual_inf=1e-9, polishing=True, polish_refine_iter=5,
-        max_iter=4000, warm_starting=True, verbose=False, check_termination=5)
+        eps_abs=1e-6, eps_rel=1e-6, eps_prim_inf=1e-9, eps_dual_inf=1e-9, polishing=True, polish_refine_iter=5,
+        max_iter=20000, warm_starting=True, verbose=False, check_termination=5)
+
+    def __init__(self, time_limit_s: float = 0.0) -> None:
+        self.time_limit_s = float(time_limit_s)  # 0: none; otherwise a solve that runs longer fails
 
     def _setup(self) -> None:
         import osqp
@@ -101,7 +109,7 @@ class OsqpBackend(QPBackend):
     def _build(self) -> None:
         self._solver = self._osqp_module.OSQP()
         self._solver.setup(self._P, np.zeros(self.n), self._A, np.full(self.n + self.m, -BIG),
-                           np.full(self.n + self.m, BIG), **self.SETTINGS)
+                           np.full(self.n + self.m, BIG), **self.SETTINGS, time_limit=self.time_limit_s)
         self._solved = self._osqp_module.SolverStatus.OSQP_SOLVED
 
     def reset(self) -> None:
@@ -235,8 +243,11 @@ def available_backends() -> list[str]:
     return sorted(set(BACKENDS) | set(qpsolvers.available_solvers))
 
 
-def make_backend(name: str) -> QPBackend:
-    """A backend by name; a clear ValueError when it is not installed."""
+def make_backend(name: str, time_limit_s: float = 0.0) -> QPBackend:
+    """A backend by name; a clear ValueError when it is not installed. ``time_limit_s`` bounds an OSQP solve
+    (the iterative solver; the active-set ones finish in a bounded number of steps on these sizes)."""
+    if name == "osqp":
+        return OsqpBackend(time_limit_s)
     if name in BACKENDS:
         return BACKENDS[name]()
     import qpsolvers

@@ -27,7 +27,7 @@ from dpaftg_ctrl.config.cell import CellConfig
 from dpaftg_ctrl.robot_model import RobotModel
 from dpaftg_ctrl.types import Wrench
 
-__all__ = ["HardLimits", "Sample", "random_samples", "run_benchmark", "trajectory_samples"]
+__all__ = ["HardLimits", "Sample", "format_report", "random_samples", "run_benchmark", "trajectory_samples"]
 
 SURFACE_HEIGHT = 0.15  # m, world z of the stiff surface under the chisel tip
 SURFACE_STIFFNESS = 5000.0  # N/m
@@ -189,3 +189,17 @@ def run_benchmark(cell: CellConfig, samples: int = 10_000, backends: Sequence[st
             entry[label] = measure(filt, states, limits)
         report["backends"][name] = entry
     return report
+
+
+def format_report(report: dict) -> str:
+    """A fixed-width table of the benchmark figures."""
+    lines = [f"safety filter, cell {report['cell']} at {report['control_hz']:g} Hz, {report['samples']} states per "
+             "set, whole filter call (kinematics + rows + solve + checks)",
+             f"{'backend':<10}{'set':<12}{'median us':>10}{'p99 us':>10}{'max viol':>11}{'modified':>10}"
+             f"{'braking':>9}{'accel exc':>11}{'soft viol':>11}"]
+    for name, entry in report["backends"].items():
+        for label, m in entry.items():
+            lines.append(f"{name:<10}{label:<12}{m['median_us']:>10.1f}{m['p99_us']:>10.1f}"
+                         f"{m['max_violation']:>11.2e}{m['modified_share']:>10.3f}{m['braking_share']:>9.4f}"
+                         f"{m['max_accel_excess']:>11.2e}{m['max_soft_violation']:>11.2e}")
+    return "\n".join(lines)

@@ -154,34 +154,63 @@ class ArmDistance(Limit):
         self._plus = np.stack((q1, q2, p1), axis=1)
         self._minus = np.stack((p1, p2, p2), axis=1)
         self._p1 = p1
+        # Cheap lower bound per pair: |m1 - m2| - h1 - h2 - r1 - r2 (midpoints m, half lengths h): pairs
+        # whose bound is beyond the activation distance need no exact distance at all.
+        self._mid_plus = np.concatenate([p1, p2])
+        self._mid_minus = np.concatenate([q1, q2])
+        self._npairs = len(pairs)
         self.count = min(count, len(pairs))
         self.min_distance = float(min_distance)
         self.activation = float(activation)  # pairs further than min_distance + activation get no row
         self.rate = float(rate)
         self.last_distance = np.inf  # smallest surface distance seen at the last tick (for logs and tests)
 
-    def surface_distances(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Surface distance of every capsule pair, the closest-point parameters, and [d1, d2, r] per pair."""
+    def _update_points(self) -> None:
         na = self.a.points.shape[0]
         self._points[:na] = self.a.update()
         self._points[na:] = self.b.update()
-        m = self._points[self._plus] - self._points[self._minus]
+
+    def lower_bounds(self) -> np.ndarray:
+        """Per pair, a lower bound of the surface distance (midpoint distance less half lengths and radii)."""
+        ends = self._points[self._mid_plus] + self._points[self._mid_minus]  # 2 x midpoints, then halves
+        span = self._points[self._mid_minus] - self._points[self._mid_plus]
+        k = self._npairs
+        mid_gap = 0.5 * (ends[:k] - ends[k:])
+        half = 0.5 * np.sqrt((span * span).sum(1))
+        return np.sqrt((mid_gap * mid_gap).sum(1)) - half[:k] - half[k:] - self._radii
+
+    def surface_distances(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Surface distance of every capsule pair, the closest-point parameters, and [d1, d2, r] per pair."""
+        self._update_points()
+        return self._exact(np.arange(self._npairs))
+
+    def _exact(self, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        m = self._points[self._plus[pairs]] - self._points[self._minus[pairs]]
         dist, s, t = _closest(m)
-        return dist - self._radii, s, t, m
+        return dist - self._radii[pairs], s, t, m
 
     def rows(self, ctx: TickContext) -> Rows:
-        surface, s, t, m = self.surface_distances()
-        order = np.argsort(surface)[: self.count] if self.count > 1 else [int(np.argmin(surface))]
-        self.last_distance = float(surface[order[0]])
         width = self.columns.stop - self.columns.start
         A = np.zeros((self.count, width))
         lo = np.full(self.count, -INACTIVE)
         hi = np.full(self.count, INACTIVE)
+        self._update_points()
+        bound = self.lower_bounds()
+        candidates = np.flatnonzero(bound - self.min_distance <= self.activation)
+        if candidates.size == 0:
+            self.last_distance = float(bound.min())  # a lower bound: every pair is beyond the activation
+            return Rows(self.name, self.columns, lo, hi, soft=True, A=A)
+        surface, s, t, m = self._exact(candidates)
+        order = np.argsort(surface)[: self.count]
+        self.last_distance = float(surface[order[0]])
         gain = barrier_rate(self.rate, ctx.dt)
-        for row, k in enumerate(order):
+        for row, j in enumerate(order):
+            k = candidates[j]
+            if surface[j] - self.min_distance > self.activation:
+                break  # sorted: the others are further still
             p1 = self._points[self._p1[k]]
-            pa = p1 + s[k] * m[k, 0]
-            pb = p1 - m[k, 2] + t[k] * m[k, 1]
+            pa = p1 + s[j] * m[j, 0]
+            pb = p1 - m[j, 2] + t[j] * m[j, 1]
             gap = pb - pa
             centre_distance = float(np.sqrt(gap @ gap))
             if centre_distance < 1e-9:  # axes intersect: no direction to separate along, leave the row off
@@ -189,5 +218,5 @@ class ArmDistance(Limit):
             normal = gap / centre_distance
             A[row, self._cols_a] -= self.a.point_row(int(self._ia[k]), pa, normal)
             A[row, self._cols_b] += self.b.point_row(int(self._ib[k]), pb, normal)
-            lo[row] = -gain * (surface[k] - self.min_distance)
+            lo[row] = -gain * (surface[j] - self.min_distance)
         return Rows(self.name, self.columns, lo, hi, soft=True, A=A)
