@@ -49,6 +49,8 @@ class SheetConfig(StrictModel):
     hinge_damping: PositiveFloat = Field(0.005, description="c of each flap hinge (N m s/rad)")
     hinge_inertia_scale: PositiveFloat = Field(10.0, description="flap inertia multiplier (stability)")
     friction: PositiveFloat = Field(0.4, description="lateral friction of the sheet")
+    release_curl: float = Field(0.45, ge=0, le=1.2, description="rest angle a flap springs up to once its "
+                                "magnet lets go (rad): the curl pried into the edge")
 
 
 class JitterConfig(StrictModel):
@@ -78,7 +80,7 @@ class SimulationConfig(StrictModel):
     gui: bool = False
     seed: int = 0
     workpiece: str = Field("square", description="a built-in shape name or a workpiece YAML file")
-    substrate_center: Vec3 = Field((0.6, 0.0, 0.1), description="top-centre of the substrate (world, m)")
+    substrate_center: Vec3 = Field((0.5, 0.0, 0.1), description="top-centre of the substrate (world, m)")
     substrate_size: tuple[PositiveFloat, PositiveFloat] = Field((0.4, 0.4), description="x, y extent (m)")
     bonds: BondConfig = Field(default_factory=BondConfig)
     sheet: SheetConfig = Field(default_factory=SheetConfig)

@@ -42,6 +42,7 @@ GRAVITY = 9.81
 # getConstraintState of a POINT2POINT on a flap: +z is tension (measured: the resting weight reads -m g)
 P2P_TENSION_SIGN = 1.0
 SETTLE_STEPS = 24  # substeps after a (re)build before bonds may release (constraint start-up transients)
+CURL_RATE = 0.6  # rad/s: how fast a freed flap springs up to its curl
 GRIP_FRICTION = 0.8  # pad friction of the friction-grasp model
 
 
@@ -295,6 +296,9 @@ class PybulletWorld:
         self.hinge_kc = wp.sheet.hinge_coupling
         self.hinge_c = wp.sheet.hinge_damping
         self.flap_q = np.zeros(n)
+        self.flap_q0 = np.zeros(n)  # rest angles: 0 while bonded, rising to the release curl once free
+        self.flap_q0_target = np.zeros(n)
+        self._curling = False
         self._prev = np.roll(np.arange(n), 1)
         self._next = np.roll(np.arange(n), -1)
 
@@ -399,7 +403,12 @@ class PybulletWorld:
         q = np.fromiter((s[0] for s in states), np.float64, len(states))
         qd = np.fromiter((s[1] for s in states), np.float64, len(states))
         self.flap_q = q
-        tau = -self.hinge_k * q - self.hinge_c * qd - self.hinge_kc * (2 * q - q[self._prev] - q[self._next])
+        if self._curling:
+            step = CURL_RATE * self.h
+            self.flap_q0 = np.minimum(self.flap_q0 + step, self.flap_q0_target)
+            self._curling = bool(np.any(self.flap_q0 < self.flap_q0_target))
+        d = q - self.flap_q0
+        tau = -self.hinge_k * d - self.hinge_c * qd - self.hinge_kc * (2 * d - d[self._prev] - d[self._next])
         self.c.setJointMotorControlArray(self.sheet.body, self.flap_joints, p.TORQUE_CONTROL, forces=tau.tolist())
 
     def _read_ft(self) -> None:
@@ -445,6 +454,8 @@ class PybulletWorld:
                 c.removeConstraint(b.constraint)
                 b.constraint = None
                 b.released_at = self.time
+                self.flap_q0_target[b.flap] = self.workpiece.sheet.release_curl
+                self._curling = True
                 self.signals.event(self.time, "bond_release", bond=b.index, load=round(load, 3))
 
     def bond_tensions(self) -> np.ndarray:

@@ -104,7 +104,7 @@ class ScriptedExpert(Policy):
         if self.phase == CHISELING and sum(lifted) >= 2:
             self._set_phase(GRIPPER_APPROACH)
             self.grasp_flap = self._grasp_candidate(lifted)
-        elif self.phase in (GRIPPER_APPROACH, CHISEL_AND_PEEL) and sum(lifted) >= n - 1:
+        elif self.phase == CHISEL_AND_PEEL and (sum(lifted) >= n - 1 or self.peel >= 1.0):
             self._set_phase(SEPARATION)
         if self.phase in (CHISELING, GRIPPER_APPROACH, CHISEL_AND_PEEL) and lifted[self.flap] and self.moving <= 0:
             self._next_flap(flaps)
@@ -142,12 +142,15 @@ class ScriptedExpert(Policy):
             self.heading = new_heading
 
     def _grasp_candidate(self, lifted: list[bool]) -> int:
+        """A released flap away from the chisel, as near the gripper arm as possible."""
         n = len(lifted)
-        behind = [(self.flap - self.strategy.direction * k) % n for k in range(1, n)]
-        for i in behind:
-            if lifted[i] and i != self.flap:
-                return i
-        return self.flap
+        base = self.models[self.gripper_arm].base[:2, 3]
+        flaps = self.ctx["flaps"]
+        chisel_at = np.array(flaps[self.flap]["edge_point"])
+        options = [i for i in range(n) if lifted[i] and
+                   np.linalg.norm(np.array(flaps[i]["edge_point"]) - chisel_at) > 0.07] or \
+            [i for i in range(n) if lifted[i]] or [self.flap]
+        return min(options, key=lambda i: float(np.linalg.norm(np.array(flaps[i]["edge_point"]) - base)))
 
     # -- fast loop --------------------------------------------------------------------------------
     def act(self, plan: Plan | None, fast_obs: FastObservation) -> Action:
@@ -244,21 +247,21 @@ class ScriptedExpert(Policy):
         surface = ctx["surface_z"]
         gstate = obs.grippers.get(self.gripper)
         grasped = bool(gstate.grasped) if gstate is not None else False
-        if self.phase < GRIPPER_APPROACH or self.grasp_flap is None:
-            pose = ctl.pose(q)
-            return ctl.velocities(q, np.r_[pose[:3, 3][:2], max(pose[2, 3], surface + 0.12)],
-                                  _down_rotation(np.array([0.0, 1.0])), max_lin=0.15)
+        if self.phase < GRIPPER_APPROACH or self.grasp_flap is None:  # wait, ready above the sheet
+            centre = np.array(ctx["center"])
+            ready = np.r_[centre + np.array([0.0, 0.05]), surface + 0.10]
+            return ctl.velocities(q, ready, _down_rotation(np.array([0.0, 1.0])), max_lin=0.15)
         f = ctx["flaps"][self.grasp_flap]
         edge, normal = np.array(f["edge_point"]), np.array(f["normal"])
-        rot = _down_rotation(normal, tilt=math.radians(6.0))
+        rot = _down_rotation(normal, near=ctl.pose(q)[:3, 1])
         if self.phase == GRIPPER_APPROACH:
             self.grip_width = 0.04
             if self.t_phase < 1.5:
                 target = np.r_[edge, surface + 0.06]
-            elif self.t_phase < 3.0:
-                target = np.r_[edge + normal * 0.002, surface + 0.0125]
+            elif self.t_phase < 3.0:  # straddle the curled-up edge: one finger outside, one on the flap
+                target = np.r_[edge - normal * 0.004, surface + 0.014]
             else:
-                target = np.r_[edge + normal * 0.002, surface + 0.0125]
+                target = np.r_[edge - normal * 0.004, surface + 0.014]
                 self.grip_width = 0.0
                 if grasped:
                     self._set_phase(CHISEL_AND_PEEL)
@@ -273,7 +276,7 @@ class ScriptedExpert(Policy):
                 self._set_phase(GRIPPER_APPROACH)  # slipped: re-grasp
                 self.peel = 0.0
                 self.t_phase = 1.4
-            target = np.r_[edge - normal * 0.04 * self.peel, surface + 0.0125 + 0.06 * self.peel]
+            target = np.r_[edge - normal * (0.004 + 0.04 * self.peel), surface + 0.014 + 0.06 * self.peel]
             return ctl.velocities(q, target, rot, max_lin=0.08)
         # separation: lift the sheet clear
         pose = ctl.pose(q)
@@ -281,11 +284,14 @@ class ScriptedExpert(Policy):
         return ctl.velocities(q, target, rot, max_lin=0.08)
 
 
-def _down_rotation(normal: np.ndarray, tilt: float = 0.0) -> np.ndarray:
-    """World <- gripper_tcp: z (the approach) down, y (the opening axis) along the edge normal, tilted
-    about the edge tangent so the inner finger rides a little higher than the outer one."""
+def _down_rotation(normal: np.ndarray, tilt: float = 0.0, near: np.ndarray | None = None) -> np.ndarray:
+    """World <- gripper_tcp: z (the approach) down, y (the opening axis) along +-the edge normal (the sign
+    nearer ``near``, the current y axis: the fingers are symmetric), tilted about the edge tangent so that
+    the inner finger rides a little higher than the outer one."""
     n = np.array([normal[0], normal[1], 0.0])
     n = _unit(n)
+    if near is not None and float(np.dot(n, near)) < 0:
+        n, tilt = -n, -tilt
     z = np.array([0.0, 0.0, -1.0])
     y = n
     x = np.cross(y, z)
