@@ -108,8 +108,9 @@ class OsqpBackend(QPBackend):
 
     def _build(self) -> None:
         self._solver = self._osqp_module.OSQP()
+        limit = {"time_limit": self.time_limit_s} if self.time_limit_s > 0 else {}
         self._solver.setup(self._P, np.zeros(self.n), self._A, np.full(self.n + self.m, -BIG),
-                           np.full(self.n + self.m, BIG), **self.SETTINGS, time_limit=self.time_limit_s)
+                           np.full(self.n + self.m, BIG), **self.SETTINGS, **limit)
         self._solved = self._osqp_module.SolverStatus.OSQP_SOLVED
 
     def reset(self) -> None:

@@ -1,0 +1,53 @@
+"""QP backends: OSQP's optimum agrees with the active-set solvers' on random filter problems; selection."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from dpaftg_ctrl.safety import SafetyFilter
+from dpaftg_ctrl.safety.backends import OsqpBackend, available_backends, make_backend
+from dpaftg_ctrl.safety.benchmark import random_samples, trajectory_samples
+
+from dpaftg_ctrl.config.cell import load_cell_config
+
+CELL = load_cell_config("configs/cells/sim_pair.yaml")
+
+
+def _compare(samples, other: str) -> tuple[float, int]:
+    osqp = SafetyFilter.from_config(CELL, backend=OsqpBackend(time_limit_s=0.0))  # accuracy, not timing
+    ref = SafetyFilter.from_config(CELL, backend=other)
+    worst, solved = 0.0, 0
+    for s in samples:
+        a = osqp.filter(s.state, s.nominal)
+        b = ref.filter(s.state, s.nominal)
+        assert not a.braking, a.event
+        assert not b.braking, b.event
+        solved += a.solve_time_s > 0
+        worst = max(worst, *(float(np.max(np.abs(a.command[n] - b.command[n]))) for n in a.command))
+    return worst, solved
+
+
+def test_osqp_agrees_with_daqp_on_1000_random_problems() -> None:
+    samples = random_samples(CELL, 1000, seed=7)
+    worst, solved = _compare(samples, "daqp")
+    assert solved > 900  # the random nominal commands almost always need a solve
+    assert worst <= 1e-5
+
+
+def test_osqp_agrees_with_quadprog_along_a_trajectory() -> None:
+    worst, solved = _compare(trajectory_samples(CELL, 600, seed=3), "quadprog")
+    assert solved > 100
+    assert worst <= 1e-5
+
+
+def test_backend_selected_by_config() -> None:
+    cell = CELL.model_copy(update={"safety": CELL.safety.model_copy(update={"backend": "daqp"})})
+    assert SafetyFilter.from_config(cell).backend_name == "daqp"
+    assert SafetyFilter.from_config(CELL).backend_name == "osqp"
+
+
+def test_available_backends_and_refusal() -> None:
+    names = available_backends()
+    assert {"osqp", "daqp", "quadprog"} <= set(names)
+    with pytest.raises(ValueError, match="install"):
+        make_backend("no_such_solver")
