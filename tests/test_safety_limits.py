@@ -1,0 +1,160 @@
+"""The limit classes on their own: geometry, directions and first-order accuracy of their rows."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from dpaftg_ctrl.safety import FilterState, SafetyFilter
+from dpaftg_ctrl.safety.context import TickContext
+from dpaftg_ctrl.safety.limits import (
+    ArmDistance,
+    ContactForceBarrier,
+    LowPassForce,
+    WorkspaceBox,
+    barrier_rate,
+    segment_distances,
+)
+
+from dpaftg_ctrl.config.cell import load_cell_config
+from dpaftg_ctrl.robot_model import RobotModel
+from dpaftg_ctrl.types import Wrench
+
+CELL = load_cell_config("configs/cells/sim_pair.yaml")
+HOME = {r.name: np.array(r.initial_q) for r in CELL.robots}
+
+
+def test_segment_distances_match_brute_force() -> None:
+    rng = np.random.default_rng(0)
+    p1, q1, p2, q2 = (rng.normal(size=(300, 3)) for _ in range(4))
+    q2[:50] = p2[:50] + (q1[:50] - p1[:50]) * rng.uniform(0.5, 2, (50, 1))  # parallel pairs too
+    dist, s, t = segment_distances(p1, q1, p2, q2)
+    grid = np.linspace(0, 1, 401)
+    a = p1[:, None, :] + grid[None, :, None] * (q1 - p1)[:, None, :]
+    b = p2[:, None, :] + grid[None, :, None] * (q2 - p2)[:, None, :]
+    brute = np.linalg.norm(a[:, :, None, :] - b[:, None, :, :], axis=-1).min(axis=(1, 2))
+    assert np.all(dist <= brute + 1e-12)
+    assert np.all(brute - dist < 5e-3)
+    closest = np.linalg.norm(p1 + s[:, None] * (q1 - p1) - p2 - t[:, None] * (q2 - p2), axis=1)
+    np.testing.assert_allclose(closest, dist, atol=1e-12)
+    assert np.all((s >= 0) & (s <= 1) & (t >= 0) & (t <= 1))
+
+
+def test_barrier_rate_is_rate_independent() -> None:
+    assert barrier_rate(10.0, 1e-4) == pytest.approx(10.0, rel=1e-3)
+    for dt in (1 / 60, 1 / 1000):
+        # After one second of the discrete barrier at its bound, the gap shrank by exp(-rate).
+        gap = (1.0 - barrier_rate(10.0, dt) * dt) ** round(1 / dt)
+        assert gap == pytest.approx(np.exp(-10.0), rel=1e-6)
+    assert barrier_rate(1e6, 1 / 60) * (1 / 60) <= 1.0
+
+
+def _context(f: SafetyFilter, q: dict, wrenches=None) -> TickContext:
+    for name, arm in f.arms.items():
+        arm.update(q[name])
+    return TickContext(0.0, f.dt, f.arms, np.zeros(f.layout.size), wrenches or {})
+
+
+def _limit(f: SafetyFilter, kind: type):
+    return next(lim for lim in f.limits if isinstance(lim, kind))
+
+
+def test_distance_row_is_the_distance_rate() -> None:
+    f = SafetyFilter.from_config(CELL)
+    dist = _limit(f, ArmDistance)
+    rng = np.random.default_rng(2)
+    q = {n: v.copy() for n, v in HOME.items()}
+    q["chisel_arm"][0], q["gripper_arm"][0] = 0.5, -0.5  # swing both arms toward each other (17 cm apart)
+    rows = dist.rows(_context(f, q))
+    assert np.isfinite(rows.lo[0]) and rows.lo[0] > -1e19  # close enough for an active row
+    d0 = dist.last_distance
+    qd = rng.normal(size=14) * 0.3
+    h = 1e-6
+    q2 = {"chisel_arm": q["chisel_arm"] + h * qd[:7], "gripper_arm": q["gripper_arm"] + h * qd[7:]}
+    dist.rows(_context(f, q2))
+    assert (dist.last_distance - d0) / h == pytest.approx(rows.A[0] @ qd, rel=1e-4, abs=1e-7)
+
+
+def test_far_apart_arms_get_no_distance_row() -> None:
+    f = SafetyFilter.from_config(CELL)
+    rows = _limit(f, ArmDistance).rows(_context(f, HOME))
+    assert np.all(rows.lo <= -1e19) and np.all(rows.A == 0)
+
+
+def test_force_row_blocks_pushing_and_allows_retreat() -> None:
+    f = SafetyFilter.from_config(CELL)
+    barrier = _limit(f, ContactForceBarrier)
+    model = RobotModel(CELL.robot("chisel_arm").base_pose.matrix())
+    model.update(HOME["chisel_arm"])
+    r = model.frame_pose("ft_sensor")[:3, :3]
+    force = 20.0  # N, the surface pushes the tool up (+z world)
+    wrench = Wrench(0.0, r.T @ np.array([0.0, 0.0, force]), np.zeros(3))
+    rows = barrier.rows(_context(f, HOME, {"chisel_ft": wrench}))
+    np.testing.assert_allclose(barrier.force_world, [0, 0, force], atol=1e-9)
+    jac = model.frame_jacobian("chisel_tip")[:3]
+    down = np.linalg.pinv(jac) @ np.array([0.0, 0.0, -1.0])  # 1 m/s into the surface
+    assert rows.A[0] @ down == pytest.approx(1.0, rel=1e-9)
+    assert rows.hi[0] == pytest.approx(CELL.safety.force_barrier_gain * (CELL.safety.force_limit - force))
+    assert rows.lo[0] < -1e19  # retreat unbounded
+
+
+def test_force_row_is_off_below_activation() -> None:
+    f = SafetyFilter.from_config(CELL)
+    barrier = _limit(f, ContactForceBarrier)
+    rows = barrier.rows(_context(f, HOME, {"chisel_ft": Wrench(0.0, np.array([0.0, 0.0, 2.0]), np.zeros(3))}))
+    assert rows.hi[0] > 1e19
+
+
+def test_low_pass_follows_its_time_constant() -> None:
+    lp = LowPassForce(cutoff_hz=10.0)
+    lp.update(0.0, np.zeros(3))
+    dt, t, out = 1e-3, 0.0, None
+    for _ in range(int(1 / (2 * np.pi * 10.0) / dt)):
+        t += dt
+        out = lp.update(t, np.array([1.0, 0.0, 0.0]))
+    assert out[0] == pytest.approx(1 - np.exp(-t * 2 * np.pi * 10.0), abs=1e-9)
+    assert lp.update(t, np.array([100.0, 0, 0]))[0] == out[0]  # the same sample time again: no update
+
+
+def test_workspace_row_pulls_back_inside() -> None:
+    f = SafetyFilter.from_config(CELL)
+    box = next(lim for lim in f.limits if isinstance(lim, WorkspaceBox) and lim.robot == "chisel_arm")
+    rows = box.rows(_context(f, HOME))
+    p = f.arms["chisel_arm"].tool_position
+    assert np.all(rows.lo < 0) and np.all(rows.hi > 0)  # home is inside: no motion required
+    gain = barrier_rate(CELL.safety.workspace_rate, f.dt)
+    np.testing.assert_allclose(rows.hi, gain * (box.upper - p))
+
+
+def test_filter_keeps_a_tool_inside_its_box_in_a_rollout() -> None:
+    f = SafetyFilter.from_config(CELL, backend="daqp")
+    model = RobotModel(CELL.robot("chisel_arm").base_pose.matrix())
+    q = {n: v.copy() for n, v in HOME.items()}
+    prev = {n: np.zeros(7) for n in q}
+    y_min = CELL.safety.workspace["chisel_arm"].min[1]
+    lowest = np.inf
+    for k in range(300):  # drive the chisel tip toward -y at 0.3 m/s
+        model.update(q["chisel_arm"])
+        push = np.linalg.pinv(model.frame_jacobian("chisel_tip")[:3]) @ np.array([0.0, -0.3, 0.0])
+        res = f.filter(FilterState(k * f.dt, q, prev, {}), {"chisel_arm": push, "gripper_arm": np.zeros(7)})
+        prev = res.command
+        q = {n: q[n] + prev[n] * f.dt for n in q}
+        model.update(q["chisel_arm"])
+        lowest = min(lowest, model.frame_position("chisel_tip")[1])
+    assert lowest >= y_min - 1e-3
+    assert lowest <= y_min + 0.01
+
+
+def test_bench_command_writes_the_json_contract(tmp_path) -> None:
+    out = tmp_path / "safety.json"
+    subprocess.run([sys.executable, "-m", "dpaftg_ctrl", "bench", "safety", "--samples", "60",
+                    "--backends", "osqp,daqp", "--json", str(out)], check=True, capture_output=True, timeout=300)
+    data = json.loads(out.read_text())
+    for backend in ("osqp", "daqp"):
+        for label in ("trajectory", "random"):
+            m = data["backends"][backend][label]
+            assert {"median_us", "p99_us", "max_violation", "modified_share"} <= set(m)
+            assert m["max_violation"] <= 1e-6
