@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from pydantic import Field, model_validator
+from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from dpaftg_ctrl.config.base import PositiveFloat, StrictModel, validate_source
 from dpaftg_ctrl.config.yaml_source import load_yaml, parse_yaml
@@ -90,20 +90,30 @@ class EvalProtocol(StrictModel):
     quality: QualityConfig = Field(default_factory=QualityConfig)
     quick: QuickConfig = Field(default_factory=QuickConfig)
 
-    @model_validator(mode="after")
-    def _names(self) -> EvalProtocol:
-        entries = self.entries
-        clash = sorted(set(self.methods) & set(self.ablations))
+    @field_validator("ablations")
+    @classmethod
+    def _distinct(cls, v: dict[str, str], info: ValidationInfo) -> dict[str, str]:
+        clash = sorted(set(v) & set(info.data.get("methods", {})))
         if clash:
             raise ValueError(f"entries named both as method and ablation: {clash}")
-        for key in ("full_method", "ours", "rival"):
-            val = getattr(self, key)
-            if val is not None and val not in self.methods:
-                raise ValueError(f"{key} '{val}' is not one of the methods {list(self.methods)}")
-        for name in list(self.zero_shot_entries or ()) + list(self.policy_options):
-            if name not in entries:
-                raise ValueError(f"'{name}' is not an entry of this protocol ({list(entries)})")
-        return self
+        return v
+
+    @field_validator("full_method", "ours", "rival")
+    @classmethod
+    def _a_method(cls, v: str | None, info: ValidationInfo) -> str | None:
+        methods = info.data.get("methods", {})
+        if v is not None and v not in methods:
+            raise ValueError(f"{info.field_name} '{v}' is not one of the methods {list(methods)}")
+        return v
+
+    @field_validator("zero_shot_entries", "policy_options")
+    @classmethod
+    def _entries_known(cls, v: Any, info: ValidationInfo) -> Any:
+        entries = {**info.data.get("methods", {}), **info.data.get("ablations", {})}
+        unknown = [n for n in (v or ()) if n not in entries]
+        if unknown:
+            raise ValueError(f"{unknown} are not entries of this protocol ({list(entries)})")
+        return v
 
     @property
     def entries(self) -> dict[str, str]:
