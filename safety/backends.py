@@ -125,11 +125,13 @@ class OsqpBackend(QPBackend):
         lo[self.n:] = gl
         hi[: self.n] = ub
         hi[self.n:] = gu
-        np.clip(lo, -BIG, BIG, out=lo)
-        np.clip(hi, -BIG, BIG, out=hi)
-        s = self._solver
-        s.update(q=c, l=lo, u=hi, Ax=ax)
-        inner = s._solver  # the compiled solver: skips the wrapper's per-call bookkeeping
+        np.maximum(lo, -BIG, out=lo)  # np.clip's Python wrapper costs more than the solve's vector updates
+        np.minimum(hi, BIG, out=hi)
+        # The compiled solver directly: the wrapper's update() re-reads constants and keeps a derivative cache
+        # on every call (a third of the solve time at this size); bounds are already clipped above.
+        inner = self._solver._solver
+        inner.update_data_vec(q=c, l=lo, u=hi)
+        inner.update_data_mat(P_x=None, P_i=None, A_x=ax, A_i=None)
         inner.solve()
         info = inner.info
         status = info.status_val
@@ -162,8 +164,8 @@ class DaqpBackend(QPBackend):
         bu[self.n:] = gu
         bl[: self.n] = lb
         bl[self.n:] = gl
-        np.clip(bu, -BIG, BIG, out=bu)
-        np.clip(bl, -BIG, BIG, out=bl)
+        np.minimum(bu, BIG, out=bu)
+        np.maximum(bl, -BIG, out=bl)
         G = np.ascontiguousarray(G, dtype=np.float64)
         if self._model is None:
             model = self._daqp.Model()

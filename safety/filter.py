@@ -194,7 +194,7 @@ class SafetyFilter:
                 gx = problem.G @ x
             self._last = x
             command = self.layout.split(x)
-            modified = bool(np.max(np.abs(x - qn)) > CHANGED)
+            modified = bool(np.abs(x - qn).max() > CHANGED)
             active = self.qp.active(problem, x, gx)
             relaxed = 0.0
             if problem.relaxed is not None:
@@ -269,16 +269,16 @@ class SafetyFilter:
             raise _Fault(SafetyEventKind.SOLVER_FAILURE, f"{self.backend_name}: {outcome.status}",
                          status=outcome.status)
         x = outcome.x
-        if x.shape != (self.layout.size,) or not np.all(np.isfinite(x)):
+        if x.shape != (self.layout.size,) or not np.isfinite(x).all():
             self.qp.backend.reset()
             raise _Fault(SafetyEventKind.SOLVER_FAILURE, f"{self.backend_name} returned a non-finite answer")
-        clipped = np.clip(x, problem.lb, problem.ub)
-        off = float(np.max(np.abs(clipped - x)))
+        clipped = np.minimum(np.maximum(x, problem.lb), problem.ub)
+        off = float(np.abs(clipped - x).max())
         if off > PROJECTION_TOLERANCE:
             self.qp.backend.reset()
             raise _Fault(SafetyEventKind.CONSTRAINT_CHECK_FAILED,
                          f"{self.backend_name} answer is {off:.3g} rad/s outside the hard limits", violation=off)
-        hard = self.qp.hard_general_violation(problem, problem.G @ clipped)
+        hard = self.qp.hard_general_violation(problem, problem.G @ clipped) if self.qp.has_hard_general else 0.0
         if hard > 1e-6:
             self.qp.backend.reset()
             raise _Fault(SafetyEventKind.CONSTRAINT_CHECK_FAILED,

@@ -38,7 +38,7 @@ class Assembled:
 
     def box_gap(self) -> float:
         """Largest ``lb - ub``: > 0 means the hard box is empty (infeasible)."""
-        return float(np.max(self.lb - self.ub))
+        return float((self.lb - self.ub).max())
 
     def close_rounding_gaps(self) -> None:
         """Make intervals with lb slightly above ub (rounding) the single point between them."""
@@ -74,6 +74,7 @@ class SafetyQP:
         self.soft_rows = np.array(soft_rows, dtype=np.int64)
         n_slack = len(soft_rows)
         self.weights = np.asarray(weights, dtype=np.float64)
+        self.has_hard_general = any(not lim.soft for lim in self.general_limits)
         mask = np.zeros((m, size + n_slack), dtype=bool)
         for i, lim in enumerate(self.general_limits):
             mask[self.offsets[i]: self.offsets[i] + lim.count, lim.columns] = True

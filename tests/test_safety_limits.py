@@ -158,3 +158,18 @@ def test_bench_command_writes_the_json_contract(tmp_path) -> None:
             m = data["backends"][backend][label]
             assert {"median_us", "p99_us", "max_violation", "modified_share"} <= set(m)
             assert m["max_violation"] <= 1e-6
+
+
+def test_distance_cull_never_drops_a_pair_within_the_activation_distance() -> None:
+    f = SafetyFilter.from_config(CELL)
+    dist = _limit(f, ArmDistance)
+    rng = np.random.default_rng(5)
+    checked = 0
+    for _ in range(400):
+        q = {n: HOME[n] + rng.uniform(-1.2, 1.2, 7) for n in HOME}
+        _context(f, q)
+        surface = dist.surface_distances()[0]  # exact, every pair
+        near = set(np.flatnonzero(surface - dist.min_distance <= dist.activation))
+        assert near <= set(dist.candidates())
+        checked += len(near)
+    assert checked > 100

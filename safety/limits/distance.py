@@ -123,6 +123,25 @@ class _ArmCapsules:
         return n @ jac[:3] + moment @ jac[3:]
 
 
+CULL_PIECES = 6
+
+
+def _piece_weights(arm: _ArmCapsules, pieces: int) -> tuple[np.ndarray, np.ndarray]:
+    """Interpolation weights (capsules * pieces, points) of the piece centres of each capsule, and the pieces'
+    half lengths (the capsules are rigid: their lengths do not depend on q)."""
+    n = len(arm.capsules)
+    weights = np.zeros((n * pieces, arm.points.shape[0]))
+    half = np.zeros(n * pieces)
+    for c in range(n):
+        length = float(np.linalg.norm(arm.points[arm.end[c]] - arm.points[arm.start[c]]))
+        for i in range(pieces):
+            f = (i + 0.5) / pieces
+            weights[c * pieces + i, arm.start[c]] += 1.0 - f
+            weights[c * pieces + i, arm.end[c]] += f
+            half[c * pieces + i] = 0.5 * length / pieces
+    return weights, half
+
+
 class ArmDistance(Limit):
     """Keeps the surface distance of two arms' capsules >= ``min_distance``; rows for the ``count``
     closest pairs that are within ``activation`` of it (a pair further away could only be reached at an
@@ -154,30 +173,41 @@ class ArmDistance(Limit):
         self._plus = np.stack((q1, q2, p1), axis=1)
         self._minus = np.stack((p1, p2, p2), axis=1)
         self._p1 = p1
-        # Cheap lower bound per pair: |m1 - m2| - h1 - h2 - r1 - r2 (midpoints m, half lengths h): pairs
-        # whose bound is beyond the activation distance need no exact distance at all.
-        self._mid_plus = np.concatenate([p1, p2])
-        self._mid_minus = np.concatenate([q1, q2])
+        # Cull: each capsule is cut into CULL_PIECES pieces. Two pieces whose centres are further apart than
+        # activation + min_distance + both radii + both half lengths cannot hold a point pair within the
+        # activation distance; a capsule pair none of whose pieces are that close needs no exact distance.
+        k = CULL_PIECES
+        self._wa, half_a = _piece_weights(self.a, k)
+        self._wb, half_b = _piece_weights(self.b, k)
+        reach = (float(min_distance) + float(activation) + np.repeat(self.a.radius, k)[:, None]
+                 + np.repeat(self.b.radius, k)[None, :] + half_a[:, None] + half_b[None, :])
+        pair_mask = np.zeros((len(capsules_a), len(capsules_b)), dtype=bool)
+        pair_mask[self._ia, self._ib] = True
+        reach[~np.repeat(np.repeat(pair_mask, k, axis=0), k, axis=1)] = -1.0  # static-static: never
+        self._reach2 = np.where(reach > 0, reach * reach, -1.0)
+        self._pair_index = -np.ones((len(capsules_a), len(capsules_b)), dtype=np.int64)
+        self._pair_index[self._ia, self._ib] = np.arange(len(pairs))
+        self._cull_shape = (len(capsules_a), k, len(capsules_b), k)
         self._npairs = len(pairs)
         self.count = min(count, len(pairs))
         self.min_distance = float(min_distance)
         self.activation = float(activation)  # pairs further than min_distance + activation get no row
         self.rate = float(rate)
-        self.last_distance = np.inf  # smallest surface distance seen at the last tick (for logs and tests)
+        self.last_distance = np.inf  # smallest surface distance at the last tick; inf: none within activation
 
     def _update_points(self) -> None:
         na = self.a.points.shape[0]
         self._points[:na] = self.a.update()
         self._points[na:] = self.b.update()
 
-    def lower_bounds(self) -> np.ndarray:
-        """Per pair, a lower bound of the surface distance (midpoint distance less half lengths and radii)."""
-        ends = self._points[self._mid_plus] + self._points[self._mid_minus]  # 2 x midpoints, then halves
-        span = self._points[self._mid_minus] - self._points[self._mid_plus]
-        k = self._npairs
-        mid_gap = 0.5 * (ends[:k] - ends[k:])
-        half = 0.5 * np.sqrt((span * span).sum(1))
-        return np.sqrt((mid_gap * mid_gap).sum(1)) - half[:k] - half[k:] - self._radii
+    def candidates(self) -> np.ndarray:
+        """Indices of the pairs that may be within the activation distance (a superset; see the cull)."""
+        na = self.a.points.shape[0]
+        ca = self._wa @ self._points[:na]
+        cb = self._wb @ self._points[na:]
+        d2 = (ca * ca).sum(1)[:, None] + (cb * cb).sum(1)[None, :] - 2.0 * (ca @ cb.T)
+        near = (d2 <= self._reach2).reshape(self._cull_shape).any(axis=(1, 3))
+        return self._pair_index[near]
 
     def surface_distances(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Surface distance of every capsule pair, the closest-point parameters, and [d1, d2, r] per pair."""
@@ -195,10 +225,9 @@ class ArmDistance(Limit):
         lo = np.full(self.count, -INACTIVE)
         hi = np.full(self.count, INACTIVE)
         self._update_points()
-        bound = self.lower_bounds()
-        candidates = np.flatnonzero(bound - self.min_distance <= self.activation)
+        candidates = self.candidates() if np.isfinite(self.activation) else np.arange(self._npairs)
         if candidates.size == 0:
-            self.last_distance = float(bound.min())  # a lower bound: every pair is beyond the activation
+            self.last_distance = np.inf  # every pair is beyond the activation distance
             return Rows(self.name, self.columns, lo, hi, soft=True, A=A)
         surface, s, t, m = self._exact(candidates)
         order = np.argsort(surface)[: self.count]

@@ -69,7 +69,8 @@ class ContactForceBarrier(Limit):
 
     @property
     def force_norm(self) -> float:
-        return float(np.linalg.norm(self.force_world))
+        f = self.force_world
+        return math.sqrt(f @ f)
 
     def rows(self, ctx: TickContext) -> Rows:
         arm = ctx.arms[self.robot]
