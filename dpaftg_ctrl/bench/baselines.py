@@ -1,0 +1,35 @@
+"""``dpaftg bench baselines``: plan and act cost of DP-Vanilla, DP with force, RDP and BC on this machine."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+BENCH = "dpaftg_ctrl.policies.baselines.bench:bench_baselines"
+
+
+def _run(args: argparse.Namespace) -> int:
+    from dpaftg_ctrl.registry import _resolve
+
+    res = _resolve(BENCH)(args.cell, plans=args.plans, ticks=args.ticks,
+                          names=tuple(args.policy) if args.policy else None)
+    print(f"baselines on {res['cell']} (torch {res['torch']}, {res['threads']} threads), untrained weights:")
+    for name, r in res["policies"].items():
+        p, a = r["plan_ms"], r["act_us"]
+        print(f"{name:<9} plan median {p['median']:8.2f} ms  p99 {p['p99']:8.2f} ms | act at {r['act_hz']:g} Hz "
+              f"median {a['median']:8.1f} us  p99 {a['p99']:8.1f} us | payload {r['payload_shape']}, "
+              f"{r['parameters'] / 1e6:.2f} M parameters")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(res, fh, indent=1)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("baselines", help="plan and act cost of the baselines (dp, dp_force, rdp, bc)")
+    p.add_argument("--cell", default="configs/cells/sim_pair.yaml")
+    p.add_argument("--policy", action="append", choices=("dp", "dp_force", "rdp", "bc"))
+    p.add_argument("--plans", type=int, default=20)
+    p.add_argument("--ticks", type=int, default=2000)
+    p.add_argument("--json", help="write the figures as JSON here")
+    p.set_defaults(func=_run)
