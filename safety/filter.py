@@ -133,7 +133,8 @@ class SafetyFilter:
         weights = np.ones(self.layout.size)
         if self.config.command_weights is not None:
             weights = np.tile(np.asarray(self.config.command_weights, dtype=np.float64), len(self.arms))
-        solver = make_backend(backend, time_limit_s=0.5 * self.dt) if isinstance(backend, str) else backend
+        limit = self.config.solver_time_limit_s
+        solver = make_backend(backend, time_limit_s=limit) if isinstance(backend, str) else backend
         self.qp = SafetyQP(self.layout.size, self.limits, weights, self.config.slack_penalty, solver)
 
     @classmethod

@@ -51,6 +51,8 @@ class SafetyConfig(StrictModel):
         0.01, ge=0, description="q beyond a margin-shrunk joint limit by more than this (rad): filter brakes")
     acceleration_relax: float = Field(
         0.5, ge=0, description="share of accel*dt by which an acceleration row may yield to a position row")
+    solver_time_limit_s: float = Field(
+        0.0, ge=0, description="OSQP solves running longer fail (and brake); 0: no limit (deterministic)")
     distance_activation: float = Field(
         0.3, gt=0, description="capsule pairs further than min_arm_distance + this (m) get no distance row")
     distance_rows: int = Field(2, ge=1, description="closest capsule pairs that get a distance row")
