@@ -103,7 +103,7 @@ class SimSession:
         events = list(sig.events)
         phase_names = list(getattr(self.policy, "phase_names", []) or [])
         record = EpisodeRecord(self.shape, seed, np.array(ts), np.array(forces).reshape(-1, 3),
-                               np.array(phases), phase_names, completed=bool(sig.separated),
+                               np.array(phases), phase_names, completed=bool(result.completed and not result.aborted),
                                aborted=result.aborted, abort_reason=result.abort_reason, events=events,
                                duration=result.duration)
         return EpisodeOutcome(record, result, wall, frames)

@@ -217,7 +217,7 @@ def build_sheet(c: p, layout: SheetLayout, cfg: SheetConfig, position: np.ndarra
         linkPositions=poss, linkOrientations=[[0, 0, 0, 1]] * n, linkInertialFramePositions=inert_pos,
         linkInertialFrameOrientations=[[0, 0, 0, 1]] * n, linkParentIndices=[0] * n,
         linkJointTypes=[p.JOINT_REVOLUTE] * n, linkJointAxis=axes)
-    c.changeDynamics(body, -1, collisionMargin=0.0, lateralFriction=cfg.friction, linearDamping=0.0,
+    c.changeDynamics(body, -1, lateralFriction=cfg.friction, linearDamping=0.0,
                      angularDamping=0.0)
     k_max = cfg.hinge_stiffness + 4 * cfg.hinge_coupling
     i_min = 2.0 * max(k_max * dt * dt, 4.0 * cfg.hinge_damping * dt)

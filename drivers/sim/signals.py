@@ -62,7 +62,8 @@ class TaskSignals:
         pos, _ = world.sheet_pose()
         self.sheet_lift = float(pos[2] - world.sheet.rest_z)
         self.grasped = world.grasp is not None
-        self.separated = self.released == self.bond_count and self.sheet_lift > world.sim.separated_height
+        self.separated = (self.released == self.bond_count and self.sheet_lift > world.sim.separated_height
+                          and self.grasped)  # held by the gripper: a sheet flung off is no separation
         if world.chisel is not None:
             self._update_chisel(world, c)
         limits = []

@@ -124,34 +124,15 @@ class PybulletWorld:
         self._t0 = clock.now()
         mode = p.GUI if sim.gui else p.DIRECT
         self.c = FastClient(mode)
-        c = self.c
-        c.setGravity(0, 0, -GRAVITY)
-        c.setPhysicsEngineParameter(fixedTimeStep=self.h, numSolverIterations=sim.solver_iterations,
-                                    deterministicOverlappingPairs=1, numSubSteps=0)
-        self.substrate = build_substrate(c, sim.substrate_center, sim.substrate_size)
-        self.surface_z = float(sim.substrate_center[2])
         self.arms: dict[str, ArmSim] = {}
-        for rc in cell.robots:
-            if rc.type == "pybullet":
-                self.arms[rc.name] = self._load_arm(rc)
         self.chisel = None
         self.chisel_arm: str | None = None
         self.ft_constraint: int | None = None
-        sensors = [f for f in cell.force_sensors if f.type == "pybullet"]
-        chisel_arms = {f.robot for f in sensors} | {r.name for r in cell.robots
-                                                    if r.type == "pybullet" and r.tool_frame == "chisel_tip"}
-        if chisel_arms:
-            self.chisel_arm = sorted(chisel_arms, key=lambda n: list(self.arms).index(n))[0]
-            self._attach_chisel(self.chisel_arm)
         self.gripper = None
         self.gripper_arm: str | None = None
-        grippers = [g for g in cell.grippers if g.type == "pybullet"]
-        if grippers:
-            g = grippers[0]
-            self.gripper_arm = g.robot
-            self.gripper_max_width = g.max_width
-            self.gripper_max_force = g.max_force
-            self._attach_gripper(g.robot, g.max_width)
+        self.gripper_max_width = 0.0
+        self.gripper_max_force = 0.0
+        self.sheet = None
         self.gripper_target = self.gripper_max_width if self.gripper else 0.0
         self.gripper_force_cmd = 40.0
         self.grasp: int | None = None
@@ -164,12 +145,47 @@ class PybulletWorld:
         self.ft_history: deque[tuple[int, np.ndarray]] = deque(maxlen=4 * substeps)  # (step, ft_world)
         self.episode_seed = sim.seed
         self.rng = np.random.default_rng(sim.seed)
-        self.sheet = None
         self.bonds: list[Bond] = []
         self.signals = TaskSignals()
         self.draw: EpisodeDraw | None = None
         self._settle = 0
         self.reset_episode(sim.seed)
+
+    def _build_scene(self) -> None:
+        """(Re)build every body from scratch, so that an episode depends on its seed only, not on the
+        solver and contact caches left by the episodes before it."""
+        c = self.c
+        sim, cell = self.sim, self.cell
+        c.resetSimulation()
+        c.setGravity(0, 0, -GRAVITY)
+        c.setPhysicsEngineParameter(fixedTimeStep=self.h, numSolverIterations=sim.solver_iterations,
+                                    deterministicOverlappingPairs=1, numSubSteps=0)
+        self.substrate = build_substrate(c, sim.substrate_center, sim.substrate_size)
+        self.surface_z = float(sim.substrate_center[2])
+        for rc in cell.robots:
+            if rc.type == "pybullet":
+                arm = self._load_arm(rc)
+                if rc.name in self.arms:  # devices hold the ArmSim: update it in place
+                    old = self.arms[rc.name]
+                    old.body, old.joints, old.links = arm.body, arm.joints, arm.links
+                else:
+                    self.arms[rc.name] = arm
+        sensors = [f for f in cell.force_sensors if f.type == "pybullet"]
+        chisel_arms = {f.robot for f in sensors} | {r.name for r in cell.robots
+                                                    if r.type == "pybullet" and r.tool_frame == "chisel_tip"}
+        if chisel_arms:
+            self.chisel_arm = sorted(chisel_arms, key=lambda n: list(self.arms).index(n))[0]
+            self._attach_chisel(self.chisel_arm)
+        grippers = [g for g in cell.grippers if g.type == "pybullet"]
+        if grippers:
+            g = grippers[0]
+            self.gripper_arm = g.robot
+            self.gripper_max_width = g.max_width
+            self.gripper_max_force = g.max_force
+            self._attach_gripper(g.robot, g.max_width)
+        self.grasp = None
+        self.sheet = None
+        self.bonds = []
 
     # -- construction -----------------------------------------------------------------------------
     def _load_arm(self, rc: Any) -> ArmSim:
@@ -229,12 +245,7 @@ class PybulletWorld:
         c = self.c
         self.episode_seed = int(seed)
         self.rng = np.random.default_rng([int(self.sim.seed) & 0xFFFFFFFF, int(seed) & 0xFFFFFFFF])
-        self._release_grasp(slip=False)
-        if self.sheet is not None:
-            for b in self.bonds:
-                if b.constraint is not None:
-                    c.removeConstraint(b.constraint)
-            c.removeBody(self.sheet.body)
+        self._build_scene()
         for arm in self.arms.values():
             for j, qj in zip(arm.joints, arm.q_home, strict=True):
                 c.resetJointState(arm.body, j, float(qj), 0.0)
@@ -254,6 +265,7 @@ class PybulletWorld:
             for j in self.gripper.fingers:
                 c.resetJointState(self.gripper.body, j, self.gripper_max_width / 2, 0.0)
             self._command_fingers(self.gripper_max_width, 40.0)
+            self.gripper_target = self.gripper_max_width
             self.regrasp_blocked = False
         self.draw = self.workpiece.sample(self.rng)
         self._build_sheet(self.draw)
@@ -455,6 +467,8 @@ class PybulletWorld:
                 b.constraint = None
                 b.released_at = self.time
                 self.flap_q0_target[b.flap] = self.workpiece.sheet.release_curl
+                # a free flap can be pushed onto the substrate: from now on it collides with it
+                c.setCollisionFilterPair(self.sheet.body, self.substrate, b.flap, -1, 1)
                 self._curling = True
                 self.signals.event(self.time, "bond_release", bond=b.index, load=round(load, 3))
 

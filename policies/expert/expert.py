@@ -26,6 +26,8 @@ __all__ = ["PHASE_NAMES", "ScriptedExpert"]
 
 PHASE_NAMES = ["approach", "chiseling", "gripper_approach", "chisel_and_peel", "separation"]
 APPROACH, CHISELING, GRIPPER_APPROACH, CHISEL_AND_PEEL, SEPARATION = range(5)
+GRIP_FORCE = 60.0  # N
+HOLD_AFTER_GRASP = 0.3  # s: let the grasp settle before peeling
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -148,7 +150,7 @@ class ScriptedExpert(Policy):
         flaps = self.ctx["flaps"]
         chisel_at = np.array(flaps[self.flap]["edge_point"])
         options = [i for i in range(n) if lifted[i] and
-                   np.linalg.norm(np.array(flaps[i]["edge_point"]) - chisel_at) > 0.07] or \
+                   np.linalg.norm(np.array(flaps[i]["edge_point"]) - chisel_at) > 0.11] or \
             [i for i in range(n) if lifted[i]] or [self.flap]
         return min(options, key=lambda i: float(np.linalg.norm(np.array(flaps[i]["edge_point"]) - base)))
 
@@ -162,11 +164,11 @@ class ScriptedExpert(Policy):
         self.last_force = force
         if self.ctx is None or self.flap is None:
             zero = {self.chisel_arm: np.zeros(len(q_c)), self.gripper_arm: np.zeros(len(q_g))}
-            return Action(zero, {self.gripper: GripperCommand(self.grip_width, 40.0)})
+            return Action(zero, {self.gripper: GripperCommand(self.grip_width, GRIP_FORCE)})
         qd_c = self._chisel(q_c, force)
         qd_g = self._gripper(q_g, fast_obs)
         return Action({self.chisel_arm: qd_c, self.gripper_arm: qd_g},
-                      {self.gripper: GripperCommand(self.grip_width, 40.0)})
+                      {self.gripper: GripperCommand(self.grip_width, GRIP_FORCE)})
 
     def _contact_force(self, q: np.ndarray, obs: FastObservation) -> np.ndarray:
         """Chisel force in world axes less the tool weight (tared in free space during the approach)."""
@@ -180,6 +182,12 @@ class ScriptedExpert(Policy):
             self.bias_n += 1
             self.bias = self.bias_acc / self.bias_n
         return f - self.bias
+
+    def _gripper_near(self, chisel_edge: np.ndarray) -> bool:
+        if self.grasp_flap is None:
+            return False
+        grasp_at = np.array(self.ctx["flaps"][self.grasp_flap]["edge_point"])
+        return float(np.linalg.norm(grasp_at - chisel_edge)) < 0.09
 
     def _edge_frame(self) -> tuple[np.ndarray, np.ndarray]:
         f = self.ctx["flaps"][self.flap]
@@ -198,7 +206,6 @@ class ScriptedExpert(Policy):
         heading = self.heading
         surface = ctx["surface_z"]
         attack = math.radians(s.attack_deg)
-        f_along = float(np.dot(force[:2], heading))  # the edge pushing back (negative along heading)
         f_up = float(force[2])
         f_norm = float(np.linalg.norm(force))
         if self.phase == SEPARATION or (self.phase == APPROACH and self.t_phase < 0.05):
@@ -210,9 +217,11 @@ class ScriptedExpert(Policy):
             goal = np.r_[edge + heading * self.depth, surface + 0.0015]
             if self.t_phase > 2.2 and np.linalg.norm(pos - goal) < 0.004:
                 self._set_phase(CHISELING)
-        elif self.phase == SEPARATION:
-            self.depth = max(self.depth - 0.02 * self.dt, -0.03)
-            self.z_off = min(self.z_off + 0.03 * self.dt, 0.05)
+        elif self.phase == SEPARATION or (self.phase >= GRIPPER_APPROACH and self._gripper_near(edge)):
+            # clear the way for the gripper and the lifted sheet: out from under the edge first, then up
+            self.depth = max(self.depth - 0.05 * self.dt, -0.04)
+            if self.depth < -0.01:
+                self.z_off = min(self.z_off + 0.05 * self.dt, 0.06)
         elif self.moving > 0:
             self.z_off = min(self.z_off + 0.02 * self.dt, 0.004)
         else:
@@ -222,8 +231,10 @@ class ScriptedExpert(Policy):
             advance = s.insert_speed
             if s.force_reaction and f_norm > s.back_off_force:
                 advance = -0.5 * s.insert_speed * (f_norm - s.back_off_force) / 4.0
-                if f_norm > s.retreat_force:
-                    advance = -0.02
+                if f_norm > s.retreat_force:  # a spike: pull out fast, and up once the gripper is peeling
+                    advance = -0.05
+                    if self.phase >= GRIPPER_APPROACH:
+                        self.z_off = min(self.z_off + 0.02 * self.dt, 0.006)
             if self.depth < s.insert_depth or advance < 0:
                 self.depth += advance * self.dt
             if self.primitive == "lever_pry" and self.depth > 0.6 * s.insert_depth:
@@ -271,15 +282,18 @@ class ScriptedExpert(Policy):
             return ctl.velocities(q, target, rot, max_lin=0.15)
         if self.phase == CHISEL_AND_PEEL:
             self.grip_width = 0.0
-            self.peel = min(self.peel + self.dt / 5.0, 1.0)
+            if self.t_phase > HOLD_AFTER_GRASP:
+                self.peel = min(self.peel + self.dt / 5.0, 1.0)
             if not grasped and self.peel > 0.05:
                 self._set_phase(GRIPPER_APPROACH)  # slipped: re-grasp
                 self.peel = 0.0
                 self.t_phase = 1.4
             target = np.r_[edge - normal * (0.004 + 0.04 * self.peel), surface + 0.014 + 0.06 * self.peel]
             return ctl.velocities(q, target, rot, max_lin=0.08)
-        # separation: lift the sheet clear
+        # separation: hold while the chisel pulls out, then lift the sheet clear
         pose = ctl.pose(q)
+        if self.t_phase < 0.6:
+            return ctl.velocities(q, pose[:3, 3], rot, max_lin=0.05)
         target = np.r_[pose[:3, 3][:2], min(pose[2, 3] + 0.05, surface + 0.14)]
         return ctl.velocities(q, target, rot, max_lin=0.08)
 
