@@ -11,6 +11,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
+import pinocchio as pin
 
 from dpaftg_ctrl.robot_model import RobotModel
 from dpaftg_ctrl.types import Wrench
@@ -31,12 +32,23 @@ class ArmKinematics:
         self.q = np.zeros(self.dof)
         self.tool_position = np.zeros(3)
         self.tool_jacobian = np.zeros((6, self.dof))
+        self._base_R = model.base[:3, :3].copy()
+        self._base_p = model.base[:3, 3].copy()
+        self._base_is_translation = bool(np.array_equal(self._base_R, np.eye(3)))
 
     def update(self, q: np.ndarray) -> None:
+        """One kinematics pass; then the tool point and its Jacobian in world axes (RobotModel's conventions,
+        read from the Pinocchio data directly: the per-call wrappers cost more than the kinematics)."""
         self.q = q
-        self.model.update(q)
-        self.tool_position = self.model.frame_position(self.tool_id)
-        self.tool_jacobian = self.model.frame_jacobian(self.tool_id)
+        m = self.model
+        m.update(q)
+        jac = pin.getFrameJacobian(m.model, m.data, self.tool_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        if self._base_is_translation:
+            self.tool_position = m.data.oMf[self.tool_id].translation + self._base_p
+            self.tool_jacobian = jac
+        else:
+            self.tool_position = self._base_R @ m.data.oMf[self.tool_id].translation + self._base_p
+            self.tool_jacobian = np.vstack((self._base_R @ jac[:3], self._base_R @ jac[3:]))
 
     def frame_rotation(self, frame_id: int) -> np.ndarray:
         """World orientation of a model frame at the last update (cheaper than ``RobotModel.frame_pose``)."""

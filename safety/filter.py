@@ -171,8 +171,6 @@ class SafetyFilter:
             qn = self._gather(nominal, "nominal command")
             ctx = self._context(state, q, prev)
             problem = self.qp.assemble(ctx, self._relax)
-            if not problem.finite():
-                raise _Fault(SafetyEventKind.NON_FINITE_INPUT, "constraint rows are not finite")
             gap = problem.box_gap()
             if 0.0 < gap <= BOX_ROUNDING:  # rounding of a box that is tight by construction: one point
                 problem.close_rounding_gaps()
@@ -180,9 +178,12 @@ class SafetyFilter:
                 raise _Fault(SafetyEventKind.INFEASIBLE, f"hard limits conflict (box empty by {gap:.3g} rad/s)",
                              gap=gap)
             gx = problem.G @ qn
-            if self.qp.satisfies(problem, qn, gx):
+            soft = 0.0
+            if self.qp.satisfies(problem, qn, gx):  # (a NaN row fails every comparison: it never passes here)
                 x = qn.copy()
             else:
+                if not problem.finite():  # defence in depth: inputs were checked, rows must be finite too
+                    raise _Fault(SafetyEventKind.NON_FINITE_INPUT, "constraint rows are not finite")
                 t0 = time.perf_counter()
                 try:
                     outcome = self.qp.solve(problem, qn)
@@ -193,6 +194,7 @@ class SafetyFilter:
                     solve_time = time.perf_counter() - t0
                 x = self._accept(outcome, problem)
                 gx = problem.G @ x
+                soft = self.qp.soft_violation(problem, gx)
             self._last = x
             command = self.layout.split(x)
             modified = bool(np.abs(x - qn).max() > CHANGED)
@@ -202,7 +204,7 @@ class SafetyFilter:
                 relaxed = float(problem.relaxed.max())
                 active = (*active, "acceleration_relaxed")
             return FilterResult(command, modified, active, None, False, solve_time, time.perf_counter() - start,
-                                self.qp.soft_violation(problem, gx), relaxed)
+                                soft, relaxed)
         except _Fault as fault:
             return self._braking_result(state, fault, start, solve_time)
         except Exception as exc:  # a bug here must still end in a braking command, not in the control loop
@@ -226,7 +228,9 @@ class SafetyFilter:
     # -- steps --------------------------------------------------------------------------------------
     def _gather(self, values: Mapping[str, np.ndarray] | None, what: str) -> np.ndarray:
         try:
-            out = np.concatenate([np.asarray(values[name], dtype=np.float64).reshape(-1) for name in self.arms])
+            out = np.concatenate([values[name] for name in self.arms])
+            if out.dtype != np.float64:
+                out = out.astype(np.float64)
         except (KeyError, TypeError, ValueError) as exc:
             raise _Fault(SafetyEventKind.NON_FINITE_INPUT, f"{what} is missing or malformed: {exc!r}") from None
         if out.shape != (self.layout.size,):
