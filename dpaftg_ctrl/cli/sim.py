@@ -30,7 +30,7 @@ class SimSession:
     """One simulated cell with one policy; runs episodes on it (the world is rebuilt per episode's draw)."""
 
     def __init__(self, cell_path: str | Path, policy: str = "expert", shape: str | None = None,
-                 policy_options: dict[str, Any] | None = None, gui: bool = False,
+                 policy_options: dict[str, Any] | None = None, *, gui: bool = False,
                  planner_latency: float | None = None, shield: tuple[Any, Any] | None = None) -> None:
         """``shield``: (safety filter, monitor) to use instead of the cell's (tests); None: the cell's."""
         from dpaftg_ctrl.cell import Cell

@@ -1,0 +1,92 @@
+"""``dpaftg bench sim``: real-time factor of the simulated cell, physics alone and full expert episodes.
+
+Physics alone: the world stepped at the control period with the arms holding still (substeps, impedance
+torques, sheet springs, bonds, F/T). Episodes: the scripted expert through the LockstepRunner and the cell's
+safety shield, timed on the wall clock; prints per-episode figures and, with ``--json``, writes them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+
+def _physics_rtf(cell_path: str, shape: str, seconds: float) -> dict[str, Any]:
+    from dpaftg_ctrl.cell import Cell
+    from dpaftg_ctrl.config import load_cell_config
+
+    cfg = load_cell_config(cell_path)
+    cfg = cfg.model_copy(update={"simulation": cfg.simulation.model_copy(update={"workpiece": shape})})
+    cell = Cell.from_config(cfg)
+    try:
+        cell.connect()
+        stepper = cell.stepper
+        dt = 1.0 / cfg.rates.control_hz
+        n = round(seconds / dt)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            stepper.advance(dt)
+        wall = time.perf_counter() - t0
+    finally:
+        cell.close()
+    return {"sim_s": n * dt, "wall_s": round(wall, 4), "real_time_factor": round(n * dt / wall, 3),
+            "physics_hz": cfg.simulation.physics_hz, "substeps_per_tick": round(cfg.simulation.physics_hz * dt)}
+
+
+def cmd_bench_sim(args: argparse.Namespace) -> int:
+    from dpaftg_ctrl.cli.sim import SimSession
+    from dpaftg_ctrl.metrics import episode_metrics
+
+    report: dict[str, Any] = {"cell": args.cell, "shape": args.shape}
+    report["physics_only"] = _physics_rtf(args.cell, args.shape, args.physics_seconds)
+    p = report["physics_only"]
+    print(f"physics only ({p['physics_hz']:g} Hz, {p['substeps_per_tick']} substeps/tick): "
+          f"{p['sim_s']:.1f} s simulated in {p['wall_s']:.2f} s -> {p['real_time_factor']:.2f}x real time")
+    episodes = []
+    if args.episodes > 0:
+        try:
+            session = SimSession(args.cell, "expert", args.shape)
+        except Exception as exc:
+            print(f"episodes skipped: {exc}")
+            session = None
+        if session is not None:
+            try:
+                for i in range(args.episodes):
+                    o = session.run(args.seed + i, args.max_duration)
+                    m = episode_metrics(o.record)
+                    row = {"seed": args.seed + i, "sim_s": round(o.record.time, 3), "wall_s": round(o.wall_s, 3),
+                           "real_time_factor": round(o.record.time / o.wall_s, 3), "completed": m["completed"],
+                           "success": m["success"], "peak_force_n": m["peak_force_n"],
+                           "timing": o.result.stats}
+                    episodes.append(row)
+                    print(f"episode seed {row['seed']}: {row['sim_s']:.2f} s simulated in {row['wall_s']:.2f} s "
+                          f"-> {row['real_time_factor']:.2f}x real time (completed {row['completed']})")
+            except Exception as exc:  # e.g. no safety shield installed: report what was measured
+                print(f"episodes stopped: {type(exc).__name__}: {exc}")
+            finally:
+                session.close()
+    report["episodes"] = episodes
+    if episodes:
+        total_sim = sum(e["sim_s"] for e in episodes)
+        total_wall = sum(e["wall_s"] for e in episodes)
+        report["episode_real_time_factor"] = round(total_sim / total_wall, 3)
+        print(f"expert episodes: {report['episode_real_time_factor']:.2f}x real time overall")
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1, default=str))
+    print(json.dumps({k: v for k, v in report.items() if k != "episodes"}, default=str))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="real-time factor of the simulated cell (physics alone, expert episodes)")
+    p.add_argument("--cell", default="configs/cells/sim_pair.yaml")
+    p.add_argument("--shape", default="square")
+    p.add_argument("--physics-seconds", type=float, default=5.0)
+    p.add_argument("--episodes", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-duration", type=float, default=30.0)
+    p.add_argument("--json", default=None, help="write the figures to this JSON file")
+    p.set_defaults(func=cmd_bench_sim)

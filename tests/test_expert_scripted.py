@@ -1,0 +1,96 @@
+"""The scripted expert: the two-rate protocol, per-episode strategies, the first phases in the simulated cell."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dpaftg_ctrl.config import load_cell_config
+from dpaftg_ctrl.registry import policy_factory
+
+ROOT = Path(__file__).resolve().parents[1]
+CELL = ROOT / "configs/cells/sim_pair.yaml"
+
+
+@dataclass
+class _State:  # test-only stand-ins for the shield: the expert, not the filter, is under test here
+    stamp: float
+    q: dict
+    qd_prev: dict
+    wrenches: dict
+
+
+@dataclass
+class _Result:
+    command: dict
+    modified: bool = False
+    active: bool = False
+    event: object = None
+
+
+class _ClipFilter:
+    state_type = _State
+
+    def __init__(self, limits: dict) -> None:
+        self.limits = limits
+
+    def filter(self, state, nominal):
+        return _Result({k: np.clip(v, -self.limits[k], self.limits[k]) for k, v in nominal.items()})
+
+    def brake(self, state):
+        return _Result({k: np.zeros(len(v)) for k, v in state.q.items()})
+
+
+class _NoMonitor:
+    def check(self, obs, command):
+        return []
+
+
+def test_registry_builds_the_expert_with_its_protocol():
+    cfg = load_cell_config(CELL)
+    expert = policy_factory("expert")(cfg, None)
+    assert expert.requirements.needs_context
+    assert expert.phase_names == ["approach", "chiseling", "gripper_approach", "chisel_and_peel", "separation"]
+    assert not policy_factory("expert")(cfg, None, force_reaction=False).strategy.force_reaction
+    with pytest.raises(ValueError, match="no checkpoint"):
+        policy_factory("expert")(cfg, Path("/nonexistent"))
+
+
+def test_strategies_are_drawn_per_episode_and_repeat_with_the_seed():
+    expert = policy_factory("expert")(load_cell_config(CELL), None)
+    seen = []
+    for seed in range(16):
+        expert.reset(seed)
+        seen.append(expert.strategy)
+    assert {s.primitive for s in seen} == {"oscillate_forward", "lever_pry"}
+    assert {s.direction for s in seen} == {-1, 1} and {s.corner for s in seen} == {"pivot", "sweep"}
+    assert len({round(s.attack_deg, 3) for s in seen}) > 10
+    assert all(s.osc_hz >= 10.0 for s in seen)  # the paper's >= 10 Hz chiseling
+    expert.reset(3)
+    again = expert.strategy
+    expert.reset(3)
+    assert expert.strategy == again
+
+
+def test_expert_approaches_and_chisels_under_the_edge():
+    from dpaftg_ctrl.cli.sim import SimSession
+
+    session = SimSession(CELL, "expert", "square")
+    limits = {n: r.velocity_limits * 0.8 for n, r in session.cell.robots.items()}
+    session.shield = (_ClipFilter(limits), _NoMonitor())
+    try:
+        out = session.run(seed=1, max_duration=4.0)
+    finally:
+        session.close()
+    rec = out.record
+    assert not out.result.aborted
+    phases = set(rec.phase.tolist())
+    assert {0, 1} <= phases  # approach, then chiseling
+    norms = np.linalg.norm(rec.force, axis=1)
+    chiseling = norms[rec.phase == 1]
+    assert chiseling.max() > 2.0  # the chisel works against the substrate and the sheet edge ...
+    assert chiseling.max() < 40.0  # ... under force regulation
+    assert np.all(np.isfinite(rec.force))
