@@ -25,7 +25,8 @@ __all__ = ["Assembled", "SafetyQP"]
 
 @dataclass(slots=True)
 class Assembled:
-    """One tick's problem over the joint velocities (slack columns excluded)."""
+    """One tick's problem over the joint velocities (slack columns excluded). ``G``, ``box_lo`` and ``box_hi``
+    are the QP's own buffers: valid until the next ``assemble``."""
 
     lb: np.ndarray
     ub: np.ndarray
@@ -92,6 +93,12 @@ class SafetyQP:
         self._box_hi = np.full((nbox, size), np.inf)
         later = np.array([getattr(lim, "yields_to_position", False) for lim in self.box_limits], dtype=bool)
         self._first = np.flatnonzero(~later)
+        self._varying = [i for i, lim in enumerate(self.box_limits) if not getattr(lim, "constant", False)]
+        for i, lim in enumerate(self.box_limits):
+            if getattr(lim, "constant", False):
+                r = lim.rows(None)  # type: ignore[arg-type]  # constant rows do not read the context
+                self._box_lo[i, r.columns] = r.lo
+                self._box_hi[i, r.columns] = r.hi
         self._later = np.flatnonzero(later)
         self._general_starts = np.array(self.offsets, dtype=np.int64)
         self.backend = backend
@@ -103,8 +110,8 @@ class SafetyQP:
         most ``relax`` (per joint, rad/s) the joint takes the nearest point of that interval instead (the
         previous command was at the braking bound and the measured q moved on by encoder noise)."""
         box_lo, box_hi = self._box_lo, self._box_hi  # (limits, size), +-inf outside each limit's columns
-        for i, lim in enumerate(self.box_limits):
-            r = lim.rows(ctx)
+        for i in self._varying:  # constant rows (e.g. the velocity limits) were written once, at construction
+            r = self.box_limits[i].rows(ctx)
             box_lo[i, r.columns] = r.lo
             box_hi[i, r.columns] = r.hi
         first, later = self._first, self._later
@@ -133,7 +140,7 @@ class SafetyQP:
             G[off:end, r.columns] = r.A
             gl[off:end] = r.lo
             gu[off:end] = r.hi
-        return Assembled(lb, ub, G, gl, gu, box_lo.copy(), box_hi.copy(), relaxed)
+        return Assembled(lb, ub, G, gl, gu, box_lo, box_hi, relaxed)
 
     def solve(self, problem: Assembled, nominal: np.ndarray) -> SolveOutcome:
         n = self.size

@@ -64,6 +64,7 @@ class JointVelocityLimit(Limit):
     """``|qd| <= fraction * qd_max`` of the robot model."""
 
     is_box = True
+    constant = True  # the same rows at every tick: the QP writes them once
 
     def __init__(self, robot: str, columns: slice, qd_max: np.ndarray, fraction: float) -> None:
         self.name = f"joint_velocity[{robot}]"
