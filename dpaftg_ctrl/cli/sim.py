@@ -229,7 +229,8 @@ def cmd_collect(args: argparse.Namespace) -> int:
     try:
         for shape in shapes:
             try:
-                session = SimSession(args.cell, "expert", shape, _parse_options(args.option))
+                options = {"cameras": True, **_parse_options(args.option)}
+                session = SimSession(args.cell, "expert", shape, options)
             except Exception as exc:
                 print(f"dpaftg collect: {exc}", file=sys.stderr)
                 return 2

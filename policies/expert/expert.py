@@ -38,7 +38,10 @@ class ScriptedExpert(Policy):
     name = "expert"
     phase_names = PHASE_NAMES
 
-    def __init__(self, cell: CellConfig, strategy: Strategy | None = None, **overrides: Any) -> None:
+    def __init__(self, cell: CellConfig, strategy: Strategy | None = None, *, cameras: bool = False,
+                 **overrides: Any) -> None:
+        """``cameras``: ask for every camera at the planner rate (so that demonstrations record images; the
+        expert itself does not look at them)."""
         if not cell.force_sensors or not cell.grippers:
             raise ValueError("the scripted expert needs a force sensor (chisel arm) and a gripper in the cell")
         self.cell = cell
@@ -47,6 +50,7 @@ class ScriptedExpert(Policy):
         self.sensor = cell.force_sensors[0].name
         self.gripper = cell.grippers[0].name
         self.fixed_strategy = strategy
+        self.cameras = tuple(c.name for c in cell.cameras) if cameras else ()
         self.overrides = overrides
         self.dt = 1.0 / cell.rates.control_hz
         self.models = {}
@@ -58,11 +62,13 @@ class ScriptedExpert(Policy):
             frame = "chisel_tip" if rc.name == self.chisel_arm else "gripper_tcp"
             self.ctl[rc.name] = CartesianController(model, frame, q_home)
         self.ft_model = RobotModel(cell.robot(self.chisel_arm).base_pose.matrix())
+        acc = cell.safety.acceleration_limit
+        self.acc_max = 0.8 * (min(acc) if isinstance(acc, tuple) else float(acc))
         self.reset(0)
 
     @property
     def requirements(self) -> PolicyRequirements:
-        return PolicyRequirements(needs_context=True, history_steps=1)
+        return PolicyRequirements(cameras=self.cameras, needs_context=True, history_steps=1)
 
     def reset(self, seed: int | None = None) -> None:
         self.rng = np.random.default_rng(seed)
@@ -90,6 +96,7 @@ class ScriptedExpert(Policy):
         self.peel = 0.0
         self.regrasps = 0
         self.last_force = np.zeros(3)
+        self.prev_cmd: dict[str, np.ndarray] = {}
 
     # -- slow loop: the phase machine -------------------------------------------------------------
     def plan(self, slow_obs: SlowObservation) -> Plan:
@@ -165,10 +172,18 @@ class ScriptedExpert(Policy):
         if self.ctx is None or self.flap is None:
             zero = {self.chisel_arm: np.zeros(len(q_c)), self.gripper_arm: np.zeros(len(q_g))}
             return Action(zero, {self.gripper: GripperCommand(self.grip_width, GRIP_FORCE)})
-        qd_c = self._chisel(q_c, force)
-        qd_g = self._gripper(q_g, fast_obs)
+        qd_c = self._limit(self.chisel_arm, self._chisel(q_c, force))
+        qd_g = self._limit(self.gripper_arm, self._gripper(q_g, fast_obs))
         return Action({self.chisel_arm: qd_c, self.gripper_arm: qd_g},
                       {self.gripper: GripperCommand(self.grip_width, GRIP_FORCE)})
+
+    def _limit(self, arm: str, qd: np.ndarray) -> np.ndarray:
+        """Keep within 80 % of the shield's acceleration limit, so that it shapes nothing the expert does."""
+        prev = self.prev_cmd.get(arm, np.zeros_like(qd))
+        step = self.acc_max * self.dt
+        out = prev + np.clip(qd - prev, -step, step)
+        self.prev_cmd[arm] = out
+        return out
 
     def _contact_force(self, q: np.ndarray, obs: FastObservation) -> np.ndarray:
         """Chisel force in world axes less the tool weight (tared in free space during the approach)."""
@@ -260,7 +275,7 @@ class ScriptedExpert(Policy):
         grasped = bool(gstate.grasped) if gstate is not None else False
         if self.phase < GRIPPER_APPROACH or self.grasp_flap is None:  # wait, ready above the sheet
             centre = np.array(ctx["center"])
-            ready = np.r_[centre + np.array([0.0, 0.05]), surface + 0.10]
+            ready = np.r_[centre + np.array([0.0, 0.17]), surface + 0.20]  # clear of the chisel arm
             return ctl.velocities(q, ready, _down_rotation(np.array([0.0, 1.0])), max_lin=0.15)
         f = ctx["flaps"][self.grasp_flap]
         edge, normal = np.array(f["edge_point"]), np.array(f["normal"])

@@ -24,7 +24,7 @@ class Strategy:
     direction: int = 1  # +1: counter-clockwise along the perimeter, -1: clockwise
     corner: str = "pivot"  # "pivot": retract, turn at the corner, re-insert; "sweep": turn while sliding
     osc_hz: float = 12.0
-    osc_amp: float = 0.0015  # m along the heading
+    osc_amp: float = 0.0008  # m along the heading (12 Hz at 1 mm is ~6 m/s^2: within the shield's limits)
     insert_speed: float = 0.008  # m/s
     insert_depth: float = 0.012  # m under the edge
     pry_deg: float = 8.0
@@ -46,7 +46,7 @@ def sample_strategy(rng: np.random.Generator, **overrides: Any) -> Strategy:
         direction=int(rng.choice([-1, 1])),
         corner=str(rng.choice(["pivot", "sweep"])),
         osc_hz=float(rng.uniform(10.5, 14.0)),
-        osc_amp=float(rng.uniform(0.001, 0.002)),
+        osc_amp=float(rng.uniform(0.0006, 0.001)),
         insert_speed=float(rng.uniform(0.006, 0.010)),
         pry_deg=float(rng.uniform(6.0, 10.0)),
     )
