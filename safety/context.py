@@ -52,7 +52,11 @@ class ArmKinematics:
 
     def frame_rotation(self, frame_id: int) -> np.ndarray:
         """World orientation of a model frame at the last update (cheaper than ``RobotModel.frame_pose``)."""
-        return self.model.base[:3, :3] @ self.model.data.oMf[frame_id].rotation
+        # Copy inside the expression: the SE3 that ``oMf[i]`` returns can be a temporary, and a view of its
+        # rotation kept beyond this statement would read freed memory.
+        if self._base_is_translation:
+            return self.model.data.oMf[frame_id].rotation.copy()
+        return self._base_R @ self.model.data.oMf[frame_id].rotation
 
 
 @dataclass

@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -236,13 +237,13 @@ class SafetyFilter:
         if out.shape != (self.layout.size,):
             raise _Fault(SafetyEventKind.NON_FINITE_INPUT, f"{what} has {out.shape[0]} values, expected "
                          f"{self.dofs}")
-        if not np.isfinite(out).all():
+        if not math.isfinite(out.sum()):  # one NaN or inf makes the sum non-finite
             bad = [name for name, arm in self.arms.items() if not np.isfinite(out[arm.columns]).all()]
             raise _Fault(SafetyEventKind.NON_FINITE_INPUT, f"{what} is not finite for {bad}", robots=bad)
         return out
 
     def _read_state(self, state: FilterState) -> tuple[np.ndarray, np.ndarray]:
-        if not np.isfinite(state.stamp):
+        if not _is_finite_number(state.stamp):
             raise _Fault(SafetyEventKind.NON_FINITE_INPUT, "state stamp is not finite", Severity.STOP)
         try:
             q = self._gather(state.q, "measured q")
@@ -251,12 +252,13 @@ class SafetyFilter:
             raise
         prev = self._gather(state.qd_prev, "previous command")
         for sensor, wrench in (state.wrenches or {}).items():
-            force = np.asarray(getattr(wrench, "force", np.nan), dtype=np.float64)
-            if force.shape != (3,) or not np.isfinite(force).all() or not _is_finite_number(wrench.stamp):
+            force = getattr(wrench, "force", None)
+            if not (isinstance(force, np.ndarray) and force.shape == (3,) and math.isfinite(force.sum())
+                    and _is_finite_number(wrench.stamp)):
                 raise _Fault(SafetyEventKind.NON_FINITE_INPUT, f"wrench of '{sensor}' is not finite",
                              sensor=sensor)
-        beyond = (q < self._lower_tol) | (q > self._upper_tol)
-        if beyond.any():
+        if ((q < self._lower_tol) | (q > self._upper_tol)).any():
+            beyond = (q < self._lower_tol) | (q > self._upper_tol)
             where = {name: [int(j) for j in np.flatnonzero(beyond[arm.columns])]
                      for name, arm in self.arms.items() if beyond[arm.columns].any()}
             raise _Fault(SafetyEventKind.BEYOND_LIMIT, f"joints beyond their limits (less the margin): {where}",
@@ -315,6 +317,6 @@ def _finite_vector(value: Any, size: int) -> np.ndarray | None:
 
 def _is_finite_number(value: Any) -> bool:
     try:
-        return bool(np.isfinite(float(value)))
+        return math.isfinite(value)
     except (TypeError, ValueError):
         return False

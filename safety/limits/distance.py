@@ -94,12 +94,18 @@ class _ArmCapsules:
         self._data = m.data
         self._R = m.base[:3, :3].copy()
         self._p = m.base[:3, 3].copy()
+        self._identity = bool(np.array_equal(self._R, np.eye(3)))
         self._jac_cache: dict[int, np.ndarray] = {}
 
     def update(self) -> np.ndarray:
         """The endpoint array at the arm's current q (call after the arm's model was updated)."""
-        for i, f in self._moving:
-            self.points[i] = self._R @ self._data.oMf[f].translation + self._p
+        oMf = self._data.oMf
+        if self._identity:
+            for i, f in self._moving:
+                self.points[i] = oMf[f].translation + self._p
+        else:
+            for i, f in self._moving:
+                self.points[i] = self._R @ oMf[f].translation + self._p
         if self._tool_row is not None:
             self.points[self._tool_row] = self.arm.tool_position
         self._jac_cache.clear()
