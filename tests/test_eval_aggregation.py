@@ -9,7 +9,7 @@ import pytest
 
 from dpaftg_ctrl.config.errors import ConfigError
 from dpaftg_ctrl.evaluation.aggregate import apply_speed_reference, build_tables, reference_times
-from dpaftg_ctrl.evaluation.protocol import parse_protocol
+from dpaftg_ctrl.evaluation.protocol import load_protocol, parse_protocol
 from dpaftg_ctrl.evaluation.report import render_markdown
 
 PROTOCOL = """
@@ -241,3 +241,15 @@ def test_bad_protocols_are_refused_with_their_line():
         parse_protocol("methods: {A: expert}\nzero_shot: {shapes: [hexagon], trials_per_shape: 0}\n")
     with pytest.raises(ConfigError, match="methods"):
         parse_protocol("name: empty\n")
+
+
+def test_the_shipped_protocols_are_valid_and_follow_the_paper():
+    paper = load_protocol("configs/eval/paper.yaml")
+    assert list(paper.methods) == ["DPA-FTG", "RDP", "DP w/ Force", "DP-Vanilla", "BC"]
+    assert len(paper.ablations) == 4 and (paper.ours_name, paper.rival_name) == ("DPA-FTG", "RDP")
+    trials = paper.trials()
+    assert sum(t.entry == "DPA-FTG" and t.set == "in_distribution" for t in trials) == 15
+    assert sum(t.entry == "DPA-FTG" and t.set == "zero_shot" for t in trials) == 10
+    assert len(trials) == 5 * 25 + 4 * 15 + 25  # methods, ablations (in distribution), the expert reference
+    expert = load_protocol("configs/eval/expert.yaml")
+    assert expert.reference_entry_name() is None and len(expert.trials()) == 25

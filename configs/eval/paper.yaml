@@ -4,7 +4,8 @@
 name: paper
 seed: 100                       # trial seed = seed + 1000 * shape index + trial (the same draws for every entry)
 max_duration: 40.0              # simulated seconds; a trial still running then is "incomplete" (quality 0)
-planner_latency: null           # null: the cell's runtime.planner_latency, else the measured planner wall time
+planner_latency: 0.1            # s from observation to visible plan, the same for every method (deterministic);
+                                # null: the cell's runtime.planner_latency, else each plan's measured wall time
 in_distribution: {shapes: [square, circle, octagon], trials_per_shape: 5}     # 15 trials
 zero_shot: {shapes: [hexagon, triangle], trials_per_shape: 5}                 # 10 trials
 methods:                        # Table 2 (and, run zero-shot, Tables 4 and 5)

@@ -42,8 +42,10 @@ def _one_epoch(node: Any) -> Any:
     return node
 
 
-def write_configs(out: Path, quick: bool) -> dict[str, Path]:
-    """The training configs of every run: the repository's YAMLs, the ablations derived from dpaftg.yaml."""
+def write_configs(out: Path, quick: bool, cameras: bool = True) -> dict[str, Path]:
+    """The training configs of every run: the repository's YAMLs, the ablations derived from dpaftg.yaml.
+
+    ``cameras=False`` (demonstrations recorded without camera streams) trains every policy without images."""
     cfg_dir = out / "configs"
     cfg_dir.mkdir(parents=True, exist_ok=True)
     base = yaml.safe_load((POLICY_DIR / "dpaftg.yaml").read_text())
@@ -53,7 +55,8 @@ def write_configs(out: Path, quick: bool) -> dict[str, Path]:
     for name in BASELINES:
         docs[name] = yaml.safe_load((POLICY_DIR / f"{name}.yaml").read_text())
     paths = {}
-    for name, doc in docs.items():
+    for name, base_doc in docs.items():
+        doc = base_doc if cameras else {**base_doc, "data": {**base_doc.get("data", {}), "cameras": []}}
         paths[name] = cfg_dir / f"{name}.yaml"
         paths[name].write_text(yaml.safe_dump(_one_epoch(doc) if quick else doc, sort_keys=False))
     return paths
@@ -86,6 +89,19 @@ def plan_commands(out: Path, *, cell: str, demos_per_shape: int, quick: bool) ->
     return steps
 
 
+def demos_have_cameras(demos: Path) -> bool:
+    """Whether the first complete demonstration holds a camera stream for every camera its attrs name."""
+    from dpaftg_ctrl.recording import EpisodeStore
+
+    store = EpisodeStore(demos, mode="r")
+    names = store.episodes()
+    if not names:
+        raise ValueError(f"no complete demonstrations in {demos}")
+    ep = store.read(names[0])
+    cams = ep.attrs.get("camera_order") or []
+    return bool(cams) and all(f"camera/{c}" in ep.streams for c in cams)
+
+
 def reproduce(out: Path, *, cell: str, demos_per_shape: int = 17, dry_run: bool = False, quick: bool = False,
               stages: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
@@ -93,7 +109,16 @@ def reproduce(out: Path, *, cell: str, demos_per_shape: int = 17, dry_run: bool 
              if not stages or s[0] in stages]
     timings_path = out / "timings.json"
     timings: list[dict[str, Any]] = json.loads(timings_path.read_text()) if timings_path.is_file() else []
+    checked = False
     for stage, label, argv in steps:
+        if stage == "train" and not checked and not dry_run:
+            checked = True
+            if not demos_have_cameras(out / "demos.zarr"):
+                print("[train] WARNING: the demonstrations hold no camera streams; every policy is trained "
+                      "without images (data.cameras: [])", flush=True)
+                write_configs(out, quick, cameras=False)
+                timings.append({"stage": "train", "step": "note", "note": "demonstrations without camera "
+                                "streams: policies trained without images"})
         print(f"[{stage}] {label}: {' '.join(argv)}", flush=True)
         if dry_run:
             continue
