@@ -98,6 +98,8 @@ class OsqpBackend(QPBackend):
         self._is_g = rows >= self.n
         self._g_rows = rows[self._is_g] - self.n
         self._g_cols = cols[self._is_g]
+        self._g_pos = np.flatnonzero(self._is_g)  # where G's entries sit in A's CSC data
+        self._g_flat = self._g_rows * self.n + self._g_cols  # and where they sit in G (row-major, n columns)
         self._ax = np.ones(csc.nnz)
         self._A = sp.csc_matrix((self._ax.copy(), csc.indices, csc.indptr), shape=mask.shape)
         self._P = sp.csc_matrix(np.diag(self.p_diag))
@@ -119,7 +121,7 @@ class OsqpBackend(QPBackend):
     def solve(self, data: QPData) -> SolveOutcome:
         c, lb, ub, G, gl, gu = data.c, data.lb, data.ub, data.G, data.gl, data.gu
         ax = self._ax
-        ax[self._is_g] = G[self._g_rows, self._g_cols]
+        ax[self._g_pos] = G.ravel()[self._g_flat]
         lo, hi = self._l, self._u
         lo[: self.n] = lb
         lo[self.n:] = gl

@@ -180,6 +180,7 @@ class SafetyFilter:
                              gap=gap)
             gx = problem.G @ qn
             soft = 0.0
+            modified = False
             if self.qp.satisfies(problem, qn, gx):  # (a NaN row fails every comparison: it never passes here)
                 x = qn.copy()
             else:
@@ -196,9 +197,9 @@ class SafetyFilter:
                 x = self._accept(outcome, problem)
                 gx = problem.G @ x
                 soft = self.qp.soft_violation(problem, gx)
+                modified = bool(np.abs(x - qn).max() > CHANGED)
             self._last = x
-            command = self.layout.split(x)
-            modified = bool(np.abs(x - qn).max() > CHANGED)
+            command = {name: x[arm.columns].copy() for name, arm in self.arms.items()}
             active = self.qp.active(problem, x, gx)
             relaxed = 0.0
             if problem.relaxed is not None:

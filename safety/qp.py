@@ -59,7 +59,11 @@ class SafetyQP:
                  backend: QPBackend) -> None:
         self.size = size
         self.limits = list(limits)
-        self.box_limits = [lim for lim in self.limits if lim.is_box]
+        # First the box rows that intersect first (position, velocity), then those that may yield
+        # (acceleration): each group is then a plain slice of the box matrices.
+        boxes = [lim for lim in self.limits if lim.is_box]
+        self.box_limits = ([lim for lim in boxes if not getattr(lim, "yields_to_position", False)]
+                           + [lim for lim in boxes if getattr(lim, "yields_to_position", False)])
         self.general_limits = [lim for lim in self.limits if not lim.is_box]
         for lim in self.box_limits:
             if lim.soft:
@@ -92,14 +96,13 @@ class SafetyQP:
         self._box_lo = np.full((nbox, size), -np.inf)
         self._box_hi = np.full((nbox, size), np.inf)
         later = np.array([getattr(lim, "yields_to_position", False) for lim in self.box_limits], dtype=bool)
-        self._first = np.flatnonzero(~later)
+        self._n_first = int((~later).sum())
         self._varying = [i for i, lim in enumerate(self.box_limits) if not getattr(lim, "constant", False)]
         for i, lim in enumerate(self.box_limits):
             if getattr(lim, "constant", False):
                 r = lim.rows(None)  # type: ignore[arg-type]  # constant rows do not read the context
                 self._box_lo[i, r.columns] = r.lo
                 self._box_hi[i, r.columns] = r.hi
-        self._later = np.flatnonzero(later)
         self._general_starts = np.array(self.offsets, dtype=np.int64)
         self.backend = backend
         backend.setup(np.concatenate([self.weights, np.ones(n_slack)]), mask)
@@ -114,13 +117,13 @@ class SafetyQP:
             r = self.box_limits[i].rows(ctx)
             box_lo[i, r.columns] = r.lo
             box_hi[i, r.columns] = r.hi
-        first, later = self._first, self._later
-        lb = box_lo[first].max(axis=0)
-        ub = box_hi[first].min(axis=0)
+        k = self._n_first
+        lb = box_lo[:k].max(axis=0)
+        ub = box_hi[:k].min(axis=0)
         relaxed = None
-        if later.size:
-            llo = box_lo[later].max(axis=0)
-            lhi = box_hi[later].min(axis=0)
+        if k < len(self.box_limits):
+            llo = box_lo[k:].max(axis=0)
+            lhi = box_hi[k:].min(axis=0)
             miss = np.maximum(llo - ub, lb - lhi)  # > 0: the later interval misses [lb, ub] by this much
             if relax is not None and miss.max() > 0.0:
                 ok = (miss > 0.0) & (miss <= relax)
