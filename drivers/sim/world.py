@@ -267,11 +267,23 @@ class PybulletWorld:
             self._command_fingers(self.gripper_max_width, 40.0)
             self.gripper_target = self.gripper_max_width
             self.regrasp_blocked = False
+        self._settle_tools()
         self.draw = self.workpiece.sample(self.rng)
         self._build_sheet(self.draw)
         self.signals = TaskSignals()
         self.ft_history.clear()
         self._settle = SETTLE_STEPS
+
+    def _settle_tools(self, steps: int = 120) -> None:
+        """Step the arms holding still before the episode's clock runs: a freshly made tool constraint
+        kicks for its first steps (a kN spike on the F/T), which must never reach the safety monitor."""
+        for _ in range(steps):
+            for arm in self.arms.values():
+                self._arm_torques(arm)
+            self.c.stepSimulation()
+        for arm in self.arms.values():
+            self._update_gravity(arm)
+        self._read_ft()
 
     def _build_sheet(self, draw: EpisodeDraw) -> None:
         c = self.c
