@@ -238,7 +238,7 @@ class SafetyFilter:
         if out.shape != (self.layout.size,):
             raise _Fault(SafetyEventKind.NON_FINITE_INPUT, f"{what} has {out.shape[0]} values, expected "
                          f"{self.dofs}")
-        if not math.isfinite(out.sum()):  # one NaN or inf makes the sum non-finite
+        if not math.isfinite(out @ out):  # one NaN or inf (or an absurd 1e154) makes it non-finite
             bad = [name for name, arm in self.arms.items() if not np.isfinite(out[arm.columns]).all()]
             raise _Fault(SafetyEventKind.NON_FINITE_INPUT, f"{what} is not finite for {bad}", robots=bad)
         return out

@@ -54,6 +54,21 @@ class Assembled:
         return bool(np.isfinite(total) and not np.isnan(self.lb.sum() + self.ub.sum()))
 
 
+def _rows_max(m: np.ndarray, start: int, stop: int) -> np.ndarray:
+    """Column-wise max of rows start..stop-1 (pairwise ufuncs: cheaper than a reduction for a few rows)."""
+    out = m[start].copy()
+    for i in range(start + 1, stop):
+        np.maximum(out, m[i], out=out)
+    return out
+
+
+def _rows_min(m: np.ndarray, start: int, stop: int) -> np.ndarray:
+    out = m[start].copy()
+    for i in range(start + 1, stop):
+        np.minimum(out, m[i], out=out)
+    return out
+
+
 class SafetyQP:
     def __init__(self, size: int, limits: Sequence[Limit], weights: np.ndarray, slack_penalty: float,
                  backend: QPBackend) -> None:
@@ -117,13 +132,11 @@ class SafetyQP:
             r = self.box_limits[i].rows(ctx)
             box_lo[i, r.columns] = r.lo
             box_hi[i, r.columns] = r.hi
-        k = self._n_first
-        lb = box_lo[:k].max(axis=0)
-        ub = box_hi[:k].min(axis=0)
+        k, nb = self._n_first, len(self.box_limits)
+        lb, ub = _rows_max(box_lo, 0, k), _rows_min(box_hi, 0, k)
         relaxed = None
-        if k < len(self.box_limits):
-            llo = box_lo[k:].max(axis=0)
-            lhi = box_hi[k:].min(axis=0)
+        if k < nb:
+            llo, lhi = _rows_max(box_lo, k, nb), _rows_min(box_hi, k, nb)
             miss = np.maximum(llo - ub, lb - lhi)  # > 0: the later interval misses [lb, ub] by this much
             if relax is not None and miss.max() > 0.0:
                 ok = (miss > 0.0) & (miss <= relax)
