@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import torch
 
-__all__ = ["bench_baselines", "build_untrained"]
+__all__ = ["bench_baselines", "build_untrained", "train_step_seconds"]
 
 
 def _spec(cell: Any, cameras: tuple[str, ...] | None) -> Any:
@@ -103,3 +103,44 @@ def bench_baselines(cell_path: str, *, plans: int = 20, ticks: int = 2000, names
                                  "parameters": sum(p.numel() for p in getattr(policy, "model", getattr(
                                      policy, "net", None)).parameters())}
     return out
+
+
+def train_step_seconds(name: str, cell_path: str, *, steps: int = 3) -> dict[str, Any]:
+    """Median wall time of one optimiser step at the default config's batch size and sizes (random data), and
+    the batch size: an epoch of N samples costs about N / batch steps."""
+    import torch.nn.functional as F
+    from dpaftg_ctrl.policies.baselines.config import config_model
+    from dpaftg_ctrl.policies.baselines.train import build_model
+
+    from dpaftg_ctrl.config import load_cell_config
+
+    cell = load_cell_config(cell_path)
+    cfg = config_model(name)(policy=name)
+    spec = _spec(cell, cfg.data.cameras)
+    model = build_model(cfg, spec).train()
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-4)
+    c, (h, w) = len(spec.camera_order), cfg.data.image_size
+    out_dim = spec.action_dim + spec.gripper_dim
+    b = cfg.train.batch_size if name == "bc" else cfg.diffusion.train.batch_size
+    images = torch.randint(0, 255, (b, c, 3, h, w), dtype=torch.uint8)
+    t_h = getattr(cfg.data, "history_steps", 1)
+    force, q = torch.randn(b, t_h, spec.wrench_dim), torch.randn(b, t_h, spec.action_dim)
+
+    def step() -> torch.Tensor:
+        if name == "bc":
+            feats = model.features(images) if c else torch.zeros((b, 0))
+            return F.mse_loss(model(feats, torch.randn(b, model.fast_dim)), torch.randn(b, out_dim))
+        planner = model.planner
+        cond = planner.condition(images if c else None, force, q)
+        length, dim = planner.cfg.latent_horizon, planner.latent_dim
+        return planner.loss(cond, torch.randn(b, length, dim))
+
+    times = []
+    for _ in range(steps + 1):
+        t = time.perf_counter()
+        loss = step()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        times.append(time.perf_counter() - t)
+    return {"policy": name, "batch": b, "cameras": c, "image_size": [h, w], "step_s": float(np.median(times[1:]))}
