@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -85,8 +85,16 @@ class _Fault(Exception):
 
 
 class SafetyFilter:
+    """The QP safety filter of a cell (see the module docstring and docs/safety.md).
+
+    A new kind of limit is a :class:`~dpaftg_ctrl.safety.limits.Limit` subclass passed in ``extra_limits``:
+    the QP stacks its rows with the others (box rows are hard and checked exactly; general rows are soft
+    unless ``soft = False``, in which case the independent check holds them to 1e-6 too).
+    """
+
     def __init__(self, config: SafetyConfig, robots: list[tuple[str, RobotModel, str]], control_hz: float,
-                 force_sensors: list[tuple[str, str, str]] = (), backend: QPBackend | str | None = None) -> None:
+                 force_sensors: list[tuple[str, str, str]] = (), *, backend: QPBackend | str | None = None,
+                 extra_limits: Sequence[Limit] = ()) -> None:
         """``robots``: (name, model placed at its base, tool frame); ``force_sensors``: (name, robot, frame)."""
         self.config = config
         self.dt = 1.0 / float(control_hz)
@@ -122,6 +130,7 @@ class SafetyFilter:
                     arm_a, arm_b, iiwa_capsules(arm_a.tool_frame), iiwa_capsules(arm_b.tool_frame),
                     min_distance=config.min_arm_distance, rate=config.distance_rate, count=config.distance_rows,
                     activation=config.distance_activation))
+        self.limits += list(extra_limits)
         tol = config.limit_tolerance
         self._lower_tol = np.concatenate([b.position.lower for b in self.brakes.values()]) - tol
         self._upper_tol = np.concatenate([b.position.upper for b in self.brakes.values()]) + tol
@@ -139,10 +148,14 @@ class SafetyFilter:
         self.qp = SafetyQP(self.layout.size, self.limits, weights, self.config.slack_penalty, solver)
 
     @classmethod
-    def from_config(cls, cell: CellConfig, backend: QPBackend | str | None = None) -> SafetyFilter:
+    def from_config(cls, cell: CellConfig, backend: QPBackend | str | None = None,
+                    extra_limits: Sequence[Limit] = ()) -> SafetyFilter:
+        """Both arms from the robot model at their base poses, their tool frames, the cell's F/T sensors,
+        ``cell.safety`` limits, control period ``1 / cell.rates.control_hz``; ``backend`` overrides
+        ``safety.backend``."""
         robots = [(r.name, RobotModel(r.base_pose.matrix(), name=r.model), r.tool_frame) for r in cell.robots]
         sensors = [(s.name, s.robot, s.frame) for s in cell.force_sensors]
-        return cls(cell.safety, robots, cell.rates.control_hz, sensors, backend)
+        return cls(cell.safety, robots, cell.rates.control_hz, sensors, backend=backend, extra_limits=extra_limits)
 
     # -- public API -------------------------------------------------------------------------------
     @property

@@ -13,11 +13,13 @@ from dpaftg_ctrl.safety.context import TickContext
 from dpaftg_ctrl.safety.limits import (
     ArmDistance,
     ContactForceBarrier,
+    Limit,
     LowPassForce,
     WorkspaceBox,
     barrier_rate,
     segment_distances,
 )
+from dpaftg_ctrl.safety.rows import Rows
 
 from dpaftg_ctrl.config.cell import load_cell_config
 from dpaftg_ctrl.robot_model import RobotModel
@@ -173,3 +175,32 @@ def test_distance_cull_never_drops_a_pair_within_the_activation_distance() -> No
         assert near <= set(dist.candidates())
         checked += len(near)
     assert checked > 100
+
+
+class _ElbowSum(Limit):
+    """An integrator's limit: a hard general row, |qd_3 + qd_5| <= 0.2 on the chisel arm."""
+
+    soft = False
+
+    def __init__(self, columns: slice) -> None:
+        self.name, self.columns, self.count = "elbow_sum", columns, 1
+        self._a = np.zeros((1, columns.stop - columns.start))
+        self._a[0, [3, 5]] = 1.0
+
+    def rows(self, ctx: TickContext) -> Rows:
+        return Rows(self.name, self.columns, np.array([-0.2]), np.array([0.2]), soft=False, A=self._a)
+
+
+def test_an_added_limit_is_stacked_and_held() -> None:
+    f0 = SafetyFilter.from_config(CELL)
+    f = SafetyFilter.from_config(CELL, extra_limits=[_ElbowSum(f0.arms["chisel_arm"].columns)])
+    rng = np.random.default_rng(3)
+    prev = {n: np.zeros(7) for n in HOME}
+    for k in range(200):
+        nominal = {n: rng.uniform(-1, 1, 7) for n in HOME}
+        res = f.filter(FilterState(k * f.dt, HOME, prev, {}), nominal)
+        assert not res.braking, res.event
+        cmd = res.command["chisel_arm"]
+        assert abs(cmd[3] + cmd[5]) <= 0.2 + 1e-6
+        prev = res.command
+    assert "elbow_sum" in res.active or abs(cmd[3] + cmd[5]) < 0.2
