@@ -136,8 +136,12 @@ class OsqpBackend(QPBackend):
         inner.update_data_mat(P_x=None, P_i=None, A_x=ax, A_i=None)
         inner.solve()
         info = inner.info
-        status = info.status_val
-        if status != self._solved:
+        if info.status_val != self._solved:  # a warm start from an unrelated problem can stall ADMM: retry cold
+            self.reset()
+            inner.solve()
+            info = inner.info
+        if info.status_val != self._solved:
+            self.reset()
             return SolveOutcome(None, False, str(info.status), int(info.iter))
         return SolveOutcome(np.array(inner.solution.x), True, "solved", int(info.iter))
 

@@ -7,7 +7,9 @@
 2. Kinematics: each arm's model is updated once; the limits read tool poses and Jacobians from it.
 3. Rows: the limits' rows are stacked. A state beyond a joint limit (more than ``limit_tolerance``) or an
    empty hard box (position, velocity and acceleration rows in conflict) brakes without solving.
-4. A nominal command that already meets every row is returned unchanged, without a solve.
+4. A nominal command that already meets every row is returned unchanged, without a solve; one that only
+   leaves the hard box is clipped onto it, also without a solve, when the clipped command meets every
+   general row (with a separable cost and per-joint intervals that is the exact optimum).
 5. Solve, then accept only a success status with finite values whose box rows, checked independently, hold
    to 1e-4; the residue is projected exactly (clipped) onto the box so every hard row holds to machine
    precision. Anything else brakes and resets the solver's warm start.
@@ -196,6 +198,12 @@ class SafetyFilter:
             modified = False
             if self.qp.satisfies(problem, qn, gx):  # (a NaN row fails every comparison: it never passes here)
                 x = qn.copy()
+            elif self.qp.satisfies(problem, clipped := np.minimum(np.maximum(qn, problem.lb), problem.ub),
+                                   gx := problem.G @ clipped):
+                # The cost is separable and the hard rows are per-joint intervals, so the clipped nominal is
+                # the exact minimiser over the box; meeting every general row too, it is the QP's optimum.
+                x = clipped
+                modified = True
             else:
                 if not problem.finite():  # defence in depth: inputs were checked, rows must be finite too
                     raise _Fault(SafetyEventKind.NON_FINITE_INPUT, "constraint rows are not finite")

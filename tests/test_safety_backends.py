@@ -51,3 +51,24 @@ def test_available_backends_and_refusal() -> None:
     assert {"osqp", "daqp", "quadprog"} <= set(names)
     with pytest.raises(ValueError, match="install"):
         make_backend("no_such_solver")
+
+
+def test_shortcuts_give_the_qp_optimum() -> None:
+    """The unchanged and the clipped nominal (taken without a solve) equal what the solver would return."""
+    f = SafetyFilter.from_config(CELL, backend="daqp")
+    shortcut = 0
+    for s in trajectory_samples(CELL, 400, seed=11):
+        res = f.filter(s.state, s.nominal)
+        assert not res.braking
+        if res.solve_time_s > 0:
+            continue
+        shortcut += 1
+        q, prev = f._read_state(s.state)
+        ctx = f._context(s.state, q, prev)
+        problem = f.qp.assemble(ctx, f._relax)
+        qn = f._gather(s.nominal, "nominal")
+        out = f.qp.solve(problem, qn)
+        assert out.ok
+        x = np.concatenate([res.command[n] for n in f.robot_names])
+        np.testing.assert_allclose(x, out.x, atol=1e-6)
+    assert shortcut > 100

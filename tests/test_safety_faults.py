@@ -136,10 +136,15 @@ class LyingBackend(DaqpBackend):
         return SolveOutcome(np.full(data.c.shape, self.answer), True, "solved")
 
 
+def needs_solve() -> dict:
+    """A wrench above F_max: the force row demands a retreat that no clipped command gives, so a solve runs."""
+    return {"chisel_ft": Wrench(1.0, np.array([0.0, 0.0, 45.0]), np.zeros(3))}
+
+
 def test_solver_exception_brakes_and_resets_the_warm_start() -> None:
     backend = RaisingBackend()
     f = SafetyFilter.from_config(CELL, backend=backend)
-    res = f.filter(state(), nominal(3.0))  # infeasible nominal: needs a solve
+    res = f.filter(state(wrenches=needs_solve()), nominal(0.0))
     assert_braking(f, res, PREV, SafetyEventKind.SOLVER_FAILURE)
     assert "injected solver fault" in res.event.message
     assert backend.resets >= 1
@@ -149,17 +154,17 @@ def test_solver_exception_brakes_and_resets_the_warm_start() -> None:
                                               (5.0, SafetyEventKind.CONSTRAINT_CHECK_FAILED)])
 def test_a_lying_solver_is_caught_by_the_independent_check(answer: float, kind: SafetyEventKind) -> None:
     f = SafetyFilter.from_config(CELL, backend=LyingBackend(answer))
-    res = f.filter(state(), nominal(3.0))
+    res = f.filter(state(wrenches=needs_solve()), nominal(0.0))
     assert_braking(f, res, PREV, kind)
 
 
 def test_osqp_stays_healthy_after_bad_inputs(f: SafetyFilter) -> None:
-    good = nominal(3.0)  # needs a solve
-    before = f.filter(state(), good)
-    assert not before.braking
+    good = nominal(0.0)
+    before = f.filter(state(wrenches=needs_solve()), good)
+    assert not before.braking and before.solve_time_s > 0
     for _ in range(3):
         f.filter(state(), {n: np.full(7, np.nan) for n in NAMES})
-    after = f.filter(state(), good)
+    after = f.filter(state(wrenches=needs_solve()), good)
     assert not after.braking
     for name in NAMES:
         np.testing.assert_allclose(after.command[name], before.command[name], atol=1e-6)
