@@ -198,6 +198,11 @@ class ScriptedExpert(Policy):
             self.bias = self.bias_acc / self.bias_n
         return f - self.bias
 
+    def _mostly_free(self) -> bool:
+        """Most edges have visibly lifted: the peel does the rest, the chisel gets out of its way."""
+        flaps = self.ctx["flaps"]
+        return sum(f["lifted"] for f in flaps) >= 0.75 * len(flaps)
+
     def _gripper_near(self, chisel_edge: np.ndarray) -> bool:
         if self.grasp_flap is None:
             return False
@@ -232,7 +237,8 @@ class ScriptedExpert(Policy):
             goal = np.r_[edge + heading * self.depth, surface + 0.0015]
             if self.t_phase > 2.2 and np.linalg.norm(pos - goal) < 0.004:
                 self._set_phase(CHISELING)
-        elif self.phase == SEPARATION or (self.phase >= GRIPPER_APPROACH and self._gripper_near(edge)):
+        elif self.phase == SEPARATION or (self.phase >= GRIPPER_APPROACH and (
+                self._gripper_near(edge) or self._mostly_free())):
             # clear the way for the gripper and the lifted sheet: out from under the edge first, then up
             self.depth = max(self.depth - 0.05 * self.dt, -0.04)
             if self.depth < -0.01:
