@@ -200,6 +200,9 @@ class ArmDistance(Limit):
         self.activation = float(activation)  # pairs further than min_distance + activation get no row
         self.rate = float(rate)
         self.last_distance = np.inf  # smallest surface distance at the last tick; inf: none within activation
+        width = self.columns.stop - self.columns.start
+        self._off = Rows(self.name, self.columns, np.full(self.count, -INACTIVE), np.full(self.count, INACTIVE),
+                         soft=True, A=np.zeros((self.count, width)))  # no pair near: the same rows every time
 
     def _update_points(self) -> None:
         na = self.a.points.shape[0]
@@ -226,15 +229,15 @@ class ArmDistance(Limit):
         return dist - self._radii[pairs], s, t, m
 
     def rows(self, ctx: TickContext) -> Rows:
-        width = self.columns.stop - self.columns.start
-        A = np.zeros((self.count, width))
-        lo = np.full(self.count, -INACTIVE)
-        hi = np.full(self.count, INACTIVE)
         self._update_points()
         candidates = self.candidates() if np.isfinite(self.activation) else np.arange(self._npairs)
         if candidates.size == 0:
             self.last_distance = np.inf  # every pair is beyond the activation distance
-            return Rows(self.name, self.columns, lo, hi, soft=True, A=A)
+            return self._off
+        width = self.columns.stop - self.columns.start
+        A = np.zeros((self.count, width))
+        lo = np.full(self.count, -INACTIVE)
+        hi = np.full(self.count, INACTIVE)
         surface, s, t, m = self._exact(candidates)
         order = np.argsort(surface)[: self.count]
         self.last_distance = float(surface[order[0]])

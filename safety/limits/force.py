@@ -61,7 +61,8 @@ class ContactForceBarrier(Limit):
         self.filter = LowPassForce(cutoff_hz)
         self.force_world = np.zeros(3)  # last filtered force in world axes (for logs and tests)
         self._direction = np.zeros(3)
-        self._off = (np.array([-INACTIVE]), np.array([INACTIVE]))
+        self._off_rows = Rows(self.name, columns, np.array([-INACTIVE]), np.array([INACTIVE]), soft=True,
+                              A=np.zeros((1, columns.stop - columns.start)))
 
     def reset(self) -> None:
         self.filter.reset()
@@ -84,7 +85,7 @@ class ContactForceBarrier(Limit):
             self.force_world = rotation @ self.filter.value
         norm = self.force_norm
         if norm < self.activation or norm == 0.0:
-            return Rows(self.name, self.columns, *self._off, soft=True, A=np.zeros((1, self.count_columns)))
+            return self._off_rows
         push = -self.force_world / norm
         a = (push @ arm.tool_jacobian[:3])[None, :]
         return Rows(self.name, self.columns, np.array([-INACTIVE]),

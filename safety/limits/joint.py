@@ -42,17 +42,23 @@ class JointPositionLimit(Limit):
         if np.any(self.lower >= self.upper):
             raise ValueError(f"{self.name}: position margin {margin} rad leaves no joint range")
         self.accel = np.broadcast_to(np.asarray(accel, dtype=np.float64), (self.count,)).copy()
-        self._8a = np.tile(8.0 * self.accel, 2)
+        self._2a = np.tile(2.0 * self.accel, 2)
         self._half_a = np.tile(0.5 * self.accel, 2)
         self._d = np.empty(2 * self.count)
+        self._dt, self._half_a_dt = 0.0, np.zeros(2 * self.count)
 
     def bounds(self, q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Velocity interval the position limit allows at ``q`` (also used by the braking command)."""
-        # braking_velocity for both sides at once: sqrt(max(8 a d, 0)) / 2 - a dt / 2
-        n = self.count
-        self._d[:n] = self.upper - q
-        self._d[n:] = q - self.lower
-        v = np.sqrt(np.maximum(self._d * self._8a, 0.0)) * 0.5 - self._half_a * dt
+        # braking_velocity for both sides at once, in place: sqrt(max(2 a d, 0)) - a dt / 2
+        n, d = self.count, self._d
+        if dt != self._dt:
+            self._dt, self._half_a_dt = dt, self._half_a * dt
+        np.subtract(self.upper, q, out=d[:n])
+        np.subtract(q, self.lower, out=d[n:])
+        np.multiply(d, self._2a, out=d)
+        np.maximum(d, 0.0, out=d)
+        v = np.sqrt(d)
+        v -= self._half_a_dt
         return -v[n:], v[:n]
 
     def rows(self, ctx: TickContext) -> Rows:

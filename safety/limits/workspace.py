@@ -23,10 +23,13 @@ class WorkspaceBox(Limit):
         self.lower = np.asarray(lower, dtype=np.float64)
         self.upper = np.asarray(upper, dtype=np.float64)
         self.rate = float(rate)
+        self._dt, self._gain = 0.0, 0.0
 
     def rows(self, ctx: TickContext) -> Rows:
         arm = ctx.arms[self.robot]
-        gain = barrier_rate(self.rate, ctx.dt)
+        if ctx.dt != self._dt:
+            self._dt, self._gain = ctx.dt, barrier_rate(self.rate, ctx.dt)
+        gain = self._gain
         p = arm.tool_position
         return Rows(self.name, self.columns, gain * (self.lower - p), gain * (self.upper - p), soft=True,
                     A=arm.tool_jacobian[:3])
