@@ -239,13 +239,30 @@ class Robot(Device):
 
 
 class ForceSensor(Device):
-    """A 6-axis force/torque sensor. ``tare()`` zeroes the current reading (software bias)."""
+    """A 6-axis force/torque sensor. ``tare()`` zeroes the current reading (software bias).
+
+    ``drain()`` returns every sample received since its previous call, oldest first, so that a recorder can
+    keep the sensor's native rate (1 kHz) while the control loop reads only the newest. Drivers with a
+    receive thread keep a bounded queue (``_drain``); the default returns the newest sample when it is new.
+    """
 
     kind = "force_sensor"
+    _last_drained: float | None = None
 
     def read(self) -> Wrench | None:
         self._require_connected()
         return self._read()
+
+    def drain(self) -> list[Wrench]:
+        self._require_connected()
+        return self._drain()
+
+    def _drain(self) -> list[Wrench]:
+        sample = self._read()
+        if sample is None or sample.stamp == self._last_drained:
+            return []
+        self._last_drained = sample.stamp
+        return [sample]
 
     def _peek(self) -> Any:
         return self._read()

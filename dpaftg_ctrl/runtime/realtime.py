@@ -111,7 +111,7 @@ class RealtimeRunner:
         self.stats = TimingStats()
         self.recorder = None if recorder is None else TickRecorder(
             recorder, list(cell.robots), list(cell.force_sensors), list(cell.grippers),
-            {n: g.max_width for n, g in cell.grippers.items()})
+            {n: g.max_width for n, g in cell.grippers.items()}, sensors=cell.force_sensors)
         self.telemetry = telemetry
         self.core = ControlCore(cell, policy, safety_filter, monitor, recorder=self.recorder, telemetry=telemetry,
                                 stats=self.stats)

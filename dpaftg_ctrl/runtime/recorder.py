@@ -1,6 +1,6 @@
 """Writes a run into an episode (dpaftg_ctrl.recording): the streams and attributes the datasets read.
 
-Streams: ``control`` (each tick), ``wrench/<sensor>`` (each new sample the loop saw), ``gripper/<name>``,
+Streams: ``control`` (each tick), ``wrench/<sensor>`` (native rate, from the sensors' ``drain()``), ``gripper/<name>``,
 ``camera/<name>`` (frames the planner read), ``plan``, ``timing``. A failing write is counted and never stops
 the control loop (the robot matters more than its log).
 """
@@ -35,8 +35,11 @@ class TickRecorder:
     """Maps runtime data onto an EpisodeWriter-like object (``append``, ``add_event``, ``set_attrs``, ``close``)."""
 
     def __init__(self, writer: Any, robot_order: list[str], sensor_order: list[str], gripper_order: list[str],
-                 gripper_max: Mapping[str, float]) -> None:
+                 gripper_max: Mapping[str, float], *, sensors: Mapping[str, Any] | None = None) -> None:
+        """``sensors``: the force sensors by name; when given, ``wrench/<sensor>`` keeps their native rate
+        (every sample ``drain()`` returns), else it holds each new sample the control loop saw."""
         self.writer = writer
+        self.sensors = dict(sensors or {})
         self.robot_order = robot_order
         self.sensor_order = sensor_order
         self.gripper_order = gripper_order
@@ -77,6 +80,10 @@ class TickRecorder:
         }
         self._safe(self.writer.append, "control", t, **row)
         for s in self.sensor_order:
+            sensor = self.sensors.get(s)
+            if sensor is not None:
+                self._native_wrenches(s, sensor)
+                continue
             w = wrenches[s]
             if self._last_wrench_stamp.get(s) != w.stamp:
                 self._last_wrench_stamp[s] = w.stamp
@@ -86,6 +93,17 @@ class TickRecorder:
             if gs is not None:
                 self._safe(self.writer.append, f"gripper/{g}", t, width=gs.width, force=gs.force,
                            grasped=bool(gs.grasped))
+
+    def _native_wrenches(self, name: str, sensor: Any) -> None:
+        try:
+            samples = sensor.drain()
+        except Exception as exc:
+            self.errors += 1
+            if self.errors <= 3:
+                log.warning("draining %s failed (%s); the run goes on", name, exc)
+            return
+        for w in samples:
+            self._safe(self.writer.append, f"wrench/{name}", w.stamp, force=w.force, torque=w.torque)
 
     def timing(self, t: float, costs: Mapping[str, float]) -> None:
         self._safe(self.writer.append, "timing", t, **{k: float(v) for k, v in costs.items()})

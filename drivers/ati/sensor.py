@@ -36,6 +36,9 @@ DROP_COUNTERS = ("late", "duplicate", "implausible", "malformed", "foreign", "st
 TARE_WINDOW = 32  # raw samples averaged by a software tare
 
 
+NATIVE_QUEUE = 4096  # samples kept for drain(): 4 s at 1 kHz
+
+
 class AtiNetFtSensor(ForceSensor):
     def __init__(self, config: AtiNetFtConfig, context: DeviceContext) -> None:
         super().__init__(config.name, context.clock)
@@ -43,6 +46,7 @@ class AtiNetFtSensor(ForceSensor):
         for name in COUNTERS:
             self.errors.inc(name, 0)
         self._latest: LatestSample[Wrench] = LatestSample()
+        self._native: deque[Wrench] = deque(maxlen=NATIVE_QUEUE)  # every sample, for drain()
         self._meter = StreamMeter()
         self._tracker = SequenceTracker(config.max_sequence_gap)
         self._recent_raw: deque[np.ndarray] = deque(maxlen=TARE_WINDOW)
@@ -174,7 +178,9 @@ class AtiNetFtSensor(ForceSensor):
         with self._raw_lock:
             self._recent_raw.append(raw)
             bias = self._bias
-        self._latest.put(Wrench.from_vector(now, raw - bias, frame=self.config.frame))
+        wrench = Wrench.from_vector(now, raw - bias, frame=self.config.frame)
+        self._latest.put(wrench)
+        self._native.append(wrench)
         self.errors.inc("received")
         self._meter.record(now)
         self._first_record.set()
@@ -190,6 +196,13 @@ class AtiNetFtSensor(ForceSensor):
     # -- ForceSensor --------------------------------------------------------------------------------
     def _read(self) -> Wrench | None:
         return self._latest.get()
+
+    def _drain(self) -> list[Wrench]:
+        out = []
+        with contextlib.suppress(IndexError):  # deque.popleft is atomic; the receive thread only appends
+            while True:
+                out.append(self._native.popleft())
+        return out
 
     def _latest_stamp(self) -> float | None:
         sample = self._latest.get()
