@@ -256,3 +256,17 @@ def test_train_command_dispatches_on_the_policy_key(tmp_path, capsys):
     assert policy.requirements.cameras == ()
     slow = SlowObservation(1.0, {}, {"arm": np.zeros((12, DOF))}, {"ft": np.zeros((12, 6))}, np.zeros(12))
     assert np.asarray(policy.plan(slow).payload).shape == (H, DOF + 1)
+
+
+@pytest.mark.parametrize("name", ["dp_force", "rdp"])
+def test_non_finite_slow_history_is_refused_before_the_network(trained, name):
+    policy = policy_factory(name)(None, trained / name)
+    slow = _slow()
+    hist = np.array(slow.joint_history["arm"])
+    hist[3, 1] = np.nan
+    bad = SlowObservation(slow.stamp, slow.images, {"arm": hist}, slow.wrench_history, slow.history_stamps)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        policy.plan(bad)
+    missing = SlowObservation(slow.stamp, {}, slow.joint_history, slow.wrench_history, slow.history_stamps)
+    with pytest.raises(ValueError, match="no frame from camera 'cam'"):
+        policy.plan(missing)

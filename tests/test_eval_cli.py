@@ -80,3 +80,21 @@ def test_reproduce_dry_run_lists_every_stage(tmp_path, capsys):
     assert str(tmp_path / "runs" / "dpaftg_no_vq") in protocol
     abl = (tmp_path / "configs" / "dpaftg_fixed_skill.yaml").read_text()
     assert "fixed_skill: most_used" in abl
+
+
+def test_a_checkpoint_trained_for_another_cell_is_refused_before_any_trial(tmp_path, capsys):
+    from dpaftg_ctrl.policies.baselines.config import parse_baseline_config
+    from dpaftg_ctrl.policies.baselines.train import train_baseline
+    from policy_toys import write_toy_store
+
+    write_toy_store(tmp_path / "store", episodes=2, windows=3)
+    cfg = parse_baseline_config("policy: bc\ndata: {window_stride: 6, val_fraction: 0.0}\nhidden: 8\n"
+                                "train: {epochs: 1, batch_size: 64}")
+    train_baseline(cfg, tmp_path / "store", tmp_path / "bc", progress=False)
+    (tmp_path / "p.yaml").write_text(f"methods: {{BC: {tmp_path / 'bc'}}}\n")
+    rc = main(["eval", "--protocol", str(tmp_path / "p.yaml"), "--out", str(tmp_path / "out"), "--quick",
+               "--quiet"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "entry 'BC'" in err and "does not match the policy's data" in err
+    assert not (tmp_path / "out" / "results.json").exists()
