@@ -90,6 +90,8 @@ class ArmSim:
     payload_mass: float = 0.0
     payload_frame: str = "iiwa_flange"
     gravity_tau: np.ndarray = field(default_factory=lambda: np.zeros(7))
+    implicit_b: np.ndarray = field(default_factory=lambda: np.zeros((7, 7)))  # (M + hD + h^2 K)^-1 M
+    implicit_a: np.ndarray = field(default_factory=lambda: np.zeros((7, 7)))  # h (M + hD + h^2 K)^-1
     stop_decel: float = 4.0  # rad/s^2 while stopping
 
 
@@ -397,10 +399,16 @@ class PybulletWorld:
         self.signals.update(self, tick_peak, peak_vec)
 
     def _arm_torques(self, arm: ArmSim) -> None:
+        """The joint impedance law, evaluated implicitly: with the joint velocity the law itself leads to at the
+        end of the step (M + h D + h^2 K) qd' = M qd + h (K e + D qd_cmd), so that it is stable at any gain and
+        step. An explicit law went unstable (a growing 2-step oscillation of the wrist, 130 N on the F/T) when
+        joints 3 and 5 lined up: their counter-rotation has little inertia for D h / I < 2."""
         states = self.c.getJointStates(arm.body, arm.joints)
         arm.q = np.fromiter((s[0] for s in states), np.float64, len(states))
         arm.qd = np.fromiter((s[1] for s in states), np.float64, len(states))
-        tau = arm.stiffness * (arm.q_cmd - arm.q) + arm.damping * (arm.qd_cmd - arm.qd) + arm.gravity_tau
+        e = arm.q_cmd - arm.q
+        qd_next = arm.implicit_b @ arm.qd + arm.implicit_a @ (arm.stiffness * e + arm.damping * arm.qd_cmd)
+        tau = arm.stiffness * (e - self.h * qd_next) + arm.damping * (arm.qd_cmd - qd_next) + arm.gravity_tau
         arm.tau = np.clip(tau, -arm.tau_max, arm.tau_max)
         self.c.setJointMotorControlArray(arm.body, arm.joints, p.TORQUE_CONTROL, forces=arm.tau.tolist())
 
@@ -413,12 +421,22 @@ class PybulletWorld:
         arm.q_cmd = np.clip(q_next, lo, hi)
 
     def _update_gravity(self, arm: ArmSim) -> None:
+        """Gravity compensation and the implicit impedance matrices, once per control period."""
+        import pinocchio as pin
+
         g = arm.model.gravity(arm.q)
+        mass = pin.crba(arm.model.model, arm.model.data, arm.q).copy()
+        mass = np.triu(mass) + np.triu(mass, 1).T
         if arm.payload_mass > 0:
             arm.model.update(arm.q)
             jac = arm.model.frame_jacobian(arm.payload_frame)
             g = g + jac[:3].T @ np.array([0.0, 0.0, arm.payload_mass * GRAVITY])
+            mass += arm.payload_mass * jac[:3].T @ jac[:3]
         arm.gravity_tau = g
+        h = self.h
+        inv = np.linalg.inv(mass + np.diag(h * arm.damping + h * h * arm.stiffness))
+        arm.implicit_b = inv @ mass
+        arm.implicit_a = h * inv
 
     def _sheet_torques(self) -> None:
         if self.sheet is None:
