@@ -242,3 +242,15 @@ def test_recorded_to_zarr_and_read_back_identically_for_the_same_seed(tmp_path) 
         for key, value in a[stream].items():
             np.testing.assert_array_equal(value, b[stream][key], err_msg=f"{stream}/{key}")
     assert a["control"]["command"].shape == (60, 14)
+
+
+def test_recording_keeps_every_camera_even_when_the_policy_reads_none() -> None:
+    writer = MemoryWriter()
+    cell, _, r = runner(SinePolicy(cameras=()), writer=writer)
+    with cell:
+        res = r.run_episode(1.0, seed=0)
+    assert len(writer.rows["camera/wrist"]) == res.plans
+    cell, _, r = runner(SinePolicy(cameras=()), writer=MemoryWriter(), record_cameras=False)
+    with cell:
+        r.run_episode(1.0, seed=0)
+    assert "camera/wrist" not in r.writer.rows

@@ -66,7 +66,10 @@ class LockstepRunner:
     """Runs episodes of ``policy`` on a simulated ``cell`` (see the module docstring)."""
 
     def __init__(self, cell: Any, policy: Policy, safety_filter: Any = None, monitor: Any = None, *,
-                 planner_latency: float | None = None, recorder: Any = None, telemetry: Any = None) -> None:
+                 planner_latency: float | None = None, recorder: Any = None, telemetry: Any = None,
+                 record_cameras: bool | None = None) -> None:
+        """``record_cameras``: also read and record every camera of the cell at each plan (default: whenever
+        ``recorder`` is given), so that demonstrations carry all views whatever the policy itself reads."""
         cfg = cell.config
         if safety_filter is None:
             safety_filter, default_mon = default_shield(cfg)
@@ -90,8 +93,11 @@ class LockstepRunner:
         self.core = ControlCore(cell, policy, safety_filter, monitor, recorder=self.recorder, telemetry=telemetry,
                                 stats=self.stats)
         self.buffer = PlanBuffer()
+        if record_cameras is None:
+            record_cameras = recorder is not None
         self.slow = SlowObservationBuilder(self.core.history, cell.cameras, policy.requirements,
-                                           cell.context.resources.get("task_context"), cfg.safety.stale_camera_s)
+                                           cell.context.resources.get("task_context"), cfg.safety.stale_camera_s,
+                                           record_cameras=tuple(cell.cameras) if record_cameras else ())
 
     def _stepper(self) -> Any:
         stepper = self.cell.stepper

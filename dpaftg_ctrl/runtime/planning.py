@@ -1,6 +1,7 @@
 """The slow loop's pieces shared by every mode: building the slow observation, calling and checking the planner.
 
-Camera frames are read here only, at the planner rate, for the cameras the policy's requirements name.
+Camera frames are read here only, at the planner rate, for the cameras the policy's requirements name (and,
+while recording, for the other cameras too: demonstrations need every view, whatever the expert uses).
 """
 
 from __future__ import annotations
@@ -42,12 +43,15 @@ class SlowObservationBuilder:
     """Builds o_slow from the control-rate history and the cameras named by the policy's requirements."""
 
     def __init__(self, history: SensorHistory, cameras: Mapping[str, Camera], req: PolicyRequirements,
-                 context: Callable[[], Mapping[str, Any]] | None, stale_camera_s: float) -> None:
+                 context: Callable[[], Mapping[str, Any]] | None, stale_camera_s: float,
+                 *, record_cameras: tuple[str, ...] = ()) -> None:
+        """``record_cameras``: cameras read at each plan for the recording only (not shown to the policy)."""
         missing = [c for c in req.cameras if c not in cameras]
         if missing:
             raise ValueError(f"the policy needs cameras {missing}, the cell has {sorted(cameras)}")
         self.history = history
         self.cameras = {name: cameras[name] for name in req.cameras}
+        self.record_only = {name: cameras[name] for name in record_cameras if name not in self.cameras}
         self.req = req
         self.context = context
         self.stale_camera_s = stale_camera_s
@@ -81,6 +85,10 @@ class SlowObservationBuilder:
             while len(frames) < frames.maxlen:  # start of an episode: repeat the first frame
                 frames.appendleft(frames[0])
             images[name] = list(frames)
+        for name, cam in self.record_only.items():
+            frame = cam.read()
+            if frame is not None:
+                self.last_frames[name] = frame
         context = dict(self.context()) if self.context is not None else {}
         return SlowObservation(stamp=float(stamps[-1]), images=images, joint_history=joints,
                                wrench_history=wrenches, history_stamps=stamps,
