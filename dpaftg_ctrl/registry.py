@@ -9,10 +9,12 @@ callable returning either. A config file only ever names a registered type, neve
 from __future__ import annotations
 
 import importlib
+import json
 import threading
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 if TYPE_CHECKING:
@@ -178,3 +180,28 @@ def policy_factory(name: str) -> Callable[..., Any]:
             return ep.load()
     known = sorted(BUILTIN_POLICIES) + sorted(ep.name for ep in entry_points(group=POLICY_ENTRY_POINT_GROUP))
     raise KeyError(f"unknown policy '{name}'; known: {known}")
+
+
+def load_policy(spec: str | Path, cell: Any, **options: Any) -> Any:
+    """Build a policy from a registered name (``expert``) or a checkpoint directory.
+
+    A checkpoint directory holds ``config.json`` whose ``policy`` key names the registered factory; the
+    factory loads its weights from the directory. Raises ``ValueError`` with the reason otherwise.
+    """
+    path = Path(spec)
+    if path.is_dir():
+        meta_path = path / "config.json"
+        if not meta_path.is_file():
+            raise ValueError(f"{path}: not a checkpoint directory (no config.json)")
+        try:
+            name = json.loads(meta_path.read_text()).get("policy")
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"{meta_path}: unreadable ({exc})") from None
+        if not isinstance(name, str):
+            raise ValueError(f"{meta_path} names no policy")
+        return policy_factory(name)(cell, path, **options)
+    try:
+        factory = policy_factory(str(spec))
+    except KeyError as exc:
+        raise ValueError(f"policy '{spec}': neither a checkpoint directory nor {exc.args[0]}") from None
+    return factory(cell, None, **options)

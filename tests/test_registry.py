@@ -94,3 +94,18 @@ def test_shared_resources_are_built_once():
     a = ctx.shared("world", lambda: calls.append(1) or object())
     b = ctx.shared("world", lambda: calls.append(1) or object())
     assert a is b and len(calls) == 1
+
+
+def test_load_policy_refuses_what_is_not_a_policy(tmp_path):
+    from dpaftg_ctrl.registry import load_policy
+
+    with pytest.raises(ValueError, match=r"no config\.json"):
+        load_policy(tmp_path, None)
+    (tmp_path / "config.json").write_text('{"format_version": 1}')
+    with pytest.raises(ValueError, match="names no policy"):
+        load_policy(tmp_path, None)
+    (tmp_path / "config.json").write_text("{not json")
+    with pytest.raises(ValueError, match="unreadable"):
+        load_policy(tmp_path, None)
+    with pytest.raises(ValueError, match="neither a checkpoint directory nor unknown policy 'nope'"):
+        load_policy("nope", None)

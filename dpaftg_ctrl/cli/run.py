@@ -7,7 +7,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import subprocess
 import sys
 import time
@@ -19,22 +18,12 @@ __all__ = ["load_policy", "register"]
 
 def load_policy(spec: str, cfg: Any) -> Any:
     """A registered policy name (``expert``) or a checkpoint directory (its ``config.json`` names the policy)."""
-    from dpaftg_ctrl.registry import policy_factory
+    from dpaftg_ctrl.registry import load_policy as build
 
-    path = Path(spec)
-    if path.is_dir():
-        meta = path / "config.json"
-        if not meta.is_file():
-            raise SystemExit(f"dpaftg: checkpoint {path} has no config.json")
-        name = json.loads(meta.read_text()).get("policy")
-        if not isinstance(name, str):
-            raise SystemExit(f"dpaftg: {meta} names no policy")
-        return policy_factory(name)(cfg, path)
     try:
-        factory = policy_factory(spec)
-    except KeyError as exc:
-        raise SystemExit(f"dpaftg: --policy {spec}: neither a checkpoint directory nor {exc.args[0]}") from None
-    return factory(cfg, None)
+        return build(spec, cfg)
+    except ValueError as exc:
+        raise SystemExit(f"dpaftg: --policy {spec}: {exc}") from None
 
 
 def _load_cell(path: str) -> Any:

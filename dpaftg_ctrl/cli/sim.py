@@ -35,7 +35,7 @@ class SimSession:
         """``shield``: (safety filter, monitor) to use instead of the cell's (tests); None: the cell's."""
         from dpaftg_ctrl.cell import Cell
         from dpaftg_ctrl.config import load_cell_config
-        from dpaftg_ctrl.registry import policy_factory
+        from dpaftg_ctrl.registry import load_policy
 
         cfg = load_cell_config(cell_path)
         if cfg.simulation is None:
@@ -51,16 +51,10 @@ class SimSession:
         self.cfg = cfg
         self.cell = Cell.from_config(cfg)  # builds the world: a bad workpiece is refused here
         self.cell.connect()
-        policy_path = Path(policy)
-        if policy_path.is_dir():
-            meta = json.loads((policy_path / "policy.json").read_text()) if (policy_path / "policy.json").exists() \
-                else {}
-            name = meta.get("policy", meta.get("name"))
-            if not name:
-                raise SystemExit(f"{policy_path}: a checkpoint directory needs policy.json naming its policy")
-            self.policy = policy_factory(name)(cfg, policy_path, **(policy_options or {}))
-        else:
-            self.policy = policy_factory(policy)(cfg, None, **(policy_options or {}))
+        try:  # a registered name or a checkpoint directory (its config.json names the policy)
+            self.policy = load_policy(policy, cfg, **(policy_options or {}))
+        except ValueError as exc:
+            raise SystemExit(f"dpaftg: --policy {policy}: {exc}") from None
         self.planner_latency = planner_latency
         self.shield = shield
         self.resources = self.cell.context.resources

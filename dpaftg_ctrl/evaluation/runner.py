@@ -28,19 +28,12 @@ def write_json(path: Path, data: Any) -> None:
 def load_entry_policy(spec: str, cell_cfg: Any, options: dict[str, Any]) -> Any:
     """A checkpoint directory (its ``config.json`` names the policy) through the registry; None for a policy
     name (the session builds it)."""
-    from dpaftg_ctrl.registry import policy_factory
+    from dpaftg_ctrl.registry import load_policy, policy_factory
 
-    path = Path(spec)
-    if not path.is_dir():
+    if not Path(spec).is_dir():
         policy_factory(spec)  # an unknown name fails now, before any trial
         return None
-    meta_path = path / "config.json"
-    if not meta_path.is_file():
-        raise ValueError(f"{path}: not a checkpoint directory (no config.json)")
-    name = json.loads(meta_path.read_text()).get("policy")
-    if not isinstance(name, str):
-        raise ValueError(f"{meta_path} names no policy")
-    return policy_factory(name)(cell_cfg, path, **options)
+    return load_policy(spec, cell_cfg, **options)
 
 
 class EvalRunner:
