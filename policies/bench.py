@@ -23,7 +23,6 @@ def build_untrained_policy(cell: Any, cfg: Any = None) -> Any:
     from dpaftg_ctrl.policies.data.normalizer import Normalizer, NormalizerSet
     from dpaftg_ctrl.policies.dpaftg import DpaftgPolicy
     from dpaftg_ctrl.policies.model import DpaftgModel
-
     from dpaftg_ctrl.robot_model import RobotModel
 
     cfg = cfg or DpaftgConfig()
@@ -73,9 +72,8 @@ def _stats(samples: list[float], scale: float) -> dict[str, float]:
 def bench_policy(cell_path: str | Path = "configs/cells/sim_pair.yaml", *, ticks: int = 5000, plans: int = 30,
                  ddpm_plans: int = 8, ddim_steps: int | None = None, planner_threads: int | None = None,
                  config: str | Path | None = None) -> dict[str, Any]:
-    from dpaftg_ctrl.policies.config import load_policy_config
-
     from dpaftg_ctrl.config import load_cell_config
+    from dpaftg_ctrl.policies.config import load_policy_config
     from dpaftg_ctrl.policy import Plan
 
     cell = load_cell_config(cell_path)

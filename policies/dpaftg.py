@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 import torch
+from pydantic import ValidationError
+
 from dpaftg_ctrl.policies.checkpoint import CheckpointError, check_state, read_checkpoint, validation_message
 from dpaftg_ctrl.policies.config import DpaftgConfig
 from dpaftg_ctrl.policies.data.episodes import DatasetSpec, resize_images
@@ -19,8 +21,6 @@ from dpaftg_ctrl.policies.data.normalizer import NormalizerSet
 from dpaftg_ctrl.policies.data.windows import history_rows
 from dpaftg_ctrl.policies.model import DpaftgModel
 from dpaftg_ctrl.policies.motion import MotionStepper
-from pydantic import ValidationError
-
 from dpaftg_ctrl.policy import Plan, Policy, PolicyRequirements
 from dpaftg_ctrl.types import Action, FastObservation, GripperCommand, SlowObservation
 

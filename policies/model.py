@@ -5,12 +5,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from torch import nn
+
 from dpaftg_ctrl.policies.config import DpaftgConfig
 from dpaftg_ctrl.policies.data.episodes import DatasetSpec
 from dpaftg_ctrl.policies.motion import MotionPolicyNet
 from dpaftg_ctrl.policies.planner import TaskPlanner
 from dpaftg_ctrl.policies.vqvae import VQVAE
-from torch import nn
 
 __all__ = ["DpaftgModel", "ModelDims", "fast_noise_std"]
 

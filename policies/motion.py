@@ -17,9 +17,10 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
+from torch import nn
+
 from dpaftg_ctrl.policies.nets.mlp import mlp
 from dpaftg_ctrl.policies.vqvae import GruDecoder
-from torch import nn
 
 __all__ = ["MotionPolicyNet", "MotionStepper"]
 

@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+from torch import nn
+
 from dpaftg_ctrl.policies.config import PlannerConfig
 from dpaftg_ctrl.policies.diffusion import NoiseSchedule, ddim_sample, ddpm_sample
 from dpaftg_ctrl.policies.nets.obs_encoder import SlowObsEncoder
 from dpaftg_ctrl.policies.nets.unet1d import ConditionalUnet1D
-from torch import nn
 
 __all__ = ["TaskPlanner"]
 

@@ -16,8 +16,9 @@ import math
 
 import torch
 import torch.nn.functional as F
-from dpaftg_ctrl.policies.nets.mlp import mlp
 from torch import nn
+
+from dpaftg_ctrl.policies.nets.mlp import mlp
 
 __all__ = ["VQVAE", "Codebook", "GruDecoder", "WindowEncoder", "codebook_usage", "kmeans"]
 

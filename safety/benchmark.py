@@ -21,10 +21,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from dpaftg_ctrl.safety.filter import FilterState, SafetyFilter
 
 from dpaftg_ctrl.config.cell import CellConfig
 from dpaftg_ctrl.robot_model import RobotModel
+from dpaftg_ctrl.safety.filter import FilterState, SafetyFilter
 from dpaftg_ctrl.types import Wrench
 
 __all__ = ["HardLimits", "Sample", "format_report", "random_samples", "run_benchmark", "trajectory_samples"]

@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from dpaftg_ctrl.safety.limits.joint import JointAccelerationLimit, JointPositionLimit, JointVelocityLimit
 
 __all__ = ["ArmBrake"]

@@ -24,6 +24,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from dpaftg_ctrl.config.cell import CellConfig
+from dpaftg_ctrl.config.safety import SafetyConfig
+from dpaftg_ctrl.robot_model import RobotModel
 from dpaftg_ctrl.safety.backends import QPBackend, make_backend
 from dpaftg_ctrl.safety.braking import ArmBrake
 from dpaftg_ctrl.safety.context import ArmKinematics, TickContext
@@ -39,10 +43,6 @@ from dpaftg_ctrl.safety.limits import (
 )
 from dpaftg_ctrl.safety.qp import SafetyQP
 from dpaftg_ctrl.safety.rows import VariableLayout
-
-from dpaftg_ctrl.config.cell import CellConfig
-from dpaftg_ctrl.config.safety import SafetyConfig
-from dpaftg_ctrl.robot_model import RobotModel
 from dpaftg_ctrl.types import SafetyEvent, SafetyEventKind, Severity, Wrench
 
 __all__ = ["FilterResult", "FilterState", "SafetyFilter"]

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
 from dpaftg_ctrl.safety.backends import QPBackend, QPData, SolveOutcome
 from dpaftg_ctrl.safety.context import TickContext
 from dpaftg_ctrl.safety.limits.base import Limit

@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from dpaftg_ctrl.policies.config import DpaftgConfig, parse_policy_config
 
+from dpaftg_ctrl.policies.config import DpaftgConfig, parse_policy_config
 from dpaftg_ctrl.recording import EpisodeStore
 
 H = 12

@@ -5,6 +5,9 @@ from __future__ import annotations
 import struct
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
 from dpaftg_ctrl.drivers.ati.calibration import (
     Calibration,
     CalibrationError,
@@ -24,8 +27,6 @@ from dpaftg_ctrl.drivers.ati.rdt import (
     encode_record,
     encode_request,
 )
-from hypothesis import given
-from hypothesis import strategies as st
 
 INT32 = st.integers(-(1 << 31), (1 << 31) - 1)
 UINT32 = st.integers(0, (1 << 32) - 1)

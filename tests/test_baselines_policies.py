@@ -9,6 +9,11 @@ import shutil
 import numpy as np
 import pytest
 import torch
+from policy_toys import DOF, write_toy_store
+
+from dpaftg_ctrl.cli import main
+from dpaftg_ctrl.config.cell import load_cell_config
+from dpaftg_ctrl.config.errors import ConfigError
 from dpaftg_ctrl.policies.baselines.config import (
     BcConfig,
     DiffusionPolicyConfig,
@@ -18,11 +23,6 @@ from dpaftg_ctrl.policies.baselines.config import (
 )
 from dpaftg_ctrl.policies.baselines.train import train_baseline
 from dpaftg_ctrl.policies.checkpoint import CheckpointError
-from policy_toys import DOF, write_toy_store
-
-from dpaftg_ctrl.cli import main
-from dpaftg_ctrl.config.cell import load_cell_config
-from dpaftg_ctrl.config.errors import ConfigError
 from dpaftg_ctrl.policy import Plan
 from dpaftg_ctrl.registry import policy_factory
 from dpaftg_ctrl.types import FastObservation, Frame, GripperState, Intrinsics, JointState, SlowObservation, Wrench

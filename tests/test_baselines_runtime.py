@@ -8,11 +8,11 @@ import math
 
 import numpy as np
 import pytest
-from dpaftg_ctrl.policies.baselines.config import parse_baseline_config
-from dpaftg_ctrl.policies.baselines.train import train_baseline
 from test_runtime_support import ClipFilter, ForceMonitor, SinePolicy, make_cell
 
 from dpaftg_ctrl.clock import SimClock
+from dpaftg_ctrl.policies.baselines.config import parse_baseline_config
+from dpaftg_ctrl.policies.baselines.train import train_baseline
 from dpaftg_ctrl.recording import EpisodeStore
 from dpaftg_ctrl.registry import policy_factory
 from dpaftg_ctrl.runtime.lockstep import LockstepRunner

@@ -7,6 +7,9 @@ import math
 import struct
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
 from dpaftg_ctrl.drivers.can_gripper.cansimple import (
     AxisState,
     CanDecodeError,
@@ -28,8 +31,6 @@ from dpaftg_ctrl.drivers.can_gripper.cansimple import (
     error_names,
     split_id,
 )
-from hypothesis import given
-from hypothesis import strategies as st
 
 
 def test_ids_are_node_shifted_by_five_or_command():

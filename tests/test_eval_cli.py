@@ -83,9 +83,10 @@ def test_reproduce_dry_run_lists_every_stage(tmp_path, capsys):
 
 
 def test_a_checkpoint_trained_for_another_cell_is_refused_before_any_trial(tmp_path, capsys):
+    from policy_toys import write_toy_store
+
     from dpaftg_ctrl.policies.baselines.config import parse_baseline_config
     from dpaftg_ctrl.policies.baselines.train import train_baseline
-    from policy_toys import write_toy_store
 
     write_toy_store(tmp_path / "store", episodes=2, windows=3)
     cfg = parse_baseline_config("policy: bc\ndata: {window_stride: 6, val_fraction: 0.0}\nhidden: 8\n"

@@ -9,13 +9,13 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
+
+from dpaftg_ctrl.clock import WallClock
 from dpaftg_ctrl.drivers.fri.config import KukaFriConfig
 from dpaftg_ctrl.drivers.fri.emulator import FriControllerEmulator
 from dpaftg_ctrl.drivers.fri.framing import pack_datagram
 from dpaftg_ctrl.drivers.fri.messages import ConnectionQuality, SessionState, encode_monitoring
 from dpaftg_ctrl.drivers.fri.robot import KukaFriRobot
-
-from dpaftg_ctrl.clock import WallClock
 from dpaftg_ctrl.registry import DeviceContext
 from dpaftg_ctrl.types import Severity
 

@@ -6,6 +6,7 @@ import itertools
 
 import numpy as np
 import pytest
+
 from dpaftg_ctrl.drivers.fri.messages import (
     COMMAND_MESSAGE_ID,
     MONITORING_MESSAGE_ID,
@@ -18,7 +19,6 @@ from dpaftg_ctrl.drivers.fri.messages import (
     SessionState,
 )
 from dpaftg_ctrl.drivers.fri.session import CommandIntegrator, FriSession, IntegratorLimits, WrongMessageId
-
 from dpaftg_ctrl.types import SafetyEventKind, Severity
 
 QD_MAX = np.array([1.7, 1.7, 1.7, 2.2, 2.4, 3.1, 3.1])

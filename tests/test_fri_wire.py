@@ -6,6 +6,9 @@ import struct
 import zlib
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
 from dpaftg_ctrl.drivers.fri import wire
 from dpaftg_ctrl.drivers.fri.framing import FramingError, frame, pack_datagram, unframe, unpack_datagram
 from dpaftg_ctrl.drivers.fri.messages import (
@@ -29,8 +32,6 @@ from dpaftg_ctrl.drivers.fri.messages import (
     encode_command,
     encode_monitoring,
 )
-from hypothesis import given
-from hypothesis import strategies as st
 
 D1 = struct.pack("<d", 1.0)
 D0 = struct.pack("<d", 0.0)

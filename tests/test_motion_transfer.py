@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+
 from dpaftg_ctrl.policies.motion import MotionPolicyNet, MotionStepper
 from dpaftg_ctrl.policies.vqvae import GruDecoder
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+
 from dpaftg_ctrl.policies.config import PlannerConfig
 from dpaftg_ctrl.policies.diffusion import NoiseSchedule, ddim_sample, ddpm_sample
 from dpaftg_ctrl.policies.diffusion.ddim import ddim_timesteps

@@ -7,11 +7,11 @@ import shutil
 
 import numpy as np
 import pytest
+from policy_toys import DOF, toy_config, write_toy_store
+
 from dpaftg_ctrl.policies.checkpoint import CheckpointError
 from dpaftg_ctrl.policies.dpaftg import load_policy
 from dpaftg_ctrl.policies.training.pipeline import run_training
-from policy_toys import DOF, toy_config, write_toy_store
-
 from dpaftg_ctrl.policy import Plan
 from dpaftg_ctrl.registry import policy_factory
 from dpaftg_ctrl.types import FastObservation, Frame, GripperState, Intrinsics, JointState, SlowObservation, Wrench

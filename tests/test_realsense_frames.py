@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
+
 from dpaftg_ctrl.drivers.realsense.config import RealsenseConfig
 from dpaftg_ctrl.drivers.realsense.frames import (
     SYNC_MODES,
@@ -13,8 +15,6 @@ from dpaftg_ctrl.drivers.realsense.frames import (
     make_frame,
 )
 from dpaftg_ctrl.drivers.realsense.recording import synthetic_color, synthetic_depth
-from pydantic import ValidationError
-
 from dpaftg_ctrl.types import Intrinsics
 
 INTR = Intrinsics(64, 48, 57.6, 57.6, 32, 24)

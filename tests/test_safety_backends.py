@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
+from dpaftg_ctrl.config.cell import load_cell_config
 from dpaftg_ctrl.safety import SafetyFilter
 from dpaftg_ctrl.safety.backends import OsqpBackend, available_backends, make_backend
 from dpaftg_ctrl.safety.benchmark import random_samples, trajectory_samples
-
-from dpaftg_ctrl.config.cell import load_cell_config
 
 CELL = load_cell_config("configs/cells/sim_pair.yaml")
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from dpaftg_ctrl.safety import FilterState, SafetyFilter
-from dpaftg_ctrl.safety.backends import DaqpBackend, QPData, SolveOutcome
 
 from dpaftg_ctrl.config.cell import load_cell_config
+from dpaftg_ctrl.safety import FilterState, SafetyFilter
+from dpaftg_ctrl.safety.backends import DaqpBackend, QPData, SolveOutcome
 from dpaftg_ctrl.types import SafetyEventKind, Severity, Wrench
 
 CELL = load_cell_config("configs/cells/sim_pair.yaml")

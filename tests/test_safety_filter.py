@@ -5,14 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from dpaftg_ctrl.safety import FilterResult, FilterState, SafetyFilter
-from dpaftg_ctrl.safety.benchmark import HardLimits
-from dpaftg_ctrl.safety.limits import braking_velocity
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dpaftg_ctrl.config.cell import load_cell_config
 from dpaftg_ctrl.robot_model import RobotModel
+from dpaftg_ctrl.safety import FilterResult, FilterState, SafetyFilter
+from dpaftg_ctrl.safety.benchmark import HardLimits
+from dpaftg_ctrl.safety.limits import braking_velocity
 from dpaftg_ctrl.types import Wrench
 
 CELL = load_cell_config("configs/cells/sim_pair.yaml")

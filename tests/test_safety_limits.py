@@ -8,6 +8,9 @@ import sys
 
 import numpy as np
 import pytest
+
+from dpaftg_ctrl.config.cell import load_cell_config
+from dpaftg_ctrl.robot_model import RobotModel
 from dpaftg_ctrl.safety import FilterState, SafetyFilter
 from dpaftg_ctrl.safety.context import TickContext
 from dpaftg_ctrl.safety.limits import (
@@ -20,9 +23,6 @@ from dpaftg_ctrl.safety.limits import (
     segment_distances,
 )
 from dpaftg_ctrl.safety.rows import Rows
-
-from dpaftg_ctrl.config.cell import load_cell_config
-from dpaftg_ctrl.robot_model import RobotModel
 from dpaftg_ctrl.types import Wrench
 
 CELL = load_cell_config("configs/cells/sim_pair.yaml")

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from dpaftg_ctrl.safety import SafetyMonitor
 
 from dpaftg_ctrl.config.cell import load_cell_config
 from dpaftg_ctrl.robot_model import RobotModel
+from dpaftg_ctrl.safety import SafetyMonitor
 from dpaftg_ctrl.types import FastObservation, GripperState, JointState, SafetyEventKind, Severity, Wrench
 
 CELL = load_cell_config("configs/cells/sim_pair.yaml")

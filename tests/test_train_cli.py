@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import json
 
-from dpaftg_ctrl.policies.config import DpaftgConfig, load_policy_config
 from policy_toys import write_toy_store
 
 from dpaftg_ctrl.cli import main
+from dpaftg_ctrl.policies.config import DpaftgConfig, load_policy_config
 
 SMALL = """
 policy: dpaftg
@@ -79,6 +79,7 @@ def test_bench_policy_writes_the_documented_json(tmp_path, capsys):
 
 def test_time_budget_stops_a_stage_mid_epoch():
     import torch
+
     from dpaftg_ctrl.policies.config import TrainConfig
     from dpaftg_ctrl.policies.training.trainer import train_loop
 

@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from policy_toys import toy_config, write_toy_store
+
 from dpaftg_ctrl.policies.data import build_windows, fit_normalizers, load_episodes
 from dpaftg_ctrl.policies.training.pipeline import run_training
 from dpaftg_ctrl.policies.vqvae import VQVAE, Codebook, codebook_usage, kmeans
-from policy_toys import toy_config, write_toy_store
 
 
 def test_vqvae_separates_four_toy_skills_into_distinct_codes(tmp_path):

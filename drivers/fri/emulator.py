@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
 from dpaftg_ctrl.drivers.fri.framing import pack_datagram, unpack_datagram
 from dpaftg_ctrl.drivers.fri.messages import (
     COMMAND_MESSAGE_ID,

@@ -17,6 +17,8 @@ import time
 from typing import Any
 
 import numpy as np
+
+from dpaftg_ctrl.devices import ErrorCounters, LatestSample, Robot
 from dpaftg_ctrl.drivers.fri.config import KukaFriConfig
 from dpaftg_ctrl.drivers.fri.framing import FramingError, pack_datagram, unpack_datagram
 from dpaftg_ctrl.drivers.fri.messages import (
@@ -27,8 +29,6 @@ from dpaftg_ctrl.drivers.fri.messages import (
     encode_command,
 )
 from dpaftg_ctrl.drivers.fri.session import CommandIntegrator, FriSession, IntegratorLimits, WrongMessageId
-
-from dpaftg_ctrl.devices import ErrorCounters, LatestSample, Robot
 from dpaftg_ctrl.registry import DeviceContext
 from dpaftg_ctrl.types import JointState, SafetyEvent, SafetyEventKind, Severity
 

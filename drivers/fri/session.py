@@ -21,6 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+
 from dpaftg_ctrl.drivers.fri.messages import (
     COMMAND_MESSAGE_ID,
     MONITORING_MESSAGE_ID,
@@ -32,7 +33,6 @@ from dpaftg_ctrl.drivers.fri.messages import (
     MonitoringMessage,
     SessionState,
 )
-
 from dpaftg_ctrl.types import SafetyEvent, SafetyEventKind, Severity
 
 __all__ = ["CommandIntegrator", "FriSession", "IntegratorLimits", "WrongMessageId"]

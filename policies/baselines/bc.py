@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch import nn
+
 from dpaftg_ctrl.policies.baselines.common import IoAdapter, load_header, require_stages
 from dpaftg_ctrl.policies.baselines.config import BcConfig
 from dpaftg_ctrl.policies.checkpoint import CheckpointError, check_state
@@ -24,8 +26,6 @@ from dpaftg_ctrl.policies.data.episodes import DatasetSpec
 from dpaftg_ctrl.policies.data.normalizer import NormalizerSet
 from dpaftg_ctrl.policies.nets.mlp import mlp
 from dpaftg_ctrl.policies.nets.obs_encoder import SlowObsEncoder
-from torch import nn
-
 from dpaftg_ctrl.policy import Plan, Policy, PolicyRequirements
 from dpaftg_ctrl.types import Action, FastObservation, SlowObservation
 

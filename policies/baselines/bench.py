@@ -18,7 +18,6 @@ __all__ = ["bench_baselines", "build_untrained", "train_step_seconds"]
 
 def _spec(cell: Any, cameras: tuple[str, ...] | None) -> Any:
     from dpaftg_ctrl.policies.data.episodes import DatasetSpec
-
     from dpaftg_ctrl.robot_model import RobotModel
 
     cams = cameras or tuple(c.name for c in cell.cameras)
@@ -109,10 +108,10 @@ def train_step_seconds(name: str, cell_path: str, *, steps: int = 3) -> dict[str
     """Median wall time of one optimiser step at the default config's batch size and sizes (random data), and
     the batch size: an epoch of N samples costs about N / batch steps."""
     import torch.nn.functional as F
-    from dpaftg_ctrl.policies.baselines.config import config_model
-    from dpaftg_ctrl.policies.baselines.train import build_model
 
     from dpaftg_ctrl.config import load_cell_config
+    from dpaftg_ctrl.policies.baselines.config import config_model
+    from dpaftg_ctrl.policies.baselines.train import build_model
 
     cell = load_cell_config(cell_path)
     cfg = config_model(name)(policy=name)

@@ -11,10 +11,9 @@ __all__ = ["run"]
 
 
 def run(args: argparse.Namespace) -> int:
+    from dpaftg_ctrl.config.errors import ConfigError
     from dpaftg_ctrl.policies.baselines.config import load_baseline_config
     from dpaftg_ctrl.policies.baselines.train import train_baseline
-
-    from dpaftg_ctrl.config.errors import ConfigError
 
     try:
         cfg = load_baseline_config(args.config)

@@ -14,13 +14,13 @@ from typing import Any
 
 import numpy as np
 import torch
+from pydantic import ValidationError
+
 from dpaftg_ctrl.policies.baselines.config import BaselineConfig, config_from_dict
 from dpaftg_ctrl.policies.checkpoint import CheckpointError, read_checkpoint, validation_message
 from dpaftg_ctrl.policies.data.episodes import DatasetSpec, resize_images
 from dpaftg_ctrl.policies.data.normalizer import NormalizerSet
 from dpaftg_ctrl.policies.data.windows import history_rows
-from pydantic import ValidationError
-
 from dpaftg_ctrl.types import Action, FastObservation, GripperCommand, SlowObservation
 
 __all__ = ["IoAdapter", "chunk_index", "load_header"]

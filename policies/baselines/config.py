@@ -11,12 +11,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from dpaftg_ctrl.policies.config import DataConfig, PlannerConfig, TrainConfig
 from pydantic import Field, field_validator, model_validator
 
 from dpaftg_ctrl.config.base import PositiveFloat, StrictModel, validate_source
 from dpaftg_ctrl.config.errors import ConfigError
 from dpaftg_ctrl.config.yaml_source import YamlSource, load_yaml, parse_yaml
+from dpaftg_ctrl.policies.config import DataConfig, PlannerConfig, TrainConfig
 
 __all__ = ["BASELINE_POLICIES", "BaselineConfig", "BcConfig", "BcDataConfig", "DiffusionPolicyConfig", "RdpConfig",
            "TokenizerConfig", "load_baseline_config", "parse_baseline_config"]

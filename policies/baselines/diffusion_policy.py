@@ -18,14 +18,14 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch import nn
+
 from dpaftg_ctrl.policies.baselines.common import IoAdapter, chunk_index, load_header, require_stages
 from dpaftg_ctrl.policies.baselines.config import DiffusionPolicyConfig
 from dpaftg_ctrl.policies.checkpoint import CheckpointError, check_state
 from dpaftg_ctrl.policies.data.episodes import DatasetSpec
 from dpaftg_ctrl.policies.data.normalizer import NormalizerSet
 from dpaftg_ctrl.policies.planner import TaskPlanner
-from torch import nn
-
 from dpaftg_ctrl.policy import Plan, Policy, PolicyRequirements
 from dpaftg_ctrl.types import Action, FastObservation, SlowObservation
 

@@ -18,6 +18,8 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
+from torch import nn
+
 from dpaftg_ctrl.policies.baselines.bc import BC_STAGES, BcNet
 from dpaftg_ctrl.policies.baselines.config import BaselineConfig, BcConfig, DiffusionPolicyConfig, RdpConfig
 from dpaftg_ctrl.policies.baselines.diffusion_policy import DP_STAGES, ChunkDiffusionModel
@@ -30,7 +32,6 @@ from dpaftg_ctrl.policies.planner import TaskPlanner
 from dpaftg_ctrl.policies.training.pipeline import plot_history, seed_everything, setup_distributed
 from dpaftg_ctrl.policies.training.stages import StageData
 from dpaftg_ctrl.policies.training.trainer import StageResult, is_main_process, train_loop
-from torch import nn
 
 __all__ = ["STAGES_OF", "ChunkSamples", "build_model", "chunk_samples", "train_baseline"]
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+
 from dpaftg_ctrl.policies.data.episodes import DatasetSpec, EpisodeArrays
 from dpaftg_ctrl.policies.data.normalizer import NormalizerSet
 

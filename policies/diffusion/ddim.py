@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import torch
+
 from dpaftg_ctrl.policies.diffusion.schedule import NoiseSchedule
 
 __all__ = ["ddim_sample", "ddim_timesteps"]

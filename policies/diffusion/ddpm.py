@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import torch
+
 from dpaftg_ctrl.policies.diffusion.schedule import NoiseSchedule
 
 __all__ = ["ddpm_sample"]

@@ -9,9 +9,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
+from torch import nn
+
 from dpaftg_ctrl.policies.nets.force_cnn import ForceHistoryCNN
 from dpaftg_ctrl.policies.nets.resnet18_gn import ResNet18GN, load_resnet_weights
-from torch import nn
 
 __all__ = ["SlowObsEncoder"]
 

@@ -10,8 +10,9 @@ from __future__ import annotations
 import itertools
 
 import torch
-from dpaftg_ctrl.policies.nets.film import Conv1dBlock, FilmResidualBlock1D, SinusoidalEmbedding
 from torch import nn
+
+from dpaftg_ctrl.policies.nets.film import Conv1dBlock, FilmResidualBlock1D, SinusoidalEmbedding
 
 __all__ = ["ConditionalUnet1D"]
 

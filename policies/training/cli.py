@@ -23,11 +23,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from dpaftg_ctrl.config.errors import ConfigError
     from dpaftg_ctrl.policies.config import load_policy_config
     from dpaftg_ctrl.policies.training.pipeline import run_training
     from dpaftg_ctrl.policies.training.stages import STAGES
-
-    from dpaftg_ctrl.config.errors import ConfigError
 
     try:
         cfg = load_policy_config(args.config)

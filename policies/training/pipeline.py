@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import torch
+
 from dpaftg_ctrl.policies.checkpoint import read_checkpoint, write_checkpoint
 from dpaftg_ctrl.policies.config import DpaftgConfig
 from dpaftg_ctrl.policies.data.episodes import DatasetSpec, EpisodeArrays, load_episodes, split_episodes

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
+
 from dpaftg_ctrl.policies.config import DpaftgConfig
 from dpaftg_ctrl.policies.data.episodes import DatasetSpec, EpisodeArrays
 from dpaftg_ctrl.policies.data.normalizer import Normalizer, NormalizerSet

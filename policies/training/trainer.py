@@ -18,8 +18,9 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from dpaftg_ctrl.policies.config import TrainConfig
 from torch import nn
+
+from dpaftg_ctrl.policies.config import TrainConfig
 
 __all__ = ["StageResult", "is_main_process", "train_loop", "world"]
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import abc
 
 import numpy as np
+
 from dpaftg_ctrl.safety.context import TickContext
 from dpaftg_ctrl.safety.rows import Rows
 

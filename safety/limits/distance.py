@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+
 from dpaftg_ctrl.safety.context import ArmKinematics, TickContext
 from dpaftg_ctrl.safety.limits.base import Limit, barrier_rate
 from dpaftg_ctrl.safety.rows import INACTIVE, Rows

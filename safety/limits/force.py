@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from dpaftg_ctrl.safety.context import TickContext
 from dpaftg_ctrl.safety.limits.base import Limit
 from dpaftg_ctrl.safety.rows import INACTIVE, Rows

@@ -6,6 +6,7 @@ All three are box rows, so the filter can check and project them exactly.
 from __future__ import annotations
 
 import numpy as np
+
 from dpaftg_ctrl.safety.context import TickContext
 from dpaftg_ctrl.safety.limits.base import Limit
 from dpaftg_ctrl.safety.rows import Rows

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+
 from dpaftg_ctrl.safety.context import TickContext
 from dpaftg_ctrl.safety.limits.base import Limit, barrier_rate
 from dpaftg_ctrl.safety.rows import Rows

@@ -5,12 +5,12 @@ from __future__ import annotations
 import time
 from contextlib import contextmanager
 
-from dpaftg_ctrl.drivers.ati.config import AtiNetFtConfig
-from dpaftg_ctrl.drivers.ati.emulator import AtiRdtEmulator
-from dpaftg_ctrl.drivers.ati.sensor import AtiNetFtSensor
 from harness import Harness, HarnessFactory
 
 from dpaftg_ctrl.clock import WallClock
+from dpaftg_ctrl.drivers.ati.config import AtiNetFtConfig
+from dpaftg_ctrl.drivers.ati.emulator import AtiRdtEmulator
+from dpaftg_ctrl.drivers.ati.sensor import AtiNetFtSensor
 from dpaftg_ctrl.registry import DeviceContext
 
 

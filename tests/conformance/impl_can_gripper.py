@@ -6,12 +6,12 @@ import itertools
 import time
 from contextlib import contextmanager
 
-from dpaftg_ctrl.drivers.can_gripper.config import CanGripperConfig
-from dpaftg_ctrl.drivers.can_gripper.emulator import OdriveEmulator
-from dpaftg_ctrl.drivers.can_gripper.gripper import CanGripper
 from harness import Harness, HarnessFactory
 
 from dpaftg_ctrl.clock import WallClock
+from dpaftg_ctrl.drivers.can_gripper.config import CanGripperConfig
+from dpaftg_ctrl.drivers.can_gripper.emulator import OdriveEmulator
+from dpaftg_ctrl.drivers.can_gripper.gripper import CanGripper
 from dpaftg_ctrl.registry import DeviceContext
 
 _channels = itertools.count()

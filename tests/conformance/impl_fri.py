@@ -6,12 +6,12 @@ import socket
 import time
 from contextlib import contextmanager
 
-from dpaftg_ctrl.drivers.fri.config import KukaFriConfig
-from dpaftg_ctrl.drivers.fri.emulator import FriControllerEmulator
-from dpaftg_ctrl.drivers.fri.robot import KukaFriRobot
 from harness import Harness, HarnessFactory
 
 from dpaftg_ctrl.clock import WallClock
+from dpaftg_ctrl.drivers.fri.config import KukaFriConfig
+from dpaftg_ctrl.drivers.fri.emulator import FriControllerEmulator
+from dpaftg_ctrl.drivers.fri.robot import KukaFriRobot
 from dpaftg_ctrl.registry import DeviceContext
 
 
