@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import pybullet as p
-from dpaftg_ctrl.drivers.sim.geometry import SheetLayout
 
 from dpaftg_ctrl.config.simulation import SheetConfig
+from dpaftg_ctrl.drivers.sim.geometry import SheetLayout
 
 __all__ = ["ChiselBody", "GripperBody", "SheetBody", "build_chisel", "build_gripper", "build_sheet",
            "build_substrate"]

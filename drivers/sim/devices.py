@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 import pybullet as p
+
+from dpaftg_ctrl.devices import Camera, ForceSensor, Gripper, Robot
 from dpaftg_ctrl.drivers.sim.config import (
     PybulletCameraConfig,
     PybulletForceSensorConfig,
@@ -19,8 +21,6 @@ from dpaftg_ctrl.drivers.sim.config import (
     PybulletRobotConfig,
 )
 from dpaftg_ctrl.drivers.sim.world import PybulletWorld, get_world
-
-from dpaftg_ctrl.devices import Camera, ForceSensor, Gripper, Robot
 from dpaftg_ctrl.registry import DeviceContext
 from dpaftg_ctrl.types import Frame, GripperCommand, GripperState, Intrinsics, JointState, Wrench
 

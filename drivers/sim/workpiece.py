@@ -12,15 +12,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from dpaftg_ctrl.drivers.sim.geometry import (
-    BUILTIN_SHAPES,
-    SheetLayout,
-    WorkpieceError,
-    builtin_polygon,
-    layout_sheet,
-    load_workpiece_file,
-    validate_polygon,
-)
 from pydantic import ValidationError
 
 from dpaftg_ctrl.config.simulation import (
@@ -29,6 +20,15 @@ from dpaftg_ctrl.config.simulation import (
     SheetConfig,
     SimulationConfig,
     WorkpieceFileConfig,
+)
+from dpaftg_ctrl.drivers.sim.geometry import (
+    BUILTIN_SHAPES,
+    SheetLayout,
+    WorkpieceError,
+    builtin_polygon,
+    layout_sheet,
+    load_workpiece_file,
+    validate_polygon,
 )
 
 __all__ = ["EpisodeDraw", "Workpiece", "resolve_workpiece"]

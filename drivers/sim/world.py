@@ -21,6 +21,9 @@ from typing import Any
 
 import numpy as np
 import pybullet as p
+
+from dpaftg_ctrl.clock import SimClock
+from dpaftg_ctrl.config.cell import CellConfig
 from dpaftg_ctrl.drivers.sim.bodies import (
     build_chisel,
     build_gripper,
@@ -29,9 +32,6 @@ from dpaftg_ctrl.drivers.sim.bodies import (
 )
 from dpaftg_ctrl.drivers.sim.signals import TaskSignals
 from dpaftg_ctrl.drivers.sim.workpiece import EpisodeDraw, Workpiece, resolve_workpiece
-
-from dpaftg_ctrl.clock import SimClock
-from dpaftg_ctrl.config.cell import CellConfig
 from dpaftg_ctrl.robot_model import RobotModel, urdf_path
 
 __all__ = ["PybulletWorld", "get_world"]

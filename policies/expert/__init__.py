@@ -5,10 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from dpaftg_ctrl.config.cell import CellConfig
 from dpaftg_ctrl.policies.expert.expert import PHASE_NAMES, ScriptedExpert
 from dpaftg_ctrl.policies.expert.strategy import Strategy, sample_strategy
-
-from dpaftg_ctrl.config.cell import CellConfig
 
 __all__ = ["PHASE_NAMES", "ScriptedExpert", "Strategy", "make_expert", "sample_strategy"]
 

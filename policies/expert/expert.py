@@ -14,10 +14,10 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
-from dpaftg_ctrl.policies.expert.cartesian import CartesianController, tool_rotation
-from dpaftg_ctrl.policies.expert.strategy import Strategy, sample_strategy
 
 from dpaftg_ctrl.config.cell import CellConfig
+from dpaftg_ctrl.policies.expert.cartesian import CartesianController, tool_rotation
+from dpaftg_ctrl.policies.expert.strategy import Strategy, sample_strategy
 from dpaftg_ctrl.policy import Plan, Policy, PolicyRequirements
 from dpaftg_ctrl.robot_model import RobotModel
 from dpaftg_ctrl.types import Action, FastObservation, GripperCommand, SlowObservation
@@ -28,6 +28,15 @@ PHASE_NAMES = ["approach", "chiseling", "gripper_approach", "chisel_and_peel", "
 APPROACH, CHISELING, GRIPPER_APPROACH, CHISEL_AND_PEEL, SEPARATION = range(5)
 GRIP_FORCE = 60.0  # N
 HOLD_AFTER_GRASP = 0.3  # s: let the grasp settle before peeling
+# gripper_tcp above the substrate while grasping: finger tips (10 mm below the TCP) ~5 mm above the sheet top,
+# under the curled-up edge (at 14 mm the inner finger pressed the sheet down with 100-160 N: tracking aborts)
+GRASP_HEIGHT = 0.019
+CHISEL_TIMEOUT = 14.0  # s of chiseling after which the gripper tries with what has lifted (>= 2 edges)
+BAND_FACING = 0.6  # the chisel works edges whose outward normal faces the chisel arm this much (cos)
+BAND_REACH = (0.575, 0.70)  # m from the chisel arm's base: nearer folds the elbow into its limit, farther
+#                             needs the wrist to flip (measured on the square's near side and corner)
+CLEAR_WAIT = 1.0  # s of the chisel arm's swing home before the gripper comes down
+CLEAR_HEIGHT = 0.05  # m above the substrate before the chisel arm swings back to its home posture
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -97,6 +106,10 @@ class ScriptedExpert(Policy):
         self.regrasps = 0
         self.last_force = np.zeros(3)
         self.prev_cmd: dict[str, np.ndarray] = {}
+        self.sequence: list[int] | None = None
+        self.clear = False  # the chisel is getting out of the way for good
+        self.t_grip = 0.0  # time since the gripper started its approach (once the chisel is clear)
+        self.t_clear = 0.0  # time since the chisel arm started swinging back home
 
     # -- slow loop: the phase machine -------------------------------------------------------------
     def plan(self, slow_obs: SlowObservation) -> Plan:
@@ -110,12 +123,18 @@ class ScriptedExpert(Policy):
             self.heading = -np.array(flaps[self.flap]["normal"])
         lifted = [f["lifted"] for f in flaps]
         n = len(flaps)
-        if self.phase == CHISELING and sum(lifted) >= 2:
-            self._set_phase(GRIPPER_APPROACH)
-            self.grasp_flap = self._grasp_candidate(lifted)
+        if self.sequence is None:
+            self.sequence = self._chisel_sequence(flaps)
+        if self.phase == CHISELING:
+            band_done = all(lifted[i] for i in self.sequence)
+            if band_done or (self.t_phase > CHISEL_TIMEOUT and sum(lifted) >= 2):
+                self._set_phase(GRIPPER_APPROACH)  # the chisel clears out, then the gripper comes in
+                self.clear = True
+        if self.phase == GRIPPER_APPROACH and self.t_grip <= 0.0:
+            self.grasp_flap = self._grasp_candidate(lifted)  # still above the sheet: the best edge so far
         elif self.phase == CHISEL_AND_PEEL and (sum(lifted) >= n - 1 or self.peel >= 1.0):
             self._set_phase(SEPARATION)
-        if self.phase in (CHISELING, GRIPPER_APPROACH, CHISEL_AND_PEEL) and lifted[self.flap] and self.moving <= 0:
+        if self.phase == CHISELING and lifted[self.flap] and self.moving <= 0:
             self._next_flap(flaps)
             if self.rng.random() < self.strategy.switch_prob:  # a new segment, maybe a new primitive
                 self.primitive = "lever_pry" if self.primitive == "oscillate_forward" else "oscillate_forward"
@@ -133,13 +152,34 @@ class ScriptedExpert(Policy):
         mid = np.mean([flaps[i]["edge_point"][0] for i in candidates])
         return min(candidates, key=lambda i: abs(flaps[i]["edge_point"][0] - mid))
 
-    def _next_flap(self, flaps: list[dict]) -> None:
+    def _chisel_sequence(self, flaps: list[dict]) -> list[int]:
+        """The flaps the chisel works, in order: from the first flap onward in the strategy's direction to the
+        end of the band the chisel arm reaches (edges facing it, not so near that the elbow folds into its
+        limit), then from the first flap's other side the other way."""
+        base = self.models[self.chisel_arm].base[:2, 3]
         n = len(flaps)
+
+        def in_band(i: int) -> bool:
+            f = flaps[i]
+            facing = float(np.dot(f["normal"], [0.0, -1.0]))
+            reach = float(np.linalg.norm(np.array(f["edge_point"]) - base))
+            return facing >= BAND_FACING and BAND_REACH[0] <= reach <= BAND_REACH[1]
+
+        first = self.flap
+        seq = [first]
+        for d in (self.strategy.direction, -self.strategy.direction):
+            i = (first + d) % n
+            while in_band(i) and i not in seq:
+                seq.append(i)
+                i = (i + d) % n
+        return seq
+
+    def _next_flap(self, flaps: list[dict]) -> None:
         self.done_flaps.append(self.flap)
-        nxt = (self.flap + self.strategy.direction) % n
-        if len(self.done_flaps) >= self.strategy.flaps_to_chisel or flaps[nxt]["lifted"]:
-            back = (self.done_flaps[0] - self.strategy.direction) % n
-            nxt = back if not flaps[back]["lifted"] else nxt
+        remaining = [i for i in self.sequence if not flaps[i]["lifted"] and i not in self.done_flaps]
+        if not remaining:
+            return
+        nxt = remaining[0]
         new_heading = -np.array(flaps[nxt]["normal"])
         turn = math.degrees(math.acos(float(np.clip(np.dot(new_heading, self.heading), -1, 1))))
         self.corner = turn > 15.0
@@ -151,14 +191,11 @@ class ScriptedExpert(Policy):
             self.heading = new_heading
 
     def _grasp_candidate(self, lifted: list[bool]) -> int:
-        """A released flap away from the chisel, as near the gripper arm as possible."""
+        """A released flap (the chisel has cleared out), the one nearest the gripper arm (its reach)."""
         n = len(lifted)
         base = self.models[self.gripper_arm].base[:2, 3]
         flaps = self.ctx["flaps"]
-        chisel_at = np.array(flaps[self.flap]["edge_point"])
-        options = [i for i in range(n) if lifted[i] and
-                   np.linalg.norm(np.array(flaps[i]["edge_point"]) - chisel_at) > 0.11] or \
-            [i for i in range(n) if lifted[i]] or [self.flap]
+        options = [i for i in range(n) if lifted[i]] or [self.flap]
         return min(options, key=lambda i: float(np.linalg.norm(np.array(flaps[i]["edge_point"]) - base)))
 
     # -- fast loop --------------------------------------------------------------------------------
@@ -198,17 +235,6 @@ class ScriptedExpert(Policy):
             self.bias = self.bias_acc / self.bias_n
         return f - self.bias
 
-    def _mostly_free(self) -> bool:
-        """Most edges have visibly lifted: the peel does the rest, the chisel gets out of its way."""
-        flaps = self.ctx["flaps"]
-        return sum(f["lifted"] for f in flaps) >= 0.75 * len(flaps)
-
-    def _gripper_near(self, chisel_edge: np.ndarray) -> bool:
-        if self.grasp_flap is None:
-            return False
-        grasp_at = np.array(self.ctx["flaps"][self.grasp_flap]["edge_point"])
-        return float(np.linalg.norm(grasp_at - chisel_edge)) < 0.09
-
     def _edge_frame(self) -> tuple[np.ndarray, np.ndarray]:
         f = self.ctx["flaps"][self.flap]
         return np.array(f["edge_point"]), -np.array(f["normal"])
@@ -228,8 +254,6 @@ class ScriptedExpert(Policy):
         attack = math.radians(s.attack_deg)
         f_up = float(force[2])
         f_norm = float(np.linalg.norm(force))
-        if self.phase == SEPARATION or (self.phase == APPROACH and self.t_phase < 0.05):
-            pass
         if self.phase == APPROACH:
             self.depth = -0.008
             self.z_off = max(0.0015, 0.02 - 0.02 * self.t_phase / 1.2) if self.t_phase > 1.0 else 0.02
@@ -237,12 +261,16 @@ class ScriptedExpert(Policy):
             goal = np.r_[edge + heading * self.depth, surface + 0.0015]
             if self.t_phase > 2.2 and np.linalg.norm(pos - goal) < 0.004:
                 self._set_phase(CHISELING)
-        elif self.phase == SEPARATION or (self.phase >= GRIPPER_APPROACH and (
-                self._gripper_near(edge) or self._mostly_free())):
-            # clear the way for the gripper and the lifted sheet: out from under the edge first, then up
-            self.depth = max(self.depth - 0.05 * self.dt, -0.04)
-            if self.depth < -0.01:
-                self.z_off = min(self.z_off + 0.05 * self.dt, 0.06)
+        elif self.clear:
+            # clear the way for the gripper: out from under the edge (slowly, so that the blade does not drag
+            # the sheet), up, then back to the home posture, away from the sheet and the gripper arm
+            self.depth = max(self.depth - 0.03 * self.dt, -0.012)
+            if self.depth <= -0.008:
+                self.z_off = min(self.z_off + 0.05 * self.dt, CLEAR_HEIGHT)
+            if self.z_off >= CLEAR_HEIGHT:
+                self.t_clear += self.dt
+                qd = 1.5 * (self.ctl[self.chisel_arm].q_home - q)
+                return qd * min(1.0, float(np.min(0.3 * self.ctl[self.chisel_arm].qd_max / (np.abs(qd) + 1e-9))))
         elif self.moving > 0:
             self.z_off = min(self.z_off + 0.02 * self.dt, 0.004)
         else:
@@ -288,18 +316,23 @@ class ScriptedExpert(Policy):
         rot = _down_rotation(normal, near=ctl.pose(q)[:3, 1])
         if self.phase == GRIPPER_APPROACH:
             self.grip_width = 0.04
-            if self.t_phase < 1.5:
+            if self.t_clear < CLEAR_WAIT:  # the chisel arm is still on its way out: wait above the sheet
+                centre = np.array(ctx["center"])
+                ready = np.r_[centre + np.array([0.0, 0.17]), surface + 0.20]
+                return ctl.velocities(q, ready, _down_rotation(np.array([0.0, 1.0])), max_lin=0.15)
+            self.t_grip += self.dt
+            if self.t_grip < 1.8:
                 target = np.r_[edge, surface + 0.06]
-            elif self.t_phase < 3.0:  # straddle the curled-up edge: one finger outside, one on the flap
-                target = np.r_[edge - normal * 0.004, surface + 0.014]
+            elif self.t_grip < 3.3:  # straddle the curled-up edge: one finger outside, one over the flap
+                target = np.r_[edge - normal * 0.004, surface + GRASP_HEIGHT]
             else:
-                target = np.r_[edge - normal * 0.004, surface + 0.014]
+                target = np.r_[edge - normal * 0.004, surface + GRASP_HEIGHT]
                 self.grip_width = 0.0
                 if grasped:
                     self._set_phase(CHISEL_AND_PEEL)
-                elif self.t_phase > 4.5:  # the grasp did not take: open and try again
+                elif self.t_grip > 4.8:  # the grasp did not take: open and try again
                     self.regrasps += 1
-                    self.t_phase = 1.4
+                    self.t_grip = 1.7
             return ctl.velocities(q, target, rot, max_lin=0.15)
         if self.phase == CHISEL_AND_PEEL:
             self.grip_width = 0.0
@@ -308,10 +341,15 @@ class ScriptedExpert(Policy):
             if not grasped and self.peel > 0.05:
                 self._set_phase(GRIPPER_APPROACH)  # slipped: re-grasp
                 self.peel = 0.0
-                self.t_phase = 1.4
-            target = np.r_[edge - normal * (0.004 + 0.04 * self.peel), surface + 0.014 + 0.06 * self.peel]
+                self.t_grip = 1.7
+            target = np.r_[edge - normal * (0.004 + 0.04 * self.peel), surface + GRASP_HEIGHT + 0.06 * self.peel]
             return ctl.velocities(q, target, rot, max_lin=0.08)
-        # separation: hold while the chisel pulls out, then lift the sheet clear
+        # separation: lift the sheet clear (re-grasp if it was lost)
+        if not grasped:
+            self._set_phase(GRIPPER_APPROACH)
+            self.peel = 0.0
+            self.t_grip = 1.7
+            return np.zeros(len(q))
         pose = ctl.pose(q)
         if self.t_phase < 0.6:
             return ctl.velocities(q, pose[:3, 3], rot, max_lin=0.05)
