@@ -33,8 +33,10 @@ HOLD_AFTER_GRASP = 0.3  # s: let the grasp settle before peeling
 GRASP_HEIGHT = 0.019
 CHISEL_TIMEOUT = 14.0  # s of chiseling after which the gripper tries with what has lifted (>= 2 edges)
 BAND_FACING = 0.6  # the chisel works edges whose outward normal faces the chisel arm this much (cos)
-BAND_REACH = (0.575, 0.70)  # m from the chisel arm's base: nearer folds the elbow into its limit, farther
-#                             needs the wrist to flip (measured on the square's near side and corner)
+WRIST_BACK = 0.15  # m: the chisel arm's wrist sits about this far behind the blade, along the heading
+BAND_REACH = (0.50, 0.66)  # m from the chisel arm's base to that wrist point: nearer folds the elbow into its
+#                            limit, farther needs the wrist to flip (measured on the square's and octagon's edges)
+FLAP_TIMEOUT = 5.0  # s on one edge without a release: move on to the next one, come back later
 CLEAR_WAIT = 1.0  # s of the chisel arm's swing home before the gripper comes down
 CLEAR_HEIGHT = 0.05  # m above the substrate before the chisel arm swings back to its home posture
 
@@ -110,6 +112,7 @@ class ScriptedExpert(Policy):
         self.clear = False  # the chisel is getting out of the way for good
         self.t_grip = 0.0  # time since the gripper started its approach (once the chisel is clear)
         self.t_clear = 0.0  # time since the chisel arm started swinging back home
+        self.t_flap = 0.0  # when the chisel started on its current edge
 
     # -- slow loop: the phase machine -------------------------------------------------------------
     def plan(self, slow_obs: SlowObservation) -> Plan:
@@ -134,7 +137,8 @@ class ScriptedExpert(Policy):
             self.grasp_flap = self._grasp_candidate(lifted)  # still above the sheet: the best edge so far
         elif self.phase == CHISEL_AND_PEEL and (sum(lifted) >= n - 1 or self.peel >= 1.0):
             self._set_phase(SEPARATION)
-        if self.phase == CHISELING and lifted[self.flap] and self.moving <= 0:
+        stuck = self.phase == CHISELING and self.t - self.t_flap > FLAP_TIMEOUT
+        if self.phase == CHISELING and (lifted[self.flap] or stuck) and self.moving <= 0:
             self._next_flap(flaps)
             if self.rng.random() < self.strategy.switch_prob:  # a new segment, maybe a new primitive
                 self.primitive = "lever_pry" if self.primitive == "oscillate_forward" else "oscillate_forward"
@@ -162,7 +166,8 @@ class ScriptedExpert(Policy):
         def in_band(i: int) -> bool:
             f = flaps[i]
             facing = float(np.dot(f["normal"], [0.0, -1.0]))
-            reach = float(np.linalg.norm(np.array(f["edge_point"]) - base))
+            wrist = np.array(f["edge_point"]) + np.array(f["normal"]) * WRIST_BACK  # behind the blade
+            reach = float(np.linalg.norm(wrist - base))
             return facing >= BAND_FACING and BAND_REACH[0] <= reach <= BAND_REACH[1]
 
         first = self.flap
@@ -175,11 +180,16 @@ class ScriptedExpert(Policy):
         return seq
 
     def _next_flap(self, flaps: list[dict]) -> None:
-        self.done_flaps.append(self.flap)
-        remaining = [i for i in self.sequence if not flaps[i]["lifted"] and i not in self.done_flaps]
+        self.t_flap = self.t
+        if self.flap not in self.done_flaps:
+            self.done_flaps.append(self.flap)
+        remaining = [i for i in self.sequence if not flaps[i]["lifted"]]
+        fresh = [i for i in remaining if i not in self.done_flaps]
         if not remaining:
             return
-        nxt = remaining[0]
+        nxt = (fresh or [i for i in remaining if i != self.flap] or remaining)[0]
+        if nxt == self.flap:
+            return
         new_heading = -np.array(flaps[nxt]["normal"])
         turn = math.degrees(math.acos(float(np.clip(np.dot(new_heading, self.heading), -1, 1))))
         self.corner = turn > 15.0
@@ -195,7 +205,7 @@ class ScriptedExpert(Policy):
         n = len(lifted)
         base = self.models[self.gripper_arm].base[:2, 3]
         flaps = self.ctx["flaps"]
-        options = [i for i in range(n) if lifted[i]] or [self.flap]
+        options = [i for i in (self.sequence or []) if lifted[i]] or [i for i in range(n) if lifted[i]] or [self.flap]
         return min(options, key=lambda i: float(np.linalg.norm(np.array(flaps[i]["edge_point"]) - base)))
 
     # -- fast loop --------------------------------------------------------------------------------
@@ -261,6 +271,7 @@ class ScriptedExpert(Policy):
             goal = np.r_[edge + heading * self.depth, surface + 0.0015]
             if self.t_phase > 2.2 and np.linalg.norm(pos - goal) < 0.004:
                 self._set_phase(CHISELING)
+                self.t_flap = self.t
         elif self.clear:
             # clear the way for the gripper: out from under the edge (slowly, so that the blade does not drag
             # the sheet), up, then back to the home posture, away from the sheet and the gripper arm
