@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from dpaftg_ctrl.config.simulation import SimulationConfig
 from dpaftg_ctrl.drivers.sim.geometry import (
     BUILTIN_SHAPES,
     WorkpieceError,
@@ -15,8 +17,6 @@ from dpaftg_ctrl.drivers.sim.geometry import (
     validate_polygon,
 )
 from dpaftg_ctrl.drivers.sim.workpiece import resolve_workpiece
-
-from dpaftg_ctrl.config.simulation import SimulationConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 SIM = SimulationConfig()

@@ -7,15 +7,16 @@ import itertools
 import numpy as np
 import pybullet as p
 import pytest
-from dpaftg_ctrl.drivers.sim.world import PybulletWorld
 
 from dpaftg_ctrl.clock import SimClock
 from dpaftg_ctrl.config import parse_cell_config
+from dpaftg_ctrl.drivers.sim.world import PybulletWorld
 
 CELL = """
 name: sim_world_test
 rates: {control_hz: 60, planner_hz: 5}
-simulation: {physics_hz: 1200, workpiece: square, seed: 5, jitter: {scale: 0.0, xy: 0.0, yaw: 0.0},
+simulation: {physics_hz: 600, solver_iterations: 60, workpiece: square, seed: 5,
+             jitter: {scale: 0.0, xy: 0.0, yaw: 0.0},
              bonds: {strength_mean: 6.0, strength_spread: 0.0, spatial_variation: 0.0, fatigue_rate: 0.0}}
 robots:
   - {name: chisel_arm, type: pybullet, tool_frame: chisel_tip, base_pose: {xyz: [0.0, -0.45, 0.0]},

@@ -6,7 +6,8 @@ rates:
   control_hz: 60
   planner_hz: 5
 simulation:
-  physics_hz: 1200
+  physics_hz: 600  # 10 substeps per tick; with 60 solver iterations bond release stays local (measured)
+  solver_iterations: 60
   gui: false
   seed: 0
   workpiece: square
@@ -26,7 +27,7 @@ force_sensors:
     type: pybullet
     robot: chisel_arm
     frame: ft_sensor
-    rate_hz: 1200
+    rate_hz: 600  # one sample per physics step
     noise_std: 0.05
 cameras:
   - name: global_left

@@ -22,6 +22,7 @@ __all__ = ["ChiselBody", "GripperBody", "SheetBody", "build_chisel", "build_grip
 
 MESH_MARGIN = 0.001  # pybullet's collision margin around convex meshes on links (measured: 1 mm)
 CHISEL_MASS = 0.2
+CHISEL_SHAFT_MASS = 0.01
 GRIPPER_MASS = 0.6
 FINGER_MASS = 0.05
 # chisel, in the ft_sensor frame: 40 mm collar along z, then the shaft at 45 degrees (as the URDF's tool frame)
@@ -86,7 +87,7 @@ def build_chisel(c: p) -> ChiselBody:
     vis_wedge = c.createVisualShape(p.GEOM_MESH, vertices=verts, indices=_box_indices(), rgbaColor=[0.8, 0.8, 0.85, 1])
     body = c.createMultiBody(
         baseMass=CHISEL_MASS, baseCollisionShapeIndex=wedge, baseVisualShapeIndex=vis_wedge,
-        linkMasses=[0.01], linkCollisionShapeIndices=[shaft],
+        linkMasses=[CHISEL_SHAFT_MASS], linkCollisionShapeIndices=[shaft],
         linkVisualShapeIndices=[c.createVisualShape(p.GEOM_BOX, halfExtents=[0.005, 0.008, shaft_len / 2],
                                                     visualFramePosition=shaft_center.tolist(),
                                                     visualFrameOrientation=shaft_quat,
@@ -96,7 +97,8 @@ def build_chisel(c: p) -> ChiselBody:
         linkJointAxis=[[0, 0, 1]])
     # the cranked tool: mass well off the flange axis (COM kept at the sensor: no torque offset to model)
     c.changeDynamics(body, -1, collisionMargin=0.0, lateralFriction=0.25, localInertiaDiagonal=[2e-3, 2e-3, 1.5e-3])
-    return ChiselBody(body=body, mass=CHISEL_MASS, tip_in_body=CHISEL_TIP.copy())
+    # the whole tool hangs on the F/T: blade body and shaft link (the shaft was left out: a 0.1 N offset)
+    return ChiselBody(body=body, mass=CHISEL_MASS + CHISEL_SHAFT_MASS, tip_in_body=CHISEL_TIP.copy())
 
 
 def _box_indices() -> list[int]:
