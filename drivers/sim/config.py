@@ -37,4 +37,4 @@ class PybulletCameraConfig(CameraConfig):
 
 class PybulletGripperConfig(GripperConfig):
     type: Literal["pybullet"] = "pybullet"
-    max_force: PositiveFloat = 60.0
+    max_force: PositiveFloat = Field(120.0, description="finger force limit (N); a 2F-85 class gripper gives 20-235 N")

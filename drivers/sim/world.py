@@ -580,19 +580,21 @@ class PybulletWorld:
         return np.array(pos), float(yaw)
 
     def task_context(self) -> dict[str, Any]:
-        """The workpiece as a human demonstrator sees it: geometry, pose, which edges have visibly lifted."""
-        rot = _rot_z(self.sheet_yaw)
-        poly = (self.layout.polygon @ rot.T) + self.sheet_origin[:2]
+        """The workpiece as a human demonstrator sees it: geometry where the sheet lies now (it can shift once
+        its magnets have let go), which edges have visibly lifted."""
+        pos, yaw = self.sheet_pose()
+        rot = _rot_z(yaw)
+        origin = pos[:2]
+        poly = (self.layout.polygon @ rot.T) + origin
         flaps = []
         for i, flap in enumerate(self.layout.flaps):
-            edge = self.sheet_origin[:2] + rot @ flap.edge_point
+            edge = origin + rot @ flap.edge_point
             flaps.append({"edge_point": edge.tolist(), "normal": (rot @ flap.normal).tolist(),
-                          "magnet": (self.sheet_origin[:2] + rot @ flap.magnet).tolist(), "s": flap.s,
+                          "magnet": (origin + rot @ flap.magnet).tolist(), "s": flap.s,
                           "lifted": bool(self.bonds[i].constraint is None)})
-        pos, _ = self.sheet_pose()
         return {
-            "shape": self.workpiece.name, "polygon": poly.tolist(), "center": self.sheet_origin[:2].tolist(),
-            "yaw": self.sheet_yaw, "scale": self.draw.scale if self.draw else 1.0,
+            "shape": self.workpiece.name, "polygon": poly.tolist(), "center": origin.tolist(),
+            "yaw": yaw, "scale": self.draw.scale if self.draw else 1.0,
             "surface_z": self.surface_z, "sheet_bottom_z": self.surface_z + self.workpiece.sheet.standoff,
             "sheet_thickness": self.workpiece.sheet.collision_thickness, "flap_width": self.workpiece.sheet.flap_width,
             "bond_count": len(self.bonds), "flaps": flaps, "sheet_lift": float(pos[2] - self.sheet.rest_z),

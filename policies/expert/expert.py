@@ -26,11 +26,12 @@ __all__ = ["PHASE_NAMES", "ScriptedExpert"]
 
 PHASE_NAMES = ["approach", "chiseling", "gripper_approach", "chisel_and_peel", "separation"]
 APPROACH, CHISELING, GRIPPER_APPROACH, CHISEL_AND_PEEL, SEPARATION = range(5)
-GRIP_FORCE = 60.0  # N
+GRIP_FORCE = 110.0  # N (at 60 N, 2 mu F = 96 N: the peel slipped out of the grasp in most episodes)
 HOLD_AFTER_GRASP = 0.3  # s: let the grasp settle before peeling
 # gripper_tcp above the substrate while grasping: finger tips (10 mm below the TCP) ~5 mm above the sheet top,
 # under the curled-up edge (at 14 mm the inner finger pressed the sheet down with 100-160 N: tracking aborts)
 GRASP_HEIGHT = 0.019
+PEEL_TIME = 8.0  # s for the whole peel stroke (at 5 s the load on the grasp spiked past its friction limit)
 CHISEL_TIMEOUT = 14.0  # s of chiseling after which the gripper tries with what has lifted (>= 2 edges)
 BAND_FACING = 0.6  # the chisel works edges whose outward normal faces the chisel arm this much (cos)
 WRIST_BACK = 0.15  # m: the chisel arm's wrist sits about this far behind the blade, along the heading
@@ -348,7 +349,7 @@ class ScriptedExpert(Policy):
         if self.phase == CHISEL_AND_PEEL:
             self.grip_width = 0.0
             if self.t_phase > HOLD_AFTER_GRASP:
-                self.peel = min(self.peel + self.dt / 5.0, 1.0)
+                self.peel = min(self.peel + self.dt / PEEL_TIME, 1.0)
             if not grasped and self.peel > 0.05:
                 self._set_phase(GRIPPER_APPROACH)  # slipped: re-grasp
                 self.peel = 0.0
