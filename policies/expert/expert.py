@@ -37,6 +37,8 @@ BAND_FACING = 0.6  # the chisel works edges whose outward normal faces the chise
 WRIST_BACK = 0.15  # m: the chisel arm's wrist sits about this far behind the blade, along the heading
 BAND_REACH = (0.50, 0.66)  # m from the chisel arm's base to that wrist point: nearer folds the elbow into its
 #                            limit, farther needs the wrist to flip (measured on the square's and octagon's edges)
+RETRACT_TIME = 0.35  # s backing out of an edge before travelling to the next
+RETRACT_SPEED = 0.04  # m/s (below the 0.08 m/s of a tool slip)
 FLAP_TIMEOUT = 5.0  # s on one edge without a release: move on to the next one, come back later
 CLEAR_WAIT = 1.0  # s of the chisel arm's swing home before the gripper comes down
 CLEAR_HEIGHT = 0.05  # m above the substrate before the chisel arm swings back to its home posture
@@ -114,6 +116,9 @@ class ScriptedExpert(Policy):
         self.t_grip = 0.0  # time since the gripper started its approach (once the chisel is clear)
         self.t_clear = 0.0  # time since the chisel arm started swinging back home
         self.t_flap = 0.0  # when the chisel started on its current edge
+        self.retract_t = 0.0  # time left backing out of the edge just left
+        self.grasp_frame: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.next_depth = -0.006
 
     # -- slow loop: the phase machine -------------------------------------------------------------
     def plan(self, slow_obs: SlowObservation) -> Plan:
@@ -192,22 +197,26 @@ class ScriptedExpert(Policy):
         if nxt == self.flap:
             return
         new_heading = -np.array(flaps[nxt]["normal"])
+        self.prev_edge = np.array(flaps[self.flap]["edge_point"])  # back out of this edge first
+        self.prev_heading = self.heading.copy()
+        self.retract_t = RETRACT_TIME
         turn = math.degrees(math.acos(float(np.clip(np.dot(new_heading, self.heading), -1, 1))))
         self.corner = turn > 15.0
         self.flap = nxt
         self.moving = 0.6 if not self.corner else (1.0 if self.strategy.corner == "pivot" else 0.8)
-        self.depth = -0.006 if not self.corner or self.strategy.corner == "sweep" else -0.015
+        self.next_depth = -0.006 if not self.corner or self.strategy.corner == "sweep" else -0.015
         self.target_heading = new_heading
         if not self.corner or self.strategy.corner == "pivot":
             self.heading = new_heading
 
     def _grasp_candidate(self, lifted: list[bool]) -> int:
-        """A released flap (the chisel has cleared out), the one nearest the gripper arm (its reach)."""
+        """A released flap of the chiseled band (the chisel has cleared out), the one nearest the band's middle
+        edge: peeling off-centre twists the held sheet against the wrist (tracking aborts on the triangle)."""
         n = len(lifted)
-        base = self.models[self.gripper_arm].base[:2, 3]
         flaps = self.ctx["flaps"]
+        middle = np.array(flaps[self.sequence[0] if self.sequence else self.flap]["edge_point"])
         options = [i for i in (self.sequence or []) if lifted[i]] or [i for i in range(n) if lifted[i]] or [self.flap]
-        return min(options, key=lambda i: float(np.linalg.norm(np.array(flaps[i]["edge_point"]) - base)))
+        return min(options, key=lambda i: float(np.linalg.norm(np.array(flaps[i]["edge_point"]) - middle)))
 
     # -- fast loop --------------------------------------------------------------------------------
     def act(self, plan: Plan | None, fast_obs: FastObservation) -> Action:
@@ -253,6 +262,16 @@ class ScriptedExpert(Policy):
     def _chisel(self, q: np.ndarray, force: np.ndarray) -> np.ndarray:
         s = self.strategy
         ctx = self.ctx
+        if self.retract_t > 0 and not self.clear:
+            # leaving an edge: back out along the old heading, slowly (a blade dragged sideways out of a
+            # loaded edge skids off it), then travel to the next one
+            self.retract_t -= self.dt
+            self.depth = max(self.depth - RETRACT_SPEED * self.dt, -0.006)
+            if self.retract_t <= 0:
+                self.depth = self.next_depth
+            target = np.r_[self.prev_edge + self.prev_heading * self.depth, ctx["surface_z"] + self.z_off]
+            rot = tool_rotation(self.prev_heading, math.radians(s.attack_deg) - self.pry)
+            return self.ctl[self.chisel_arm].velocities(q, target, rot, max_lin=0.05)
         edge, heading_flap = self._edge_frame()
         if self.moving > 0:
             self.moving -= self.dt
@@ -342,10 +361,14 @@ class ScriptedExpert(Policy):
                 self.grip_width = 0.0
                 if grasped:
                     self._set_phase(CHISEL_AND_PEEL)
+                    self.grasp_frame = (edge, normal, rot)  # peel from where it was taken: following the
+                    # held sheet's own pose would twist the wrist against it (tracking aborts)
                 elif self.t_grip > 4.8:  # the grasp did not take: open and try again
                     self.regrasps += 1
                     self.t_grip = 1.7
             return ctl.velocities(q, target, rot, max_lin=0.15)
+        if self.grasp_frame is not None and self.phase >= CHISEL_AND_PEEL:
+            edge, normal, rot = self.grasp_frame
         if self.phase == CHISEL_AND_PEEL:
             self.grip_width = 0.0
             if self.t_phase > HOLD_AFTER_GRASP:
