@@ -53,7 +53,8 @@ class VqvaeConfig(StrictModel):
     kmeans_iters: int = Field(20, ge=1)
     dead_code_threshold: float = Field(1.0, ge=0.0, description="EMA assignments below which a code is restarted")
     restart_every: int = Field(50, ge=1, description="optimiser steps between dead-code checks")
-    train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=40, batch_size=256, lr=2e-3))
+    train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=40, batch_size=256, lr=2e-3,
+                                                                   max_minutes=8))
 
 
 class PlannerConfig(StrictModel):
@@ -91,7 +92,8 @@ class MotionConfig(StrictModel):
     hidden_reset: Literal["plan", "episode"] = Field(
         "plan", description="start each new plan from the decoder's initial state, or carry h across plans")
     sequence_windows: int = Field(2, ge=1, description="windows per training sequence (hidden_reset: episode)")
-    train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=20, batch_size=256, lr=5e-4))
+    train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=20, batch_size=256, lr=5e-4,
+                                                                   max_minutes=5))
 
 
 class AblationConfig(StrictModel):

@@ -25,7 +25,7 @@ vqvae:
   kmeans_iters: 20
   dead_code_threshold: 1.0
   restart_every: 50
-  train: {epochs: 40, batch_size: 256, lr: 0.002}
+  train: {epochs: 40, batch_size: 256, lr: 0.002, max_minutes: 8}
 planner:
   latent_horizon: 1             # one latent per plan (see docs/learning.md)
   unet_channels: [64, 128]
@@ -50,7 +50,7 @@ motion:
   noise_qd: 0.1
   hidden_reset: plan
   sequence_windows: 2
-  train: {epochs: 20, batch_size: 256, lr: 0.0005}
+  train: {epochs: 20, batch_size: 256, lr: 0.0005, max_minutes: 5}
 ablation:
   fixed_skill: null             # an int or most_used: no task selection
   no_force: false               # no F_t in pi_motion
