@@ -547,9 +547,18 @@ class PybulletWorld:
         c.changeConstraint(cid, maxForce=1e4)
         self.grasp = cid
         self.grasp_link = link
+        self._gripper_sheet_collisions(False)
         self.grasp_capacity = 2 * GRIP_FRICTION * self.gripper_force_cmd
         self._grasp_settle = SETTLE_STEPS
         self.signals.event(self.time, "grasp", link=int(link))
+
+    def _gripper_sheet_collisions(self, enabled: bool) -> None:
+        """While the sheet is held, gripper and sheet move as one: their contacts would only fight the grasp
+        constraint (measured: the held sheet pressing the fingers twisted the wrist into tracking aborts)."""
+        c = self.c
+        for j in range(-1, c.getNumJoints(self.gripper.body)):
+            for k in range(-1, c.getNumJoints(self.sheet.body)):
+                c.setCollisionFilterPair(self.gripper.body, self.sheet.body, j, k, int(enabled))
 
     def _check_grasp_load(self) -> None:
         if self.grasp is None:
@@ -569,6 +578,7 @@ class PybulletWorld:
         self.c.removeConstraint(self.grasp)
         self.grasp = None
         self.grasp_link = -1
+        self._gripper_sheet_collisions(True)
         if slip:
             self.regrasp_blocked = True
             self.signals.event(self.time, "gripper_slip", load=round(load, 2))
