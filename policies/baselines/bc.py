@@ -19,9 +19,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from dpaftg_ctrl.policies.baselines.common import IoAdapter, load_header, require_stages
+from dpaftg_ctrl.policies.baselines.common import IoAdapter, build_policy, load_model, require_stages
 from dpaftg_ctrl.policies.baselines.config import BcConfig
-from dpaftg_ctrl.policies.checkpoint import CheckpointError, check_state
 from dpaftg_ctrl.policies.data.episodes import DatasetSpec
 from dpaftg_ctrl.policies.data.normalizer import NormalizerSet
 from dpaftg_ctrl.policies.nets.mlp import mlp
@@ -116,20 +115,11 @@ class BcPolicy(Policy):
 
 def load_trained(checkpoint: str | Path, device: str | torch.device = "cpu"
                  ) -> tuple[BcNet, NormalizerSet, dict[str, Any]]:
-    cfg, spec, norms, meta, tensors = load_header(checkpoint, ("bc",), device)
-    if not isinstance(cfg, BcConfig):
-        raise CheckpointError(f"{checkpoint}: not a BC config")
-    net = BcNet(cfg, spec, load_image_weights=False).to(device)
-    check_state(net, tensors, str(checkpoint))
-    return net.eval(), norms, meta
+    return load_model(checkpoint, ("bc",), BcConfig,
+                      lambda cfg, spec: BcNet(cfg, spec, load_image_weights=False), device=device,
+                      what="a BC")
 
 
 def load_policy(cell: Any, checkpoint: str | Path | None, **options: Any) -> BcPolicy:
-    if checkpoint is None:
-        raise ValueError("the bc policy needs a trained checkpoint directory "
-                         "(dpaftg train --config configs/policies/bc.yaml --data DEMOS --out DIR)")
-    device = options.pop("device", "cpu")
-    net, norms, meta = load_trained(checkpoint, device)
-    if cell is not None:
-        net.spec.check_cell(cell)
-    return BcPolicy(net, norms, meta, cell=cell, **options)
+    return build_policy(cell, checkpoint, options, name="bc", config_file="bc", load=load_trained,
+                        policy_cls=BcPolicy)

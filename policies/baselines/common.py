@@ -8,7 +8,7 @@ the cell config (gripper widths), never from constants. Non-finite inputs and ou
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +17,7 @@ import torch
 from pydantic import ValidationError
 
 from dpaftg_ctrl.policies.baselines.config import BaselineConfig, config_from_dict
-from dpaftg_ctrl.policies.checkpoint import CheckpointError, read_checkpoint, validation_message
+from dpaftg_ctrl.policies.checkpoint import CheckpointError, check_state, read_checkpoint, validation_message
 from dpaftg_ctrl.policies.data.episodes import DatasetSpec, resize_images
 from dpaftg_ctrl.policies.data.normalizer import NormalizerSet
 from dpaftg_ctrl.policies.data.windows import history_rows
@@ -49,6 +49,31 @@ def load_header(checkpoint: str | Path | None, policies: Iterable[str], device: 
     except (KeyError, TypeError, ValueError) as exc:
         raise CheckpointError(f"{checkpoint}: invalid dataset or normalisers entry: {exc}") from None
     return cfg, spec, norms, meta, tensors
+
+
+def load_model(checkpoint: str | Path, policies: Iterable[str], config_cls: type, build: Callable[..., Any],
+               *, device: str | torch.device, what: str) -> tuple[Any, NormalizerSet, dict[str, Any]]:
+    """A baseline checkpoint's network (eval mode, strict key/shape check), normalisers and metadata."""
+    cfg, spec, norms, meta, tensors = load_header(checkpoint, policies, device)
+    if not isinstance(cfg, config_cls):
+        raise CheckpointError(f"{checkpoint}: not {what} config")
+    model = build(cfg, spec).to(device)
+    check_state(model, tensors, str(checkpoint))
+    return model.eval(), norms, meta
+
+
+def build_policy(cell: Any, checkpoint: str | Path | None, options: dict[str, Any], *, name: str,
+                 config_file: str, load: Callable[..., tuple[Any, NormalizerSet, dict[str, Any]]],
+                 policy_cls: type) -> Any:
+    """The registered ``load_policy`` of a baseline: a trained checkpoint, checked against the cell."""
+    if checkpoint is None:
+        raise ValueError(f"the {name} policy needs a trained checkpoint directory "
+                         f"(dpaftg train --config configs/policies/{config_file}.yaml --data DEMOS --out DIR)")
+    device = options.pop("device", "cpu")
+    model, norms, meta = load(checkpoint, device)
+    if cell is not None:
+        model.spec.check_cell(cell)
+    return policy_cls(model, norms, meta, cell=cell, **options)
 
 
 def require_stages(meta: Mapping[str, Any], needed: Iterable[str]) -> None:

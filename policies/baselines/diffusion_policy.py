@@ -20,9 +20,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from dpaftg_ctrl.policies.baselines.common import IoAdapter, chunk_index, load_header, require_stages
+from dpaftg_ctrl.policies.baselines.common import (
+    IoAdapter,
+    build_policy,
+    chunk_index,
+    load_model,
+    require_stages,
+)
 from dpaftg_ctrl.policies.baselines.config import DiffusionPolicyConfig
-from dpaftg_ctrl.policies.checkpoint import CheckpointError, check_state
 from dpaftg_ctrl.policies.data.episodes import DatasetSpec
 from dpaftg_ctrl.policies.data.normalizer import NormalizerSet
 from dpaftg_ctrl.policies.planner import TaskPlanner
@@ -133,20 +138,11 @@ class DiffusionPolicy(Policy):
 
 def load_trained(checkpoint: str | Path, device: str | torch.device = "cpu"
                  ) -> tuple[ChunkDiffusionModel, NormalizerSet, dict[str, Any]]:
-    cfg, spec, norms, meta, tensors = load_header(checkpoint, ("dp", "dp_force"), device)
-    if not isinstance(cfg, DiffusionPolicyConfig):
-        raise CheckpointError(f"{checkpoint}: not a diffusion-policy config")
-    model = ChunkDiffusionModel(cfg, spec, load_image_weights=False).to(device)
-    check_state(model, tensors, str(checkpoint))
-    return model.eval(), norms, meta
+    return load_model(checkpoint, ("dp", "dp_force"), DiffusionPolicyConfig,
+                      lambda cfg, spec: ChunkDiffusionModel(cfg, spec, load_image_weights=False),
+                      device=device, what="a diffusion-policy")
 
 
 def load_policy(cell: Any, checkpoint: str | Path | None, **options: Any) -> DiffusionPolicy:
-    if checkpoint is None:
-        raise ValueError("the dp / dp_force policy needs a trained checkpoint directory "
-                         "(dpaftg train --config configs/policies/dp.yaml --data DEMOS --out DIR)")
-    device = options.pop("device", "cpu")
-    model, norms, meta = load_trained(checkpoint, device)
-    if cell is not None:
-        model.spec.check_cell(cell)
-    return DiffusionPolicy(model, norms, meta, cell=cell, **options)
+    return build_policy(cell, checkpoint, options, name="dp / dp_force", config_file="dp", load=load_trained,
+                        policy_cls=DiffusionPolicy)

@@ -21,10 +21,16 @@ import numpy as np
 import torch
 from torch import nn
 
-from dpaftg_ctrl.policies.baselines.common import IoAdapter, chunk_index, load_header, require_stages
+from dpaftg_ctrl.policies.baselines.common import (
+    IoAdapter,
+    build_policy,
+    chunk_index,
+    load_model,
+    require_stages,
+)
 from dpaftg_ctrl.policies.baselines.config import RdpConfig
 from dpaftg_ctrl.policies.baselines.diffusion_policy import chunk_planner, diffusion_sample
-from dpaftg_ctrl.policies.checkpoint import CheckpointError, check_state
+from dpaftg_ctrl.policies.checkpoint import CheckpointError
 from dpaftg_ctrl.policies.data.episodes import DatasetSpec
 from dpaftg_ctrl.policies.data.normalizer import NormalizerSet
 from dpaftg_ctrl.policy import Plan, Policy, PolicyRequirements
@@ -173,20 +179,11 @@ class RdpPolicy(Policy):
 
 def load_trained(checkpoint: str | Path, device: str | torch.device = "cpu"
                  ) -> tuple[RdpModel, NormalizerSet, dict[str, Any]]:
-    cfg, spec, norms, meta, tensors = load_header(checkpoint, ("rdp",), device)
-    if not isinstance(cfg, RdpConfig):
-        raise CheckpointError(f"{checkpoint}: not an RDP config")
-    model = RdpModel(cfg, spec, load_image_weights=False).to(device)
-    check_state(model, tensors, str(checkpoint))
-    return model.eval(), norms, meta
+    return load_model(checkpoint, ("rdp",), RdpConfig,
+                      lambda cfg, spec: RdpModel(cfg, spec, load_image_weights=False), device=device,
+                      what="an RDP")
 
 
 def load_policy(cell: Any, checkpoint: str | Path | None, **options: Any) -> RdpPolicy:
-    if checkpoint is None:
-        raise ValueError("the rdp policy needs a trained checkpoint directory "
-                         "(dpaftg train --config configs/policies/rdp.yaml --data DEMOS --out DIR)")
-    device = options.pop("device", "cpu")
-    model, norms, meta = load_trained(checkpoint, device)
-    if cell is not None:
-        model.spec.check_cell(cell)
-    return RdpPolicy(model, norms, meta, cell=cell, **options)
+    return build_policy(cell, checkpoint, options, name="rdp", config_file="rdp", load=load_trained,
+                        policy_cls=RdpPolicy)
