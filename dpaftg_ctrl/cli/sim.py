@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from dpaftg_ctrl.policy import Policy
+
 __all__ = ["EpisodeOutcome", "SimSession", "register"]
 
 DEFAULT_CELL = "configs/cells/sim_pair.yaml"
@@ -29,10 +31,12 @@ class EpisodeOutcome:
 class SimSession:
     """One simulated cell with one policy; runs episodes on it (the world is rebuilt per episode's draw)."""
 
-    def __init__(self, cell_path: str | Path, policy: str = "expert", shape: str | None = None,
+    def __init__(self, cell_path: str | Path, policy: str | Policy = "expert", shape: str | None = None,
                  policy_options: dict[str, Any] | None = None, *, gui: bool = False,
                  planner_latency: float | None = None, shield: tuple[Any, Any] | None = None) -> None:
-        """``shield``: (safety filter, monitor) to use instead of the cell's (tests); None: the cell's."""
+        """``policy``: a registered name, a checkpoint directory, or an already built Policy (loaded once by
+        the caller and shared by several sessions). ``shield``: (safety filter, monitor) to use instead of the
+        cell's (tests); None: the cell's."""
         from dpaftg_ctrl.cell import Cell
         from dpaftg_ctrl.config import load_cell_config
         from dpaftg_ctrl.registry import load_policy
@@ -51,10 +55,13 @@ class SimSession:
         self.cfg = cfg
         self.cell = Cell.from_config(cfg)  # builds the world: a bad workpiece is refused here
         self.cell.connect()
-        try:  # a registered name or a checkpoint directory (its config.json names the policy)
-            self.policy = load_policy(policy, cfg, **(policy_options or {}))
-        except ValueError as exc:
-            raise SystemExit(f"dpaftg: --policy {policy}: {exc}") from None
+        if isinstance(policy, Policy):
+            self.policy = policy
+        else:
+            try:  # a registered name or a checkpoint directory (its config.json names the policy)
+                self.policy = load_policy(policy, cfg, **(policy_options or {}))
+            except ValueError as exc:
+                raise SystemExit(f"dpaftg: --policy {policy}: {exc}") from None
         self.planner_latency = planner_latency
         self.shield = shield
         self.resources = self.cell.context.resources

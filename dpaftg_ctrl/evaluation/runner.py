@@ -66,12 +66,9 @@ class EvalRunner:
 
         spec = self.protocol.spec_of(entry)
         options = dict(self.protocol.policy_options.get(entry, {}))
-        if policy is None:
-            return SimSession(self.cell_path, spec, shape, options, planner_latency=self.protocol.planner_latency)
-        # a loaded checkpoint policy: the session is built with the expert, then runs ours (run() uses .policy)
-        session = SimSession(self.cell_path, "expert", shape, planner_latency=self.protocol.planner_latency)
-        session.policy = policy
-        return session
+        # a checkpoint policy was loaded once in preflight and is shared by the sessions of every shape
+        return SimSession(self.cell_path, spec if policy is None else policy, shape, options,
+                          planner_latency=self.protocol.planner_latency)
 
     def _row(self, trial: Trial, outcome: Any) -> dict[str, Any]:
         from dpaftg_ctrl.metrics import QualityThresholds, episode_metrics
