@@ -34,6 +34,10 @@ def _free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+def _ms(seconds: float | None) -> float | None:
+    return None if seconds is None else 1e3 * seconds
+
+
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -74,17 +78,22 @@ def run(args: argparse.Namespace) -> int:
         log = json.loads(log_path.read_text())
     figures = {
         "fri_version": args.version, "period_ms": args.period_ms, "duration_s": args.duration,
-        "monitoring_sent": log["sent"], "replies": log["replies"], "missed_replies": log["missed_replies"],
-        "late_replies": log["late_replies"], "emulator_overruns": log["overruns"],
-        "reply_latency_p50_ms": None if log["latency_p50_s"] is None else 1e3 * log["latency_p50_s"],
-        "reply_latency_p99_ms": None if log["latency_p99_s"] is None else 1e3 * log["latency_p99_s"],
-        "reply_latency_max_ms": None if log["latency_max_s"] is None else 1e3 * log["latency_max_s"],
+        "monitoring_sent": log["sent"], "replies": log["replies"], "replies_due": log["due"],
+        "in_time": log["in_time"], "missed_replies": log["missed"], "late_replies": log["late"],
+        "artefacts": {k: log[k] for k in ("idle", "before_client", "not_due", "after_client", "unjudged_at_stop",
+                                          "unsent_at_stop", "dropped_out")},
+        "emulator_overruns": log["overruns"],
+        "emulator_send_lateness_p99_ms": _ms(log["send_lateness_p99_s"]),
+        "reply_latency_p50_ms": _ms(log["latency_p50_s"]), "reply_latency_p99_ms": _ms(log["latency_p99_s"]),
+        "reply_latency_max_ms": _ms(log["latency_max_s"]),
+        "controller_view_latency_p99_ms": _ms(log["controller_latency_p99_s"]),
         "driver_processing_p50_us": float(np.percentile(processing, 50) * 1e6) if processing.size else None,
         "driver_processing_p99_us": float(np.percentile(processing, 99) * 1e6) if processing.size else None,
         "position_commands": log["position_commands"], "sequence_errors": log["sequence_errors"],
         "commands_outside_active": log["commands_outside_active"],
         "velocity_violations": log["velocity_violations"], "final_state": log["state"],
         "driver_errors": dict(health.errors), "state_changes": len(log["state_changes"]),
+        "missed_seqs": log["missed_seqs"][:10], "late_seqs": log["late_seqs"][:10],
     }
     for key, value in figures.items():
         print(f"{key:28s} {value:.3f}" if isinstance(value, float) else f"{key:28s} {value}")

@@ -22,6 +22,7 @@ import collections
 import contextlib
 import json
 import math
+import os
 import random
 import select
 import socket
@@ -56,56 +57,146 @@ from dpaftg_ctrl.drivers.fri.messages import (
     encode_monitoring,
     traits,
 )
+from dpaftg_ctrl.drivers.fri.netstamp import ANCILLARY_SPACE, enable_kernel_timestamps, kernel_rx_time
 
 __all__ = ["EmulatorLog", "FriControllerEmulator", "main"]
 
 # iiwa 7 R800 joint velocity limits (rad/s), as in the packaged URDF; used to check the client's steps
 IIWA7_QD_MAX = np.array([1.71042267, 1.71042267, 1.74532925, 2.26892803, 2.44346095, 3.14159265, 3.14159265])
 _QUALITY_WINDOW = 50
+# per-message flags
+_DROPPED, _DELAYED, _SENT = 1, 2, 4
+
+OUTCOMES = ("idle", "dropped_out", "before_client", "not_due", "in_time", "late", "missed", "after_client",
+            "unjudged_at_stop", "unsent_at_stop")
 
 
-def _percentile(values: array.array, q: float) -> float | None:
-    return float(np.percentile(np.frombuffer(values, dtype=np.float64), q)) if len(values) else None
+def _percentile(values: np.ndarray, q: float) -> float | None:
+    return float(np.percentile(values, q)) if values.size else None
 
 
 @dataclass
 class EmulatorLog:
-    """What the controller saw. ``missed_replies``: delivered, non-IDLE messages not answered in one period."""
+    """What the controller saw: live counters plus one record per monitoring message.
+
+    The records say, for each message: its session state, whether it was delivered, when it actually left
+    (``t_tx``, wall time just before ``sendto``), how late the emulator was in sending it against its nominal
+    cycle time, and when the first reply reflecting it arrived (``t_rx``, the kernel's receive stamp, so that
+    the emulator's own scheduling delay in reading the socket never counts against the client). ``summary()``
+    classifies every message into exactly one of :data:`OUTCOMES`:
+
+    ``idle``: IDLE, no reply expected. ``dropped_out``: lost on purpose (packet loss). ``before_client``: sent
+    before the first reply ever reflected (the client was not up yet). ``not_due``: with receive multiplier
+    > 1, not the message of its window that the client answers (phase taken from the client's replies).
+    ``in_time`` / ``late``: answered within / after one send period of its actual send. ``missed``: due,
+    never answered, while a later message was answered (a real miss). ``after_client``: due, never answered,
+    and no later message was answered either (the client stopped or died: shutdown). ``unjudged_at_stop``:
+    its reply window had not ended when the emulator stopped. ``unsent_at_stop``: still held by a delay spike.
+    """
 
     sent: int = 0
     dropped_out: int = 0  # monitoring messages lost on purpose (packet loss)
     delayed_out: int = 0
     replies: int = 0
     dropped_in: int = 0  # replies lost on purpose
-    replies_in_time: int = 0
-    missed_replies: int = 0
-    late_replies: int = 0
+    duplicate_replies: int = 0  # a second reply reflecting the same message
     decode_errors: int = 0
     wrong_id: int = 0
     sequence_errors: int = 0
-    unknown_reflection: int = 0
+    unknown_reflection: int = 0  # a reflected counter the emulator never sent
+    phase_resyncs: int = 0  # receive multiplier > 1: the client's answering phase moved
     commands_outside_active: int = 0
     missing_commands: int = 0  # replies in COMMANDING_ACTIVE without joint positions
     velocity_violations: int = 0
     position_commands: int = 0
     overruns: int = 0  # cycles the emulator itself started late by more than a period
-    latencies_s: array.array = field(default_factory=lambda: array.array("d"))
+    live_late: int = 0  # replies the live quality counted as not in time (nominal send + window)
+    period_s: float = 0.005
+    receive_multiplier: int = 1
+    t_stop: float | None = None  # wall time the emulator stopped
     state_changes: list[dict[str, Any]] = field(default_factory=list)
+    # per monitoring message, indexed by its sequence counter
+    t_tx: array.array = field(default_factory=lambda: array.array("d"))
+    send_lateness: array.array = field(default_factory=lambda: array.array("d"))
+    state: array.array = field(default_factory=lambda: array.array("b"))
+    flags: array.array = field(default_factory=lambda: array.array("B"))
+    k: array.array = field(default_factory=lambda: array.array("q"))  # index among delivered non-IDLE, or -1
+    t_rx: array.array = field(default_factory=lambda: array.array("d"))
+    anchors: list[tuple[int, int]] = field(default_factory=list)  # (seq, k) of replies that set the phase
 
-    def summary(self) -> dict[str, Any]:
-        out = {k: v for k, v in self.__dict__.items() if k not in ("latencies_s", "state_changes")}
-        lat = self.latencies_s
-        out.update(latency_p50_s=_percentile(lat, 50), latency_p99_s=_percentile(lat, 99),
-                   latency_max_s=max(lat) if len(lat) else None, state_changes=list(self.state_changes))
+    _RECORDS = ("t_tx", "send_lateness", "state", "flags", "k", "t_rx")
+
+    def records(self) -> dict[str, np.ndarray]:
+        """The per-message records as arrays (index = sequence counter), with each message's outcome."""
+        out = {name: np.frombuffer(getattr(self, name), dtype=np.dtype(getattr(self, name).typecode)).copy()
+               for name in self._RECORDS}
+        out["outcome"] = self._classify(out)
+        out["latency"] = out["t_rx"] - out["t_tx"]
         return out
 
+    def _classify(self, r: dict[str, np.ndarray]) -> np.ndarray:
+        n = r["state"].size
+        outcome = np.full(n, "", dtype=object)
+        idle = r["state"] == SessionState.IDLE
+        dropped = (r["flags"] & _DROPPED) != 0
+        sent = (r["flags"] & _SENT) != 0
+        answered = np.isfinite(r["t_rx"])
+        outcome[idle] = "idle"
+        outcome[~idle & dropped] = "dropped_out"
+        candidate = ~idle & ~dropped
+        outcome[candidate & ~sent] = "unsent_at_stop"
+        candidate &= sent
+        # due-ness from the client's phase: the newest anchor at or before each message
+        seq = np.arange(n)
+        due = np.zeros(n, dtype=bool)
+        anchored = np.zeros(n, dtype=bool)
+        if self.anchors:
+            a_seq = np.array([a[0] for a in self.anchors])
+            a_k = np.array([a[1] for a in self.anchors])
+            idx = np.searchsorted(a_seq, seq, side="right") - 1
+            anchored = idx >= 0
+            k_anchor = np.where(anchored, a_k[np.maximum(idx, 0)], 0)
+            due = anchored & ((r["k"] - k_anchor) % self.receive_multiplier == 0)
+        outcome[candidate & ~anchored] = "before_client"
+        outcome[candidate & anchored & ~due & ~answered] = "not_due"
+        judged = candidate & anchored & (due | answered)
+        latency = r["t_rx"] - r["t_tx"]
+        outcome[judged & answered & (latency <= self.period_s)] = "in_time"
+        outcome[judged & answered & ~(latency <= self.period_s)] = "late"
+        unanswered = judged & ~answered
+        last_answered = int(np.flatnonzero(answered)[-1]) if answered.any() else -1
+        window_open = (np.full(n, False) if self.t_stop is None
+                       else r["t_tx"] + self.period_s > self.t_stop)
+        outcome[unanswered & window_open] = "unjudged_at_stop"
+        unanswered &= ~window_open
+        outcome[unanswered & (seq > last_answered)] = "after_client"
+        outcome[unanswered & (seq < last_answered)] = "missed"
+        return outcome
 
-@dataclass
-class _Pending:
-    seq: int
-    t_sent: float  # nominal (controller) send time: latency is measured from here, as the controller does
-    state: SessionState
-    ipo: np.ndarray
+    def summary(self) -> dict[str, Any]:
+        out: dict[str, Any] = {k: v for k, v in self.__dict__.items()
+                               if k not in self._RECORDS and k not in ("anchors", "state_changes")}
+        r = self.records()
+        counts = {name: int(np.count_nonzero(r["outcome"] == name)) for name in OUTCOMES}
+        out.update(counts)
+        out["due"] = counts["in_time"] + counts["late"] + counts["missed"]
+        out["missed_replies"] = counts["missed"]
+        out["late_replies"] = counts["late"]
+        answered = (r["outcome"] == "in_time") | (r["outcome"] == "late")
+        lat = r["latency"][answered]
+        # the controller's view: from the nominal cycle time (adds the emulator's own send lateness)
+        ctrl = lat + r["send_lateness"][answered]
+        lateness = r["send_lateness"][(r["flags"] & _SENT) != 0]
+        out.update(latency_p50_s=_percentile(lat, 50), latency_p99_s=_percentile(lat, 99),
+                   latency_max_s=float(lat.max()) if lat.size else None,
+                   controller_latency_p99_s=_percentile(ctrl, 99),
+                   send_lateness_p99_s=_percentile(lateness, 99),
+                   send_lateness_max_s=float(lateness.max()) if lateness.size else None,
+                   state_changes=list(self.state_changes))
+        missed = np.flatnonzero(r["outcome"] == "missed")
+        out["missed_seqs"] = missed[:50].tolist()  # the first ones, to look at
+        out["late_seqs"] = np.flatnonzero(r["outcome"] == "late")[:50].tolist()
+        return out
 
 
 class FriControllerEmulator:
@@ -126,7 +217,7 @@ class FriControllerEmulator:
         self.dof = 7
         self.q = np.zeros(self.dof) if initial_q is None else np.array(initial_q, dtype=np.float64)
         self.q_target = self.q.copy()
-        self.log = EmulatorLog()
+        self.log = EmulatorLog(period_s=self.period_s, receive_multiplier=receive_multiplier)
         # fault knobs
         self.packet_loss = 0.0
         self.reply_loss = 0.0
@@ -139,16 +230,21 @@ class FriControllerEmulator:
         self.quality = ConnectionQuality.POOR
         self._cycles_in_state = 0
         self._answered: collections.deque[bool] = collections.deque(maxlen=_QUALITY_WINDOW)
-        self._pending: dict[int, _Pending] = {}
+        self._pending: dict[int, float] = {}  # seq -> nominal send time (wall) of live-due messages
         self._seq = 0
+        self._delivered_k = 0  # delivered non-IDLE messages so far (the client's receive-multiplier count)
+        self._anchor_k: int | None = None
         self._last_client_seq: int | None = None
         self._last_active_cmd: np.ndarray | None = None
-        self._delayed: list[tuple[float, bytes]] = []
+        self._delayed: list[tuple[float, int, bytes]] = []  # (release time, seq, datagram)
+        self._delayed_nominal: dict[int, float] = {}
+        self._sent_info: collections.OrderedDict[int, tuple[SessionState, np.ndarray]] = collections.OrderedDict()
         self._rng = random.Random(seed)
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()  # the cycle holds it while it drains replies
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind(bind)
         self._sock.setblocking(False)
+        self.kernel_timestamps = enable_kernel_timestamps(self._sock)
         self._running = threading.Event()
         self._thread: threading.Thread | None = None
         self._t0 = time.perf_counter()
@@ -170,6 +266,11 @@ class FriControllerEmulator:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
+        with self._lock:
+            if self.log.t_stop is None:
+                with contextlib.suppress(OSError):
+                    self._drain_replies()  # what arrived before the stop still counts
+                self.log.t_stop = time.time()
         self._sock.close()
 
     def __enter__(self) -> FriControllerEmulator:
@@ -215,7 +316,8 @@ class FriControllerEmulator:
                 if now - next_t > self.period_s:
                     self.log.overruns += 1
                     next_t = now
-                self._expire(next_t)
+                self._drain_replies()  # replies the kernel holds were received before this cycle: judge them first
+                self._expire(time.time())
                 self._step_model()
                 self._advance_session()
                 self._send_monitoring(next_t)
@@ -238,32 +340,40 @@ class FriControllerEmulator:
 
     def _flush_delayed(self, now: float) -> None:
         while self._delayed and self._delayed[0][0] <= now:
-            _, datagram = self._delayed.pop(0)
-            self._sendto(datagram)
+            _, seq, datagram = self._delayed.pop(0)
+            with self._lock:
+                self._sendto(seq, datagram, self._delayed_nominal.pop(seq, time.perf_counter()))
 
-    def _sendto(self, datagram: bytes) -> None:
+    def _sendto(self, seq: int, datagram: bytes, nominal: float) -> None:
+        log = self.log
+        log.flags[seq] |= _SENT
+        log.send_lateness[seq] = max(0.0, time.perf_counter() - nominal)
+        log.t_tx[seq] = time.time()
         with contextlib.suppress(OSError):  # nobody listening yet (ICMP unreachable): the client sees nothing
             self._sock.sendto(datagram, self.client_address)
 
     def _drain_replies(self) -> None:
+        """Read every reply waiting on the socket, each with the kernel's receive stamp."""
+        space = ANCILLARY_SPACE
         while True:
             try:
-                data, _ = self._sock.recvfrom(4096)
+                data, anc, _, _ = self._sock.recvmsg(4096, space)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:  # e.g. ICMP unreachable reported on the socket
                 return
-            t_rx = time.perf_counter()
+            t_rx = kernel_rx_time(anc)
+            if t_rx is None:
+                t_rx = time.time()
             with self._lock:
                 self._on_reply(data, t_rx)
 
     def _expire(self, now: float) -> None:
-        """Messages whose send period passed without a reply are missed."""
-        for seq in [s for s, p in self._pending.items() if now - p.t_sent > self.period_s * self.receive_multiplier]:
-            p = self._pending.pop(seq)
-            if p.state != SessionState.IDLE:
-                self.log.missed_replies += 1
-                self._answered.append(False)
+        """Live quality: due messages whose reply window (from the nominal cycle) passed unanswered."""
+        window = self.period_s * self.receive_multiplier
+        for seq in [s for s, t in self._pending.items() if now - t > window]:
+            self._pending.pop(seq)
+            self._answered.append(False)
 
     def _step_model(self) -> None:
         alpha = 1.0 - math.exp(-self.period_s / self.time_constant_s)
@@ -341,59 +451,94 @@ class FriControllerEmulator:
     def _send_monitoring(self, now: float) -> None:
         msg = self._monitoring_message(now)
         datagram = pack_datagram(encode_monitoring(msg, self.version, self.dof), self.version)
-        self.log.sent += 1
+        log = self.log
+        log.sent += 1
         seq = self._seq
         self._seq += 1
+        idle = self.state == SessionState.IDLE
+        for name, value in (("t_tx", math.nan), ("send_lateness", math.nan), ("state", int(self.state)),
+                            ("flags", 0), ("k", -1), ("t_rx", math.nan)):
+            getattr(log, name).append(value)
         if self.packet_loss and self._rng.random() < self.packet_loss:
-            self.log.dropped_out += 1
-            if self.state != SessionState.IDLE:
+            log.dropped_out += 1
+            log.flags[seq] |= _DROPPED
+            if not idle:
                 self._answered.append(False)  # the controller sees no reply either way
             return
-        if self.state != SessionState.IDLE and seq % self.receive_multiplier == self.receive_multiplier - 1:
-            self._pending[seq] = _Pending(seq, now, self.state, self.q_target.copy())
+        self._sent_info[seq] = (self.state, self.q_target.copy())
+        if len(self._sent_info) > 4096:
+            self._sent_info.popitem(last=False)
+        if not idle:
+            k = log.k[seq] = self._delivered_k
+            self._delivered_k += 1
+            rm = self.receive_multiplier
+            # live due-ness: every message with a multiplier of 1, else the client's phase once it is known
+            if rm == 1 or (self._anchor_k is not None and (k - self._anchor_k) % rm == 0):
+                # the nominal cycle time on the wall clock: the live quality judges from it, as the controller
+                self._pending[seq] = time.time() - max(0.0, time.perf_counter() - now)
         if now < self._delay_until:
-            self.log.delayed_out += 1
-            self._delayed.append((now + self._delay_s, datagram))
+            log.delayed_out += 1
+            log.flags[seq] |= _DELAYED
+            self._delayed_nominal[seq] = now
+            self._delayed.append((now + self._delay_s, seq, datagram))
             self._delayed.sort(key=lambda e: e[0])
         else:
-            self._sendto(datagram)
+            self._sendto(seq, datagram, now)
 
     # -- replies --------------------------------------------------------------------------------------
     def _on_reply(self, data: bytes, t_rx: float) -> None:
+        """One reply; ``t_rx`` is its kernel receive time (wall clock)."""
+        log = self.log
         try:
             msg = decode_command(unpack_datagram(data, self.version), self.version, self.dof)
         except DecodeError:
-            self.log.decode_errors += 1
+            log.decode_errors += 1
             return
         if msg.header.message_identifier != COMMAND_MESSAGE_ID:
-            self.log.wrong_id += 1
+            log.wrong_id += 1
             return
         seq = msg.header.sequence_counter
         if self._last_client_seq is not None and seq != (self._last_client_seq + 1) & 0xFFFFFFFF:
-            self.log.sequence_errors += 1
+            log.sequence_errors += 1
         self._last_client_seq = seq
         if self.reply_loss and self._rng.random() < self.reply_loss:  # lost after the client's counter check
-            self.log.dropped_in += 1
+            log.dropped_in += 1
             return
-        self.log.replies += 1
-        pending = self._pending.pop(msg.header.reflected_sequence_counter, None)
-        if pending is None:
-            self.log.unknown_reflection += 1  # or late: its period had already expired
-            self.log.late_replies += 1
+        log.replies += 1
+        reflected = msg.header.reflected_sequence_counter
+        if not 0 <= reflected < len(log.t_rx) or not log.flags[reflected] & _SENT:
+            log.unknown_reflection += 1
             return
-        latency = t_rx - pending.t_sent
-        self.log.latencies_s.append(latency)
-        self.log.replies_in_time += 1
-        self._answered.append(True)
+        if not math.isnan(log.t_rx[reflected]):
+            log.duplicate_replies += 1
+            return
+        log.t_rx[reflected] = t_rx
+        window = self._answered
+        if self._anchor_k is None or (len(window) == window.maxlen and not any(window)):
+            window.clear()  # a client's first reply, or its return after a silent window: judge it from here
+        k = log.k[reflected]
+        if k >= 0 and (self._anchor_k is None or (k - self._anchor_k) % self.receive_multiplier):
+            if self._anchor_k is not None:
+                log.phase_resyncs += 1
+            self._anchor_k = k
+            log.anchors.append((reflected, k))
         q_cmd = None if msg.command_data is None else msg.command_data.joint_position
-        if pending.state == SessionState.COMMANDING_ACTIVE:
+        state, ipo = self._sent_info.get(reflected, (SessionState(log.state[reflected]), None))
+        if state == SessionState.COMMANDING_ACTIVE:
             if q_cmd is None:
-                self.log.missing_commands += 1
-                return
+                log.missing_commands += 1
+        elif q_cmd is not None and (state != SessionState.COMMANDING_WAIT or ipo is None
+                                    or not np.allclose(q_cmd, ipo, atol=1e-9, rtol=0)):
+            log.commands_outside_active += 1  # checked on every reply, in time or late
+        nominal = self._pending.pop(reflected, None)
+        in_time = nominal is not None and t_rx - nominal <= self.period_s * self.receive_multiplier
+        if nominal is not None:
+            self._answered.append(in_time)
+        if not in_time:  # its window had passed (live view): the controller ignores it, as late
+            log.live_late += 1
+            return
+        if state == SessionState.COMMANDING_ACTIVE and q_cmd is not None:
             self._accept_command(np.asarray(q_cmd))
-        elif q_cmd is not None and (pending.state != SessionState.COMMANDING_WAIT
-                                    or not np.allclose(q_cmd, pending.ipo, atol=1e-9, rtol=0)):
-            self.log.commands_outside_active += 1
 
     def _accept_command(self, q_cmd: np.ndarray) -> None:
         if self.state != SessionState.COMMANDING_ACTIVE:
@@ -423,7 +568,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--loss", type=float, default=0.0, help="probability of dropping each datagram, both ways")
     p.add_argument("--duration", type=float, default=0.0, help="seconds to run (0: until interrupted)")
     p.add_argument("--json", default=None, help="write the log summary here at the end")
+    p.add_argument("--records", default=None, help="write the per-message records here (.npz) at the end")
+    p.add_argument("--realtime-priority", type=int, default=0,
+                   help="SCHED_FIFO priority of the emulator (it stands for a real-time controller); 0: normal")
     args = p.parse_args(argv)
+    if args.realtime_priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.realtime_priority))
+        except (OSError, AttributeError) as exc:
+            print(f"emulator: SCHED_FIFO {args.realtime_priority} not permitted ({exc}); normal scheduling",
+                  file=sys.stderr, flush=True)
     emu = FriControllerEmulator((args.client_host, args.client_port), version=args.version,
                                 send_period_ms=args.period_ms, receive_multiplier=args.receive_multiplier,
                                 bind=(args.bind_host, args.port), stage_cycles=args.stage_cycles)
@@ -438,7 +592,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         pass
     summary = emu.log.summary()
-    summary.update(state=emu.state.name, quality=emu.quality.name, period_ms=args.period_ms, version=args.version)
+    summary.update(state=emu.state.name, quality=emu.quality.name, period_ms=args.period_ms, version=args.version,
+                   kernel_timestamps=emu.kernel_timestamps)
+    if args.records:
+        rec = emu.log.records()
+        rec["outcome"] = rec["outcome"].astype(str)
+        np.savez_compressed(args.records, **rec)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(summary, f, indent=1)
