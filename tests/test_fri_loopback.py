@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import os
 import random
+import signal
 import socket
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 
@@ -37,10 +41,10 @@ def wait_for(cond: Callable[[], bool], timeout: float = 3.0) -> bool:
     return cond()
 
 
-def make_pair(version: str = "1", **emu_kw):
+def make_pair(version: str = "1", mode: str = "process", **emu_kw):
     port = free_udp_port()
     cfg = KukaFriConfig(name="arm", port=port, bind_host="127.0.0.1", fri_version=version,
-                        send_period_ms=PERIOD_MS)
+                        send_period_ms=PERIOD_MS, reply_loop=mode)
     robot = KukaFriRobot(cfg, DeviceContext(WallClock()))
     emu = FriControllerEmulator(("127.0.0.1", port), version=version, send_period_ms=PERIOD_MS, stage_cycles=4,
                                 **emu_kw)
@@ -58,9 +62,10 @@ def active(robot: KukaFriRobot) -> bool:
     return robot.health().state == "COMMANDING_ACTIVE"
 
 
+@pytest.mark.parametrize("mode", ["process", "thread"])
 @pytest.mark.parametrize("version", ["1", "2.7"])
-def test_session_reaches_commanding_active_and_tracks(version):
-    robot, emu = make_pair(version)
+def test_session_reaches_commanding_active_and_tracks(version, mode):
+    robot, emu = make_pair(version, mode)
     with emu, robot:
         assert wait_for(lambda: active(robot))
         q0 = robot.read().q.copy()
@@ -73,6 +78,12 @@ def test_session_reaches_commanding_active_and_tracks(version):
         health = robot.health()
         assert health.detail["tracking_performance"] is not None
         assert health.detail["quality"] in ("GOOD", "EXCELLENT")
+        assert health.detail["reply_loop"] == mode
+        assert health.detail["replies_sent"] > 50 and health.detail["position_commands_sent"] > 50
+        assert health.detail["received"] >= health.detail["replies_sent"]
+        processing, turnaround = robot.reply_times()
+        assert processing.size == health.detail["replies_sent"] and np.all(processing > 0)
+        assert np.all(turnaround >= 0)
     log = emu.log
     assert log.replies > 50 and log.position_commands > 50
     assert log.sequence_errors == 0 and log.decode_errors == 0 and log.wrong_id == 0
@@ -80,8 +91,9 @@ def test_session_reaches_commanding_active_and_tracks(version):
     assert sum(robot.errors.snapshot().values()) == 0
 
 
-def test_faults_never_command_outside_commanding_active():
-    robot, emu = make_pair("1", seed=3)
+@pytest.mark.parametrize("mode", ["process", "thread"])
+def test_faults_never_command_outside_commanding_active(mode):
+    robot, emu = make_pair("1", mode, seed=3)
     qd = np.zeros(7)
     qd[0] = 0.4
     with emu, robot:
@@ -103,7 +115,7 @@ def test_faults_never_command_outside_commanding_active():
         assert any("quality POOR" in e.message for e in events)
         assert any(e.severity == Severity.STOP for e in events)
         assert robot.health().state != "COMMANDING_ACTIVE"
-        assert np.allclose(robot.integrator.velocity, 0.0)
+        assert np.allclose(robot.commanded_velocity, 0.0)
         emu.set_quality(None)
         assert wait_for(lambda: active(robot))
         # the session leaving COMMANDING_ACTIVE (Sunrise motion paused): a STOP event, commands end
@@ -115,23 +127,24 @@ def test_faults_never_command_outside_commanding_active():
         assert emu.log.position_commands == sent
         assert any(e.severity == Severity.STOP and "left COMMANDING_ACTIVE" in e.message
                    for e in robot.drain_events())
-        assert np.allclose(robot.integrator.velocity, 0.0)
+        assert np.allclose(robot.commanded_velocity, 0.0)
     log = emu.log
     assert log.dropped_out > 0 and log.dropped_in > 0 and log.delayed_out > 0
     assert log.commands_outside_active == 0 and log.velocity_violations == 0
     assert log.sequence_errors == 0 and log.decode_errors == 0
 
 
-def test_watchdog_stops_the_arm_when_commands_stop():
-    robot, emu = make_pair("2.5")
+@pytest.mark.parametrize("mode", ["process", "thread"])
+def test_watchdog_stops_the_arm_when_commands_stop(mode):
+    robot, emu = make_pair("2.5", mode)
     qd = np.zeros(7)
     qd[3] = 0.5
     with emu, robot:
         assert wait_for(lambda: active(robot))
         drive(robot, qd, 0.3)
-        assert abs(robot.integrator.velocity[3]) > 0.4
+        assert abs(robot.commanded_velocity[3]) > 0.4
         time.sleep(0.4)  # no command: older than two control periods -> ramp (0.5 rad/s at 5 rad/s^2: 0.1 s)
-        assert np.allclose(robot.integrator.velocity, 0.0)
+        assert np.allclose(robot.commanded_velocity, 0.0)
         q_a = robot.read().q.copy()
         time.sleep(0.1)
         assert np.allclose(robot.read().q, q_a, atol=1e-4)
@@ -177,7 +190,7 @@ def test_fuzzed_datagrams_are_counted_and_never_raise():
         counts = robot.errors.snapshot()
         assert _dropped(robot) == 10_000, counts
         assert counts["internal_errors"] == 0 and counts["wrong_id"] > 3000 and counts["decode_errors"] > 3000
-        assert robot.read() is None and robot._thread.is_alive()
+        assert robot.read() is None and robot.reply_loop_alive
         # the driver still serves a real controller afterwards
         with emu:
             assert wait_for(lambda: robot.read() is not None)
@@ -195,3 +208,65 @@ def _with_id(good: bytes, message_id: int) -> bytes:
     msg = type(msg)(MessageHeader(message_id, msg.header.sequence_counter, 0), msg.robot_info, msg.monitor_data,
                     msg.connection_info, msg.ipo_data)
     return pack_datagram(encode_monitoring(msg), "1")
+
+
+def test_a_dead_reply_process_is_a_fault_with_a_stop_event():
+    robot, emu = make_pair("1")
+    with emu, robot:
+        assert wait_for(lambda: active(robot))
+        robot.drain_events()
+        pid = robot._channel.pid
+        assert pid > 0 and pid != os.getpid()
+        os.kill(pid, signal.SIGKILL)
+        assert wait_for(lambda: not robot.reply_loop_alive)
+        assert robot.health().state.startswith("fault")
+        events = robot.drain_events()
+        assert any(e.severity == Severity.STOP and "reply loop exited" in e.message for e in events)
+        assert not robot.drain_events()  # reported once
+
+
+def test_the_reply_process_ignores_sigint_and_keeps_answering():
+    robot, emu = make_pair("1")
+    with emu, robot:
+        assert wait_for(lambda: active(robot))
+        os.kill(robot._channel.pid, signal.SIGINT)  # Ctrl-C reaches the whole process group
+        sent = robot.health().detail["replies_sent"]
+        time.sleep(0.2)
+        assert robot.reply_loop_alive and robot.health().detail["replies_sent"] > sent + 10
+
+
+_ORPHAN_SCRIPT = """
+import sys, time
+from dpaftg_ctrl.clock import WallClock
+from dpaftg_ctrl.drivers.fri.config import KukaFriConfig
+from dpaftg_ctrl.drivers.fri.robot import KukaFriRobot
+from dpaftg_ctrl.registry import DeviceContext
+robot = KukaFriRobot(KukaFriConfig(name="arm", port=int(sys.argv[1]), bind_host="127.0.0.1"),
+                     DeviceContext(WallClock()))
+robot.connect()
+print(robot._channel.pid, flush=True)
+time.sleep(60)
+"""
+
+
+def _exited(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")  # a zombie nobody reaped has exited
+    except FileNotFoundError:
+        return True
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_the_reply_process_exits_when_the_control_process_dies():
+    parent = subprocess.Popen([sys.executable, "-c", _ORPHAN_SCRIPT, str(free_udp_port())],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        child = int(parent.stdout.readline())
+        assert not _exited(child)
+        parent.kill()  # no close(), no atexit: only the pipe's EOF tells the reply process
+        parent.wait()
+        assert wait_for(lambda: _exited(child), timeout=3.0)
+    finally:
+        if parent.poll() is None:
+            parent.kill()

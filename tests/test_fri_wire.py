@@ -195,3 +195,37 @@ def test_datagrams_over_1500_bytes_are_refused():
         pack_datagram(b"\x00" * 1501, "1")
     with pytest.raises(FramingError):
         unpack_datagram(b"\x00" * 1501, "2.5")
+
+
+# -- the reply process's fast paths ------------------------------------------------------------------------------
+
+@given(u32, u32, st.one_of(st.none(), joints), st.sampled_from(["1", "2.5", "2.7"]))
+def test_template_encoder_matches_the_reference_encoder_byte_for_byte(seq, reflected, q, version):
+    from dpaftg_ctrl.drivers.fri.fastpath import CommandEncoder
+
+    ref = CommandMessage(MessageHeader(COMMAND_MESSAGE_ID, seq, reflected),
+                         None if q is None else CommandData(joint_position=q))
+    assert CommandEncoder(version, 7).encode(seq, reflected, q) == pack_datagram(encode_command(ref, version),
+                                                                                 version)
+
+
+def test_template_encoder_refuses_a_wrong_joint_count():
+    from dpaftg_ctrl.drivers.fri.fastpath import CommandEncoder
+
+    with pytest.raises(ValueError, match="7 joint values"):
+        CommandEncoder("1", 7).encode(0, 0, (0.0,) * 6)
+
+
+def test_decode_caches_never_return_a_stale_sub_message():
+    q = tuple(float(i) for i in range(7))
+    a = _monitoring(q, state=SessionState.COMMANDING_ACTIVE)
+    b = MonitoringMessage(a.header, RobotInfo(7, SafetyState.SAFETY_STOP_LEVEL_1, (DriveState.OFF,) * 7),
+                          a.monitor_data, ConnectionInfo(SessionState.MONITORING_WAIT, ConnectionQuality.POOR, 1, 2),
+                          a.ipo_data)
+    for msg in (a, b, a, a, b):
+        assert decode_monitoring(encode_monitoring(msg)) == msg
+    bad = encode_monitoring(b).replace(wire.field_varint(2, SafetyState.SAFETY_STOP_LEVEL_1),
+                                       wire.field_varint(2, 9))  # no such safety state
+    for _ in range(2):  # a refused sub-message is refused every time, never served from a cache
+        with pytest.raises(DecodeError, match="SafetyState"):
+            decode_monitoring(bad)

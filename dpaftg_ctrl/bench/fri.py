@@ -1,9 +1,14 @@
 """``dpaftg bench fri``: the FRI client against the controller emulator over loopback UDP.
 
-The emulator runs in its own process (as the controller is its own machine) and logs every monitoring message
-and whether its reply arrived within the send period; this process runs ``KukaFriRobot`` with a 60 Hz loop
-commanding a slow joint-velocity sine. Prints reply latency p50/p99 (emulator send -> reply received) and the
-driver's own decode-to-send time, the missed replies, and the protocol checks; ``--json`` writes them.
+The emulator runs in its own process (as the controller is its own machine) and logs every monitoring message:
+whether a reply was due, whether it came, how late (kernel receive stamps; see ``EmulatorLog``). This process
+runs ``KukaFriRobot`` with a 60 Hz loop commanding a slow joint-velocity sine, optionally holding the GIL for
+``--control-load-ms`` of pure-Python work per tick (what a policy or the safety filter does to a reply thread).
+The client stays connected until the emulator has stopped, so that no shutdown artefact counts as a miss.
+
+Prints missed and late replies, the artefacts counted apart, reply latency p50/p99/max (emulator send ->
+reply received), the driver's decode-to-send and kernel-receive-to-send times, and the protocol checks;
+``--json`` writes them, ``--records`` the emulator's per-message records (.npz).
 """
 
 from __future__ import annotations
@@ -11,12 +16,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import shutil
 import socket
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -24,7 +32,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=10.0, help="seconds of session (acceptance: 60)")
     p.add_argument("--period-ms", type=float, default=5.0, help="FRI send period (1-5 ms)")
     p.add_argument("--version", choices=["1", "2.5", "2.7"], default="1")
+    p.add_argument("--reply-loop", choices=["process", "thread"], default="process",
+                   help="where the driver's reply loop runs (config field reply_loop)")
+    p.add_argument("--reply-priority", type=int, default=None,
+                   help="SCHED_FIFO priority of the reply process (default: the config's; 0: none)")
+    p.add_argument("--emulator-priority", type=int, default=0,
+                   help="SCHED_FIFO priority of the emulator process (it stands for a real-time controller)")
+    p.add_argument("--control-load-ms", type=float, default=0.0,
+                   help="pure-Python work (holding the GIL) per 60 Hz tick of the control loop")
     p.add_argument("--json", default=None, help="write the figures here")
+    p.add_argument("--records", default=None, help="write the emulator's per-message records here (.npz)")
     p.set_defaults(func=run)
 
 
@@ -38,65 +55,100 @@ def _ms(seconds: float | None) -> float | None:
     return None if seconds is None else 1e3 * seconds
 
 
+def _busy(seconds: float) -> None:
+    end = time.perf_counter() + seconds
+    x = 0
+    while time.perf_counter() < end:
+        for i in range(200):
+            x += i * i
+
+
+def _pct(values: Any, q: float, scale: float = 1e6) -> float | None:
+    import numpy as np
+
+    return float(np.percentile(values, q) * scale) if len(values) else None
+
+
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from dpaftg_ctrl.clock import WallClock
     from dpaftg_ctrl.registry import DeviceContext, default_registry
 
+    if args.duration <= 0 or not 0.1 <= args.period_ms <= 100:
+        print("bench fri: --duration must be > 0 and --period-ms within 0.1-100", file=sys.stderr)
+        return 2
     cfg_cls = default_registry().config_class("robot", "kuka_fri")
     port = _free_udp_port()
+    extra = {} if args.reply_priority is None else {"reply_priority": args.reply_priority}
     cfg = cfg_cls(name="bench_arm", port=port, bind_host="127.0.0.1", fri_version=args.version,
-                  send_period_ms=args.period_ms)
+                  send_period_ms=args.period_ms, reply_loop=args.reply_loop, **extra)
     robot = default_registry().create(cfg, DeviceContext(WallClock()))
+    load_s = args.control_load_ms * 1e-3
+    load_avg = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
-        log_path = Path(tmp) / "emulator.json"
+        log_path, rec_path = Path(tmp) / "emulator.json", Path(tmp) / "records.npz"
         settle = 1.0
-        emu = subprocess.Popen(
-            [sys.executable, "-m", "dpaftg_ctrl.drivers.fri.emulator", "--client-port", str(port),
-             "--period-ms", str(args.period_ms), "--version", args.version,
-             "--duration", str(args.duration + settle), "--json", str(log_path)],
-            stdout=subprocess.DEVNULL)
-        try:
-            with robot:
-                t0 = time.monotonic()
-                next_t = t0
+        with robot:  # up before the emulator sends: its first datagrams find the client listening
+            emu = subprocess.Popen(
+                [sys.executable, "-m", "dpaftg_ctrl.drivers.fri.emulator", "--client-port", str(port),
+                 "--period-ms", str(args.period_ms), "--version", args.version,
+                 "--duration", str(args.duration + settle), "--json", str(log_path),
+                 "--realtime-priority", str(args.emulator_priority)]
+                + (["--records", str(rec_path)] if args.records else []),
+                stdout=subprocess.DEVNULL)
+            try:
+                t0 = next_t = time.monotonic()
                 qd = np.zeros(robot.dof)
-                while time.monotonic() - t0 < args.duration + settle and emu.poll() is None:
+                hard_end = t0 + args.duration + settle + 30.0
+                while emu.poll() is None and time.monotonic() < hard_end:  # until the emulator has stopped
                     t = time.monotonic() - t0
                     qd[:] = 0.0
                     qd[6] = 0.3 * math.sin(2 * math.pi * 0.2 * t)
                     robot.command_velocity(qd)
+                    if load_s:
+                        _busy(load_s)
                     next_t += 1 / 60
                     time.sleep(max(0.0, next_t - time.monotonic()))
                 health = robot.health()
-                processing = np.array(robot.reply_processing_s)
-            emu.wait(timeout=10)
-        finally:
-            if emu.poll() is None:
-                emu.kill()
+                processing, turnaround = robot.reply_times()
+            finally:
+                if emu.poll() is None:
+                    emu.kill()
+                emu.wait(timeout=10)
+        if emu.returncode != 0 or not log_path.exists():
+            print(f"bench fri: the emulator failed (exit code {emu.returncode})", file=sys.stderr)
+            return 1
         log = json.loads(log_path.read_text())
+        if args.records:
+            shutil.copyfile(rec_path, args.records)
     figures = {
         "fri_version": args.version, "period_ms": args.period_ms, "duration_s": args.duration,
+        "reply_loop": args.reply_loop, "scheduling": health.detail.get("scheduling"),
+        "control_load_ms": args.control_load_ms, "emulator_priority": args.emulator_priority,
+        "load_average_1_5_15": [round(v, 2) for v in load_avg],
         "monitoring_sent": log["sent"], "replies": log["replies"], "replies_due": log["due"],
         "in_time": log["in_time"], "missed_replies": log["missed"], "late_replies": log["late"],
         "artefacts": {k: log[k] for k in ("idle", "before_client", "not_due", "after_client", "unjudged_at_stop",
                                           "unsent_at_stop", "dropped_out")},
-        "emulator_overruns": log["overruns"],
-        "emulator_send_lateness_p99_ms": _ms(log["send_lateness_p99_s"]),
         "reply_latency_p50_ms": _ms(log["latency_p50_s"]), "reply_latency_p99_ms": _ms(log["latency_p99_s"]),
         "reply_latency_max_ms": _ms(log["latency_max_s"]),
         "controller_view_latency_p99_ms": _ms(log["controller_latency_p99_s"]),
-        "driver_processing_p50_us": float(np.percentile(processing, 50) * 1e6) if processing.size else None,
-        "driver_processing_p99_us": float(np.percentile(processing, 99) * 1e6) if processing.size else None,
+        "emulator_overruns": log["overruns"],
+        "emulator_send_lateness_p99_ms": _ms(log["send_lateness_p99_s"]),
+        "driver_decode_to_send_p50_us": _pct(processing, 50), "driver_decode_to_send_p99_us": _pct(processing, 99),
+        "driver_rx_to_send_p50_us": _pct(turnaround, 50), "driver_rx_to_send_p99_us": _pct(turnaround, 99),
+        "driver_rx_to_send_max_us": float(turnaround.max() * 1e6) if turnaround.size else None,
+        "driver_late_replies": health.detail.get("late_replies"),
         "position_commands": log["position_commands"], "sequence_errors": log["sequence_errors"],
         "commands_outside_active": log["commands_outside_active"],
         "velocity_violations": log["velocity_violations"], "final_state": log["state"],
-        "driver_errors": dict(health.errors), "state_changes": len(log["state_changes"]),
+        "driver_errors": {k: v for k, v in health.errors.items() if v},
+        "state_changes": len(log["state_changes"]),
         "missed_seqs": log["missed_seqs"][:10], "late_seqs": log["late_seqs"][:10],
     }
     for key, value in figures.items():
-        print(f"{key:28s} {value:.3f}" if isinstance(value, float) else f"{key:28s} {value}")
+        print(f"{key:32s} {value:.3f}" if isinstance(value, float) else f"{key:32s} {value}")
     if args.json:
         Path(args.json).write_text(json.dumps(figures, indent=1))
     return 0

@@ -29,3 +29,9 @@ class KukaFriConfig(RobotConfig):
         "FAIR", description="below this connection quality the command ramps to zero and an event is raised")
     joint_limit_margin: float = Field(0.01, ge=0, le=0.2, description="position commands stay this far (rad) "
                                                                       "inside the model's joint limits")
+    reply_loop: Literal["process", "thread"] = Field(
+        "process", description="where the loop that answers every datagram runs: its own process (own GIL, "
+                               "the default) or a thread of the control process")
+    reply_priority: int = Field(40, ge=0, le=99, description="SCHED_FIFO priority of the reply process where "
+                                                             "permitted (0: normal scheduling)")
+    reply_cpu: int | None = Field(None, ge=0, description="pin the reply process to this CPU (an isolated core)")

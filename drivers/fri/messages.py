@@ -364,7 +364,16 @@ def encode_command(msg: CommandMessage, version: str = "1", dof: int = DEFAULT_D
 
 # -- decoding -------------------------------------------------------------------------------------------
 
+_ENUM_MEMBERS: dict[type, dict[int, enum.IntEnum]] = {}
+
+
 def _enum(cls: type[enum.IntEnum], value: int, name: str) -> enum.IntEnum:
+    members = _ENUM_MEMBERS.get(cls)
+    if members is None:
+        members = _ENUM_MEMBERS[cls] = {int(m): m for m in cls}
+    member = members.get(value)  # the common case: a small non-negative varint
+    if member is not None:
+        return member
     try:
         return cls(wire.to_int32(value))
     except ValueError:
@@ -499,6 +508,22 @@ def _decode_ipo_data(payload: bytes, dof: int) -> IpoData:
     return IpoData(**kw)
 
 
+# robotInfo and connectionInfo are byte-identical from one monitoring message to the next (they change with
+# the session state, the quality, a drive): one-entry caches keyed by the sub-message's bytes skip their decode
+# (decoding is a pure function of those bytes; a failed decode is never cached)
+_ROBOT_INFO: list = [None]
+_CONNECTION_INFO: list = [None]
+
+
+def _cached(cache: list, decode, payload: bytes):
+    entry = cache[0]
+    if entry is not None and entry[0] == payload:
+        return entry[1]
+    value = decode(payload)
+    cache[0] = (payload, value)  # one tuple, replaced whole: safe for concurrent readers
+    return value
+
+
 def decode_monitoring(payload: bytes, version: str = "1", dof: int = DEFAULT_DOF) -> MonitoringMessage:
     """Decode the protobuf bytes of a monitoring message. Raises :class:`DecodeError` (any fault)."""
     t = traits(version)
@@ -508,11 +533,12 @@ def decode_monitoring(payload: bytes, version: str = "1", dof: int = DEFAULT_DOF
             if number == 1:
                 kw["header"] = _decode_header(_sub(number, wt, value, "message"))
             elif number == 2:
-                kw["robot_info"] = _decode_robot_info(_sub(number, wt, value, "message"))
+                kw["robot_info"] = _cached(_ROBOT_INFO, _decode_robot_info, _sub(number, wt, value, "message"))
             elif number == 3:
                 kw["monitor_data"] = _decode_monitor_data(_sub(number, wt, value, "message"), t, dof)
             elif number == 4:
-                kw["connection_info"] = _decode_connection_info(_sub(number, wt, value, "message"))
+                kw["connection_info"] = _cached(_CONNECTION_INFO, _decode_connection_info,
+                                                _sub(number, wt, value, "message"))
             elif number == 5:
                 kw["ipo_data"] = _decode_ipo_data(_sub(number, wt, value, "message"), dof)
     except WireError as exc:

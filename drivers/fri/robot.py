@@ -1,42 +1,72 @@
 """``KukaFriRobot``: an FRI client for one LBR iiwa behind the Robot interface (type ``kuka_fri``).
 
-One UDP socket per arm, bound to the configured port (30200 / 30201 by default). A receive thread answers
-every monitoring datagram at once (decode -> :class:`~dpaftg_ctrl.drivers.fri.session.FriSession` -> encode ->
-``sendto`` the sender of that datagram), then publishes the joint state. The control thread only sets the
-joint-velocity target (``command_velocity``), which the session integrates into joint-position commands at the
-FRI rate. Nothing a datagram contains can raise out of the thread: every fault is counted by name in
-``health().errors``.
+One UDP socket per arm, bound to the configured port (30200 / 30201 by default). The socket belongs to a reply
+loop (:mod:`~dpaftg_ctrl.drivers.fri.reply_loop`) that answers every monitoring datagram at once and runs the
+session, the command integrator and its watchdog: by default in a process of its own (``reply_loop:
+process``: its own interpreter and GIL, SCHED_FIFO where permitted), else in a thread of this process
+(``reply_loop: thread``). Either way this object only exchanges data with it through a shared-memory
+:class:`~dpaftg_ctrl.drivers.fri.channel.Channel`: ``command_velocity`` writes the newest joint-velocity target
+and its stamp, ``read`` / ``health`` / ``drain_events`` read the newest state, counters and events. Nothing a
+datagram contains can raise out of the loop: every fault is counted by name in ``health().errors``.
 """
 
 from __future__ import annotations
 
-import collections
+import logging
+import math
+import os
 import socket
+import subprocess
+import sys
 import threading
 import time
 from typing import Any
 
 import numpy as np
 
-from dpaftg_ctrl.devices import ErrorCounters, LatestSample, Robot
+from dpaftg_ctrl.devices import DeviceError, ErrorCounters, Robot
+from dpaftg_ctrl.drivers.fri import channel as ch_mod
+from dpaftg_ctrl.drivers.fri.channel import ERROR_COUNTERS, STAT_COUNTERS, Channel
 from dpaftg_ctrl.drivers.fri.config import KukaFriConfig
-from dpaftg_ctrl.drivers.fri.framing import FramingError, pack_datagram, unpack_datagram
-from dpaftg_ctrl.drivers.fri.messages import (
-    ConnectionQuality,
-    DecodeError,
-    MonitoringMessage,
-    decode_monitoring,
-    encode_command,
-)
-from dpaftg_ctrl.drivers.fri.session import CommandIntegrator, FriSession, IntegratorLimits, WrongMessageId
+from dpaftg_ctrl.drivers.fri.messages import ConnectionQuality, SessionState
+from dpaftg_ctrl.drivers.fri.reply_loop import ReplyLoop, ReplyLoopSpec, spec_to_json
+from dpaftg_ctrl.drivers.fri.session import IntegratorLimits
 from dpaftg_ctrl.registry import DeviceContext
 from dpaftg_ctrl.types import JointState, SafetyEvent, SafetyEventKind, Severity
 
 __all__ = ["KukaFriRobot"]
 
-ERROR_COUNTERS = ("framing_errors", "decode_errors", "wrong_id", "foreign_sender", "send_errors",
-                  "socket_errors", "internal_errors", "connection_lost")
-_RECV_BUFFER = 4096  # > 1500: an oversize datagram is read whole and refused, not truncated silently
+log = logging.getLogger(__name__)
+
+START_TIMEOUT_S = 15.0  # a fresh interpreter importing numpy takes ~0.2 s; much more on a loaded machine
+_STOP_TIMEOUT_S = 2.0
+
+
+class _ChannelCounters(ErrorCounters):
+    """The driver's error counters: those of the running reply loop plus those of earlier connections."""
+
+    def __init__(self, robot: KukaFriRobot) -> None:
+        super().__init__(*ERROR_COUNTERS)
+        self._robot = robot
+
+    def inc(self, name: str, n: int = 1) -> None:  # this side counts nothing the loop counts
+        super().inc(name, n)
+
+    def snapshot(self) -> dict[str, int]:
+        out = super().snapshot()
+        ch = self._robot._channel
+        if ch is not None:
+            for name, value in ch.counter_snapshot(ERROR_COUNTERS).items():
+                out[name] = out.get(name, 0) + value
+        return out
+
+    def __getitem__(self, name: str) -> int:
+        return self.snapshot().get(name, 0)
+
+    def absorb(self, ch: Channel) -> None:
+        """Keep a closing channel's counts."""
+        for name, value in ch.counter_snapshot(ERROR_COUNTERS).items():
+            super().inc(name, value)
 
 
 class KukaFriRobot(Robot):
@@ -53,30 +83,42 @@ class KukaFriRobot(Robot):
         limits = IntegratorLimits(q_min=model.limits.q_min + margin, q_max=model.limits.q_max - margin,
                                   qd_max=np.array(self.velocity_limits), qdd_max=config.max_acceleration,
                                   stop_deceleration=config.stop_deceleration)
-        self.integrator = CommandIntegrator(limits, config.watchdog_periods * self.control_period_s)
-        self.session = FriSession(self.integrator, self.dof, config.send_period_ms * 1e-3, config.name,
-                                  on_event=self._on_event, min_quality=ConnectionQuality[config.min_quality])
-        self.errors = ErrorCounters(*ERROR_COUNTERS)
-        self._latest: LatestSample[JointState] = LatestSample()
-        self._events: collections.deque[SafetyEvent] = collections.deque(maxlen=1024)
-        self._events_lock = threading.Lock()
-        self._sock: socket.socket | None = None
+        self.watchdog_timeout_s = config.watchdog_periods * self.control_period_s
+        self.spec = ReplyLoopSpec(
+            name=config.name, version=config.fri_version, dof=self.dof, controller_host=config.controller_host,
+            send_period_s=config.send_period_ms * 1e-3, receive_timeout_s=config.receive_timeout,
+            watchdog_timeout_s=self.watchdog_timeout_s, limits=limits,
+            min_quality=int(ConnectionQuality[config.min_quality]), priority=config.reply_priority,
+            cpu=config.reply_cpu)
+        self.reply_mode = config.reply_loop
+        self.errors = _ChannelCounters(self)
+        self._channel: Channel | None = None
+        self._process: subprocess.Popen | None = None
+        self._parent_end: int | None = None
         self._thread: threading.Thread | None = None
-        self._stop_flag = threading.Event()
-        self._last_rx_wall: float | None = None
-        self._lost = False
-        self._prev_q: np.ndarray | None = None
-        self._prev_t: float | None = None
-        self.received = 0
-        self.reply_processing_s: collections.deque[float] = collections.deque(maxlen=400_000)
+        self._thread_sock: socket.socket | None = None
+        self._address: tuple[str, int] | None = None
+        self._cmd_lock = threading.Lock()
+        self._read_lock = threading.Lock()
+        self._cache_joints = -1.0
+        self._cache_sample: JointState | None = None
+        self._last_cmd_stamp: float | None = None
+        self._extra_events: list[SafetyEvent] = []
+        self._loop_dead_reported = False
 
     # -- lifecycle ------------------------------------------------------------------------------------
     @property
     def local_address(self) -> tuple[str, int] | None:
         """(host, port) the socket is bound to while connected (the port is the one to give the controller)."""
-        return None if self._sock is None else self._sock.getsockname()[:2]
+        return self._address if self._connected or self._channel is not None else None
 
-    def _open(self) -> None:
+    @property
+    def reply_loop_alive(self) -> bool:
+        if self._process is not None:
+            return self._process.poll() is None
+        return self._thread is not None and self._thread.is_alive()
+
+    def _bind(self) -> socket.socket:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
@@ -84,145 +126,235 @@ class KukaFriRobot(Robot):
         except OSError as exc:
             sock.close()
             raise OSError(f"{self.name}: cannot bind UDP {self.config.bind_host}:{self.config.port}: {exc}") from exc
-        sock.settimeout(min(0.05, self.config.receive_timeout / 2))
-        self._sock = sock
-        self._latest.clear()
-        self.session.reset()
-        self._prev_q = self._prev_t = self._last_rx_wall = None
-        self._lost = False
-        self._stop_flag.clear()
-        self._thread = threading.Thread(target=self._receive_loop, name=f"fri-{self.name}", daemon=True)
+        return sock
+
+    def _open(self) -> None:
+        sock = self._bind()
+        self._address = sock.getsockname()[:2]
+        self._cache_joints, self._cache_sample = -1.0, None
+        self._last_cmd_stamp = None
+        self._loop_dead_reported = False
+        try:
+            if self.reply_mode == "process":
+                self._start_process(sock)
+            else:
+                self._start_thread(sock)
+        except BaseException:
+            self._teardown()
+            raise
+
+    def _start_process(self, sock: socket.socket) -> None:
+        ch = self._channel = Channel(self.dof, shared=True)
+        reader, writer = os.pipe()
+        self._parent_end = writer
+        cmd = [sys.executable, "-m", "dpaftg_ctrl.drivers.fri.reply_loop", "--spec", spec_to_json(self.spec),
+               "--socket-fd", str(sock.fileno()), "--channel-fd", str(ch.fileno()), "--parent-fd", str(reader)]
+        try:
+            self._process = subprocess.Popen(cmd, pass_fds=(sock.fileno(), ch.fileno(), reader),
+                                             stdin=subprocess.DEVNULL)
+        finally:
+            os.close(reader)
+            sock.close()  # the reply process has its own copy of the socket
+        proc = self._process
+        end = time.monotonic() + START_TIMEOUT_S
+        while ch.ready == ch_mod.READY_NOT_YET:
+            if proc.poll() is not None:
+                raise DeviceError(f"{self.name}: the FRI reply process exited at start (code {proc.returncode})")
+            if time.monotonic() > end:
+                raise DeviceError(f"{self.name}: the FRI reply process did not start within {START_TIMEOUT_S} s")
+            time.sleep(0.002)
+        self._log_scheduling(ch.sched)
+
+    def _start_thread(self, sock: socket.socket) -> None:
+        ch = self._channel = Channel(self.dof, shared=False)
+        self._thread_sock = sock
+        loop = ReplyLoop(self.spec, sock, ch)
+        self._thread = threading.Thread(target=loop.run, name=f"fri-{self.name}", daemon=True)
         self._thread.start()
 
+    def _log_scheduling(self, bits: int) -> None:
+        if bits & ch_mod.SCHED_FIFO_OK:
+            log.info("%s: FRI reply process %d on SCHED_FIFO %d", self.name, self._channel.pid,
+                     self.spec.priority)
+        elif bits & ch_mod.SCHED_FIFO_DENIED:
+            log.info("%s: SCHED_FIFO %d not permitted for the FRI reply process: normal scheduling "
+                     "(grant CAP_SYS_NICE or an rtprio limit to get it)", self.name, self.spec.priority)
+        if bits & ch_mod.AFFINITY_DENIED:
+            log.info("%s: could not pin the FRI reply process to CPU %s", self.name, self.spec.cpu)
+
     def _close(self) -> None:
-        self._stop_flag.set()
+        self._teardown()
+
+    def _teardown(self) -> None:
+        ch = self._channel
+        if ch is not None:
+            ch.request_stop()
+        if self._process is not None:
+            try:
+                self._process.wait(timeout=_STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                self._process.kill()
+                self._process.wait(timeout=_STOP_TIMEOUT_S)
+            self._process = None
         if self._thread is not None:
-            self._thread.join(timeout=2.0)
+            self._thread.join(timeout=_STOP_TIMEOUT_S)
             self._thread = None
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
+        if self._thread_sock is not None:
+            self._thread_sock.close()
+            self._thread_sock = None
+        if self._parent_end is not None:
+            os.close(self._parent_end)
+            self._parent_end = None
+        if ch is not None:
+            self.errors.absorb(ch)
+            self._final_detail = self._detail_from(ch)
+            ch.close()
+            self._channel = None
 
     # -- Robot interface ------------------------------------------------------------------------------
     def _read(self) -> JointState | None:
-        return self._latest.get()
+        ch = self._channel
+        if ch is None:
+            return None
+        with self._read_lock:
+            got = ch.read_state()
+            if got is None:
+                return self._cache_sample
+            _, st = got
+            n = st[ch_mod.ST_JOINTS]
+            if not n > 0 or n == self._cache_joints:
+                return self._cache_sample
+            sl = ch.layout.slices
+            stamp = self.clock.now() - max(0.0, time.perf_counter() - float(st[ch_mod.ST_RX]))
+            dev = float(st[ch_mod.ST_DEVICE_TIME])
+            tau = st[sl["tau"]] if st[ch_mod.ST_HAS_TAU] == 1.0 else None
+            self._cache_sample = JointState(stamp, st[sl["q"]], st[sl["qd"]], tau,
+                                            None if math.isnan(dev) else dev)
+            self._cache_joints = n
+            return self._cache_sample
 
     def _command_velocity(self, qd: np.ndarray) -> None:
-        self.integrator.set_velocity(qd, self.clock.now())
+        self._write_command(ch_mod.MODE_VELOCITY, np.asarray(qd, dtype=np.float64))
 
     def _stop(self) -> None:
-        self.integrator.stop()
+        self._write_command(ch_mod.MODE_STOP, None)
+
+    def _write_command(self, mode: int, target: np.ndarray | None) -> None:
+        ch = self._channel
+        if ch is None:
+            return
+        stamp = time.perf_counter()  # CLOCK_MONOTONIC: the reply loop's watchdog compares it with its own
+        with self._cmd_lock:
+            ch.write_command(mode, stamp, target)
+            if mode == ch_mod.MODE_VELOCITY:
+                self._last_cmd_stamp = stamp
+
+    @property
+    def commanded_velocity(self) -> np.ndarray:
+        """The integrator's joint velocity at the newest datagram (zeros before the first)."""
+        return self._command_vector("qd_cmd")
+
+    @property
+    def commanded_position(self) -> np.ndarray:
+        """The integrator's joint-position command at the newest datagram (NaN before the first)."""
+        return self._command_vector("q_cmd")
+
+    def _command_vector(self, name: str) -> np.ndarray:
+        ch = self._channel
+        got = None if ch is None else ch.read_state()
+        if got is None:
+            return np.zeros(self.dof) if name == "qd_cmd" else np.full(self.dof, np.nan)
+        v = got[1][ch.layout.slices[name]]  # type: ignore[union-attr]
+        return np.nan_to_num(v, nan=0.0) if name == "qd_cmd" else v
+
+    def reply_times(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per reply of the current connection (the newest 131072): decode-to-send and kernel-receive-to-send
+        times (s)."""
+        ch = self._channel
+        if ch is None:
+            return np.zeros(0), np.zeros(0)
+        return ch.ring_values()
 
     def drain_events(self) -> list[SafetyEvent]:
         """Events since the last call (session changes, quality, watchdog, connection), oldest first."""
-        with self._events_lock:
-            out = list(self._events)
-            self._events.clear()
-            return out
+        ch = self._channel
+        out: list[SafetyEvent] = []
+        if ch is not None:
+            now_perf, now_cell = time.perf_counter(), self.clock.now()
+            for e in ch.pop_events():
+                try:
+                    stamp = now_cell - max(0.0, now_perf - float(e["t"]))
+                    out.append(SafetyEvent(stamp, SafetyEventKind(e["kind"]), Severity[e["severity"]],
+                                           e["source"], e["message"], e.get("data") or {}))
+                except (KeyError, ValueError, TypeError):
+                    self.errors.inc("internal_errors")
+        self._check_loop_alive()
+        out.extend(self._extra_events)
+        self._extra_events.clear()
+        return out
+
+    def _check_loop_alive(self) -> bool:
+        alive = self.reply_loop_alive
+        if not alive and self._connected and not self._loop_dead_reported:
+            self._loop_dead_reported = True
+            self._extra_events.append(SafetyEvent(self.clock.now(), SafetyEventKind.DEVICE_FAULT, Severity.STOP,
+                                                  self.name, "the FRI reply loop exited: the arm is no longer "
+                                                             "answered", {"mode": self.reply_mode}))
+        return alive
 
     # -- health ---------------------------------------------------------------------------------------
     def _state(self) -> str:
         if not self._connected:
             return "closed"
-        if self._lost:
+        ch = self._channel
+        if ch is None or not self._check_loop_alive():
+            return "fault: reply loop exited"
+        got = ch.read_state()
+        if got is None:
+            return "waiting_for_controller"
+        st = got[1]
+        if st[ch_mod.ST_LOST] == 1.0:
             return "connection_lost"
-        state = self.session.state
-        return "waiting_for_controller" if state is None else state.name
+        s = st[ch_mod.ST_SESSION]
+        return "waiting_for_controller" if math.isnan(s) else SessionState(int(s)).name
+
+    def _detail_from(self, ch: Channel) -> dict[str, Any]:
+        got = ch.read_state()
+        st = got[1] if got is not None else np.full(ch.layout.state[1] - ch.layout.state[0], np.nan)
+        s, qual, tp = st[ch_mod.ST_SESSION], st[ch_mod.ST_QUALITY], st[ch_mod.ST_TRACKING]
+        stamp = self._last_cmd_stamp
+        stale = stamp is None or time.perf_counter() - stamp > self.watchdog_timeout_s
+        out: dict[str, Any] = {
+            "session_state": None if math.isnan(s) else SessionState(int(s)).name,
+            "quality": None if math.isnan(qual) else ConnectionQuality(int(qual)).name,
+            "tracking_performance": None if math.isnan(tp) else float(tp),
+            "fri_version": self.version,
+            "reply_loop": self.reply_mode,
+            "watchdog_expired": bool(st[ch_mod.ST_WATCHDOG] == 1.0) or stale,
+            "holding": bool(st[ch_mod.ST_HOLD] == 1.0),
+            "scheduling": _describe_sched(ch.sched, self.spec) if self.reply_mode == "process" else "thread",
+        }
+        out.update(ch.counter_snapshot(STAT_COUNTERS))
+        out["events_lost"] += ch.events_lost_read
+        return out
 
     def _detail(self) -> dict[str, Any]:
-        s = self.session
-        return {
-            "session_state": None if s.state is None else s.state.name,
-            "quality": None if s.quality is None else s.quality.name,
-            "tracking_performance": s.tracking_performance,
-            "fri_version": self.version,
-            "received": self.received,
-            "replies_sent": s.replies_sent,
-            "position_commands_sent": s.position_commands_sent,
-            "watchdog_expired": self.integrator.watchdog_expired(self.clock.now()),
-            "holding": self.integrator.hold,
-        }
+        ch = self._channel
+        if ch is None:
+            return dict(getattr(self, "_final_detail", {}))
+        return self._detail_from(ch)
 
-    # -- receive thread -------------------------------------------------------------------------------
-    def _on_event(self, event: SafetyEvent) -> None:
-        with self._events_lock:
-            self._events.append(event)
 
-    def _receive_loop(self) -> None:
-        sock = self._sock
-        assert sock is not None
-        while not self._stop_flag.is_set():
-            try:
-                data, addr = sock.recvfrom(_RECV_BUFFER)
-            except TimeoutError:
-                self._check_silence()
-                continue
-            except OSError:
-                if self._stop_flag.is_set():
-                    break
-                self.errors.inc("socket_errors")
-                continue
-            t0 = time.perf_counter()
-            try:
-                self._on_datagram(sock, data, addr, t0)
-            except Exception:  # a bug must not kill the thread that keeps the arm's session alive
-                self.errors.inc("internal_errors")
-
-    def _check_silence(self) -> None:
-        if self._last_rx_wall is None or self._lost:
-            return
-        if time.perf_counter() - self._last_rx_wall > self.config.receive_timeout:
-            self._lost = True
-            self.errors.inc("connection_lost")
-            was = self.session.state
-            self.session.reset()
-            self._on_event(SafetyEvent(self.clock.now(), SafetyEventKind.DEVICE_FAULT, Severity.STOP, self.name,
-                                       f"no FRI datagram for {self.config.receive_timeout} s: connection lost",
-                                       {"last_state": None if was is None else was.name}))
-
-    def _on_datagram(self, sock: socket.socket, data: bytes, addr: tuple[str, int], t0: float) -> None:
-        host = self.config.controller_host
-        if host is not None and addr[0] != host:
-            self.errors.inc("foreign_sender")
-            return
-        try:
-            msg = decode_monitoring(unpack_datagram(data, self.version), self.version, self.dof)
-        except FramingError:
-            self.errors.inc("framing_errors")
-            return
-        except DecodeError:
-            self.errors.inc("decode_errors")
-            return
-        now = self.clock.now()
-        try:
-            reply = self.session.handle(msg, now)
-        except WrongMessageId:
-            self.errors.inc("wrong_id")
-            return
-        except DecodeError:
-            self.errors.inc("decode_errors")
-            return
-        if reply is not None:
-            try:
-                sock.sendto(pack_datagram(encode_command(reply, self.version, self.dof), self.version), addr)
-            except OSError:
-                self.errors.inc("send_errors")
-            self.reply_processing_s.append(time.perf_counter() - t0)
-        self.received += 1
-        self._last_rx_wall = t0
-        self._lost = False
-        self._publish(msg, now)
-
-    def _publish(self, msg: MonitoringMessage, now: float) -> None:
-        md = msg.monitor_data
-        if md is None or md.measured_joint_position is None:
-            return
-        q = np.asarray(md.measured_joint_position)
-        t_dev = md.time
-        t = t_dev if t_dev is not None else now
-        qd = np.zeros(self.dof)
-        if self._prev_q is not None and self._prev_t is not None and 0 < t - self._prev_t < 0.1:
-            qd = (q - self._prev_q) / (t - self._prev_t)  # finite difference over the controller's clock
-        self._prev_q, self._prev_t = q, t
-        tau = md.measured_torque
-        self._latest.put(JointState(now, q, qd, None if tau is None else np.asarray(tau), t_dev))
+def _describe_sched(bits: int, spec: ReplyLoopSpec) -> str:
+    parts = []
+    if bits & ch_mod.SCHED_FIFO_OK:
+        parts.append(f"SCHED_FIFO {spec.priority}")
+    elif bits & ch_mod.SCHED_FIFO_DENIED:
+        parts.append("SCHED_OTHER (FIFO denied)")
+    else:
+        parts.append("SCHED_OTHER")
+    if bits & ch_mod.AFFINITY_OK:
+        parts.append(f"cpu {spec.cpu}")
+    if bits & ch_mod.GC_FROZEN:
+        parts.append("gc frozen")
+    return ", ".join(parts)

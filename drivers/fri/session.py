@@ -66,6 +66,8 @@ class CommandIntegrator:
         self._target = np.zeros(dof)
         self._stamp: float | None = None
         self._stopping = False
+        self._zeros = np.zeros(dof)
+        self._neg_qd_max = -limits.qd_max
         self.hold = False  # set by the session while it must not move (poor quality)
 
     @property
@@ -108,26 +110,33 @@ class CommandIntegrator:
         return self._stamp is None or now - self._stamp > self.watchdog_timeout_s
 
     def step(self, dt: float, now: float) -> np.ndarray:
-        """Advance by ``dt`` seconds; returns the new position command (a copy)."""
+        """Advance by ``dt`` seconds; returns the new position command (a copy).
+
+        Bounds with ``np.minimum`` / ``np.maximum`` (ufuncs: a fraction of ``np.clip``'s call overhead; the same
+        result, since every lower bound here is <= its upper bound): this runs once per FRI datagram.
+        """
         lim = self.limits
+        mn, mx = np.minimum, np.maximum
         with self._lock:
-            if not np.all(np.isfinite(self._q)):
+            if not np.isfinite(self._q).all():
                 raise RuntimeError("CommandIntegrator.step before reseed")
             if self._stopping or self.hold or self._expired(now):
-                target, accel = np.zeros_like(self._qd), lim.stop_deceleration
+                target, accel = self._zeros, lim.stop_deceleration
             else:
                 target, accel = self._target, lim.qdd_max
-            qd = self._qd + np.clip(target - self._qd, -accel * dt, accel * dt)
-            qd = np.clip(qd, -lim.qd_max, lim.qd_max)
+            dv = accel * dt
+            qd = self._qd + mn(mx(target - self._qd, -dv), dv)
+            qd = mn(mx(qd, self._neg_qd_max), lim.qd_max)
             # brake before a position limit at the stop deceleration (discrete bound sqrt(2 a (d - a dt^2 / 8))),
             # and never step past it: the safety filter brakes earlier, this is the last guard
             a = lim.stop_deceleration
             margin = a * dt * dt / 8
-            up = np.sqrt(2 * a * np.maximum(0.0, lim.q_max - self._q - margin))
-            down = np.sqrt(2 * a * np.maximum(0.0, self._q - lim.q_min - margin))
-            qd = np.clip(qd, -down, up)
-            qd = np.clip(qd, (lim.q_min - self._q) / dt, (lim.q_max - self._q) / dt)
-            self._q = self._q + qd * dt
+            q = self._q
+            up = np.sqrt(2 * a * mx(0.0, lim.q_max - q - margin))
+            down = np.sqrt(2 * a * mx(0.0, q - lim.q_min - margin))
+            qd = mn(mx(qd, -down), up)
+            qd = mn(mx(qd, (lim.q_min - q) / dt), (lim.q_max - q) / dt)
+            self._q = q + qd * dt
             self._qd = qd
             return self._q.copy()
 
@@ -204,7 +213,7 @@ class FriSession:
                         else self.default_period_s)
             q = self.integrator.step(period_s * multiplier, now)
             self._check_watchdog(now)
-            data = CommandData(joint_position=tuple(float(v) for v in q))
+            data = CommandData(joint_position=tuple(q.tolist()))
             self.position_commands_sent += 1
         reply = CommandMessage(MessageHeader(COMMAND_MESSAGE_ID, self.sequence_counter & 0xFFFFFFFF,
                                              msg.header.sequence_counter), data)

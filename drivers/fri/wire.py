@@ -123,12 +123,19 @@ def iter_fields(buf: bytes | memoryview) -> Iterator[tuple[int, int, FieldValue]
     view = bytes(buf)
     pos, end = 0, len(view)
     while pos < end:
-        tag, pos = decode_varint(view, pos)
+        b = view[pos]  # keys and most values are one-byte varints: decoded inline, the rest by decode_varint
+        if b < 0x80:
+            tag, pos = b, pos + 1
+        else:
+            tag, pos = decode_varint(view, pos)
         field, wire_type = tag >> 3, tag & 7
         if field == 0:
             raise WireError(f"field number 0 at byte {pos}")
         if wire_type == VARINT:
-            value, pos = decode_varint(view, pos)
+            if pos < end and view[pos] < 0x80:
+                value, pos = view[pos], pos + 1
+            else:
+                value, pos = decode_varint(view, pos)
             yield field, wire_type, value
         elif wire_type == FIXED64:
             if pos + 8 > end:
@@ -136,7 +143,10 @@ def iter_fields(buf: bytes | memoryview) -> Iterator[tuple[int, int, FieldValue]
             yield field, wire_type, view[pos:pos + 8]
             pos += 8
         elif wire_type == LENGTH_DELIMITED:
-            length, pos = decode_varint(view, pos)
+            if pos < end and view[pos] < 0x80:
+                length, pos = view[pos], pos + 1
+            else:
+                length, pos = decode_varint(view, pos)
             if length > end - pos:
                 raise WireError(f"field {field}: length {length} runs past the end ({end - pos} bytes left)")
             yield field, wire_type, view[pos:pos + length]
