@@ -46,7 +46,7 @@ def as_vector(value: Any, name: str, size: int | None = None, *, finite: bool = 
         raise ValueError(f"{name}: expected a 1-D array, got shape {arr.shape}")
     if size is not None and arr.shape[0] != size:
         raise ValueError(f"{name}: expected {size} values, got {arr.shape[0]}")
-    if finite and not np.all(np.isfinite(arr)):
+    if finite and not np.isfinite(arr).all():
         raise ValueError(f"{name}: contains NaN or inf: {arr}")
     arr.flags.writeable = False
     return arr

@@ -42,6 +42,8 @@ class SafetyMonitor:
         self.grippers = tuple(grippers)
         self.cameras = tuple(cameras)
         self._tool_ids = {name: model.frame_id(tool) for name, (model, tool) in self.robots.items()}
+        self._boxes = {name: (np.array(box.min, dtype=np.float64), np.array(box.max, dtype=np.float64))
+                       for name, box in config.workspace.items()}
         self._reference: dict[str, np.ndarray] | None = None
         self._last_command: dict[str, np.ndarray] = {}
         self._last_stamp: float | None = None
@@ -133,7 +135,8 @@ class SafetyMonitor:
             if box is not None:
                 model.update(js.q)
                 p = model.frame_position(self._tool_ids[name])
-                outside = float(np.max(np.concatenate([np.array(box.min) - p, p - np.array(box.max)])))
+                lo, hi = self._boxes[name]
+                outside = float(max((lo - p).max(), (p - hi).max()))
                 if outside > self.config.monitor_workspace_margin:
                     events.append(self._event(obs.stamp, SafetyEventKind.WORKSPACE,
                                               f"'{name}' tool point {np.round(p, 3).tolist()} is "

@@ -21,6 +21,7 @@ from dpaftg_ctrl.bus.codec import (
     PlanMsg,
     SequenceCheck,
     StatusMsg,
+    TaskMsg,
     VectorMsg,
     WrenchMsg,
     decode,
@@ -38,6 +39,7 @@ EXAMPLES = [
     EStopMsg(7, 1.1, True, "operator pressed the button"),
     GripperMsg(8, 1.2, 0.04, -0.01, 12.0, True),
     StatusMsg(9, 1.3, 42, 3, 17, 5, 0.12, 3.5e-4),
+    TaskMsg(10, 1.4, {"shape": "square", "polygon": [[0.1, 0.1], [-0.1, 0.1], [-0.1, -0.1]], "grasped": False}),
 ]
 
 
@@ -159,3 +161,17 @@ def test_key_scheme() -> None:
     with pytest.raises(ValueError):
         keys.joints("a*b")
     assert Kind.PLAN == 4
+
+
+def test_task_context_must_be_a_bounded_json_object_of_finite_numbers() -> None:
+    good = TaskMsg(1, 0.5, {"center": [0.0, 0.6], "flaps": [{"lifted": True}]}).encode()
+    assert TaskMsg.decode(good).context["flaps"][0]["lifted"] is True
+    with pytest.raises(ValueError, match="cannot go on the bus"):
+        TaskMsg(2, 0.5, {"yaw": float("nan")}).encode()
+    with pytest.raises(ValueError, match="exceeds"):
+        TaskMsg(3, 0.5, {"blob": "x" * (1 << 17)}).encode()
+    header = good[:HEADER.size]
+    for body, why in ((b'{"yaw": NaN}', "NaN"), (b"[1, 2]", "not an object"), (b'{"a": ', "not JSON"),
+                      (b"\xff\xfe", "UTF-8")):
+        with pytest.raises(DecodeError, match=why):
+            TaskMsg.decode(header + body)

@@ -14,8 +14,10 @@ from dpaftg_ctrl.bus.control import ControlNode
 from dpaftg_ctrl.bus.keys import Keys
 from dpaftg_ctrl.bus.nodes import PlannerNode
 from dpaftg_ctrl.bus.session import free_tcp_endpoint, open_session, zenoh_config
+from dpaftg_ctrl.bus.telemetry import ControlTelemetry
 from dpaftg_ctrl.clock import SimClock
-from dpaftg_ctrl.types import SafetyEventKind
+from dpaftg_ctrl.runtime.tick import TickInfo
+from dpaftg_ctrl.types import FastObservation, GripperState, JointState, SafetyEvent, SafetyEventKind, Severity, Wrench
 
 DT = 1 / 60
 
@@ -76,6 +78,43 @@ def test_plans_cross_the_bus_and_drive_the_control_loop(sessions) -> None:
     assert 0 < handover["p50"] < 50
     # the planner's history came from the control node's telemetry
     assert planner.history.window(6, 2)[1]["chisel_arm"].shape == (6, 7)
+    # and its task context (the policy needs one) from the control node's task messages
+    assert planner.policy.plans and all(obs.context == {"edge_xyz": [0.5, 0.0, 0.01]} for obs in planner.policy.plans)
+
+
+def test_a_context_needing_planner_waits_for_the_task_context(sessions) -> None:
+    control, planner_session = sessions
+    cfg = cell_config(mode="process")
+    policy = SinePolicy()
+    policy.reset(0)
+    node = PlannerNode(planner_session(), Keys(cfg.bus.key_prefix, cfg.name), cfg, policy, {},
+                       dofs={"chisel_arm": 7, "gripper_arm": 7})
+    keys = Keys(cfg.bus.key_prefix, cfg.name)
+    telemetry = ControlTelemetry(control, keys, ["chisel_arm", "gripper_arm"], ["chisel_ft"], ["gripper"],
+                                 threaded=False)
+    try:
+        obs = _fake_obs(0.5)
+        deadline = time.monotonic() + 5
+        while not len(node.history) and time.monotonic() < deadline:  # telemetry, but no task context yet
+            telemetry.publish_tick(TickInfo(1, 0.5, obs, None, {n: np.zeros(7) for n in obs.joints}, None))
+            time.sleep(0.02)
+        assert len(node.history) and not node.plan_once() and policy.plans == []
+        telemetry.publish_task(0.5, {"edge_xyz": [0.5, 0.0, 0.01]})
+        deadline = time.monotonic() + 5
+        while not node.plan_once() and time.monotonic() < deadline:
+            telemetry.publish_tick(TickInfo(2, 0.52, _fake_obs(0.52), None, {n: np.zeros(7) for n in obs.joints},
+                                            None))
+            time.sleep(0.02)
+        assert policy.plans[-1].context == {"edge_xyz": [0.5, 0.0, 0.01]}
+    finally:
+        node.close()
+        telemetry.close()
+
+
+def _fake_obs(t: float) -> FastObservation:
+    js = JointState(t, np.zeros(7), np.zeros(7))
+    return FastObservation(t, {"chisel_arm": js, "gripper_arm": js}, {"chisel_ft": Wrench(t, np.zeros(3), np.zeros(3))},
+                           {"gripper": GripperState(t, 0.08)})
 
 
 def test_planner_node_disappears_then_returns(sessions) -> None:
@@ -170,3 +209,29 @@ def test_bad_plans_from_the_bus_are_refused(sessions) -> None:
         node.close()
     assert node.plans.received == 1
     assert node.plans.refused == 4
+
+
+def test_telemetry_queue_drops_ticks_but_never_events_when_the_bus_lags(sessions) -> None:
+    control, _ = sessions
+    cfg = cell_config(mode="process")
+    telemetry = ControlTelemetry(control, Keys(cfg.bus.key_prefix, cfg.name), ["chisel_arm"], [], [], queue_ticks=2)
+    published: list[str] = []
+    gate = threading.Event()
+
+    def slow_publish(what, seq, item, holding):  # a bus that does not take anything until the gate opens
+        gate.wait(5.0)
+        published.append(what)
+
+    telemetry._publish = slow_publish
+    obs = _fake_obs(0.1)
+    try:
+        for k in range(20):
+            telemetry.publish_tick(TickInfo(k, 0.1, obs, None, {"chisel_arm": np.zeros(7)}, None))
+        telemetry.publish_event(SafetyEvent(0.1, SafetyEventKind.FORCE_ABORT, Severity.STOP, "test", "kept"))
+        assert published == []  # the caller never waited for the bus
+        assert telemetry.dropped >= 17  # one in the publisher's hands, two queued, the rest dropped
+        gate.set()
+        assert telemetry.flush(5.0)
+        assert "event" in published and published.count("tick") == 20 - telemetry.dropped
+    finally:
+        telemetry.close()

@@ -11,6 +11,7 @@ unchecked. :class:`SequenceCheck` refuses repeated or older sequence numbers per
 from __future__ import annotations
 
 import enum
+import json
 import math
 import struct
 import time
@@ -34,6 +35,7 @@ __all__ = [
     "PlanMsg",
     "SequenceCheck",
     "StatusMsg",
+    "TaskMsg",
     "VectorMsg",
     "WrenchMsg",
     "decode",
@@ -46,6 +48,7 @@ HEADER = struct.Struct("<4sBBHQdQ")
 MAX_DOF = 64
 MAX_PLAN_VALUES = 1 << 16
 MAX_TEXT = 1024
+MAX_TASK_BYTES = 1 << 16
 
 
 class Kind(enum.IntEnum):
@@ -57,6 +60,7 @@ class Kind(enum.IntEnum):
     ESTOP = 6
     GRIPPER = 7
     STATUS = 8
+    TASK = 9
 
 
 class DecodeError(ValueError):
@@ -384,11 +388,51 @@ class StatusMsg:
         return cls(h.seq, h.stamp, tick, skill, version, flags, age, cost, h.sent_ns)
 
 
+def _refuse_constant(name: str) -> float:
+    raise DecodeError(f"task context contains {name}")
+
+
+@dataclass(frozen=True, slots=True)
+class TaskMsg:
+    """What the task looks like to a human demonstrator (a simulated cell's ``task_context``: workpiece
+    polygon, pose, lifted edges), for a planner in another process. A JSON object of finite numbers,
+    strings, booleans, lists and objects, at most ``MAX_TASK_BYTES``."""
+
+    seq: int
+    stamp: float
+    context: dict
+    sent_ns: int = 0
+
+    def encode(self) -> bytes:
+        try:
+            body = json.dumps(self.context, separators=(",", ":"), allow_nan=False).encode("utf-8")
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"task context cannot go on the bus: {exc}") from None
+        if len(body) > MAX_TASK_BYTES:
+            raise ValueError(f"task context of {len(body)} bytes exceeds {MAX_TASK_BYTES}")
+        return _header(Kind.TASK, self.seq, self.stamp) + body
+
+    @classmethod
+    def decode(cls, buf: bytes | memoryview) -> TaskMsg:
+        h = peek_header(buf, Kind.TASK)
+        n = len(buf) - HEADER.size
+        if n > MAX_TASK_BYTES:
+            raise DecodeError(f"task context of {n} bytes exceeds {MAX_TASK_BYTES}")
+        text = _text(bytes(buf)[HEADER.size:], "task context")
+        try:
+            context = json.loads(text, parse_constant=_refuse_constant)
+        except json.JSONDecodeError as exc:
+            raise DecodeError(f"task context is not JSON: {exc}") from None
+        if not isinstance(context, dict):
+            raise DecodeError(f"task context is a JSON {type(context).__name__}, not an object")
+        return cls(h.seq, h.stamp, context, h.sent_ns)
+
+
 _DECODERS = {
     Kind.JOINT_STATE: JointStateMsg.decode, Kind.WRENCH: WrenchMsg.decode,
     Kind.COMMAND: lambda b: VectorMsg.decode(b, Kind.COMMAND), Kind.PLAN: PlanMsg.decode,
     Kind.EVENT: EventMsg.decode, Kind.ESTOP: EStopMsg.decode, Kind.GRIPPER: GripperMsg.decode,
-    Kind.STATUS: StatusMsg.decode,
+    Kind.STATUS: StatusMsg.decode, Kind.TASK: TaskMsg.decode,
 }
 
 

@@ -7,6 +7,7 @@
 | ``<p>/<cell>/gripper/<gripper>``  | GripperMsg     | control rate    | control node  |
 | ``<p>/<cell>/command/<robot>``    | VectorMsg      | control rate    | control node  |
 | ``<p>/<cell>/status``             | StatusMsg      | control rate    | control node  |
+| ``<p>/<cell>/task``               | TaskMsg        | planner rate    | control node  |
 | ``<p>/<cell>/plan``               | PlanMsg        | planner rate    | planner node  |
 | ``<p>/<cell>/event``              | EventMsg       | when they occur | either node   |
 | ``<p>/<cell>/estop``              | EStopMsg       | when pressed    | anyone        |
@@ -53,6 +54,10 @@ class Keys:
     @property
     def status(self) -> str:
         return self._k("status")
+
+    @property
+    def task(self) -> str:
+        return self._k("task")
 
     @property
     def plan(self) -> str:

@@ -4,7 +4,9 @@
   finiteness, bounds) and publishes it into the control loop's :class:`PlanBuffer`; subscribes to the e-stop
   and stops the cell from the subscriber thread at once (the loop ends at its next tick).
 - :class:`PlannerNode` (planner process): keeps the control-rate history from the control node's telemetry,
-  reads its own cameras, runs ``policy.plan`` at f_plan and publishes each plan.
+  reads its own cameras, takes the task context (a simulated cell's workpiece as a demonstrator sees it) from
+  the control node's ``task`` messages when the policy needs one, runs ``policy.plan`` at f_plan and
+  publishes each plan.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from dpaftg_ctrl.bus.codec import (
     PlanMsg,
     SequenceCheck,
     StatusMsg,
+    TaskMsg,
     WrenchMsg,
 )
 from dpaftg_ctrl.bus.keys import Keys
@@ -144,9 +147,14 @@ class PlannerNode:
         self.grippers = [g.name for g in cfg.grippers]
         self.history = SensorHistory(dofs, self.sensors, self.grippers,
                                      capacity=max(2, req.history_steps * req.history_stride + 1))
-        self.slow = SlowObservationBuilder(self.history, cameras, req, None, cfg.safety.stale_camera_s)
+        self.needs_context = bool(req.needs_context)
+        self._context: dict[str, Any] | None = None
+        self._context_wall: float | None = None
+        self.slow = SlowObservationBuilder(self.history, cameras, req, self._task_context if self.needs_context
+                                           else None, cfg.safety.stale_camera_s)
         self.period = 1.0 / cfg.rates.planner_hz
         self.stale_s = stale_s
+        self.context_stale_s = max(1.0, 5.0 * self.period)  # published at f_plan; a few may be dropped
         self._wall = clock
         self._lock = threading.Lock()
         self._q = {r: np.zeros(n) for r, n in dofs.items()}
@@ -166,6 +174,8 @@ class PlannerNode:
         self._subs = [session.declare_subscriber(f"{keys.prefix}/{keys.cell}/{topic}/*", self._on_sample)
                       for topic in ("joints", "wrench", "gripper")]
         self._subs.append(session.declare_subscriber(keys.status, self._on_status))
+        if self.needs_context:
+            self._subs.append(session.declare_subscriber(keys.task, self._on_task))
         self._halt = threading.Event()
 
     # -- observations from the bus ------------------------------------------------------------------
@@ -217,6 +227,26 @@ class PlannerNode:
             self._last_status_wall = self._wall()
             self._last_status_stamp = msg.stamp
 
+    def _on_task(self, sample: Any) -> None:
+        try:
+            msg = TaskMsg.decode(sample.payload.to_bytes())
+        except DecodeError as exc:
+            self.errors += 1
+            log.warning("task context refused: %s", exc)
+            return
+        if not self.seq.accept("task", msg.seq):  # a restarted control node counts on upwards (session.py)
+            return
+        with self._lock:
+            self._context = msg.context
+            self._context_wall = self._wall()
+
+    def _task_context(self) -> dict[str, Any]:
+        with self._lock:
+            context = self._context
+        if context is None:
+            raise RuntimeError("no task context from the control node yet")
+        return context
+
     # -- planning -------------------------------------------------------------------------------------
     def _publish_event(self, event: SafetyEvent) -> None:
         self._event_seq += 1
@@ -230,7 +260,9 @@ class PlannerNode:
         with self._lock:
             fresh = self._last_status_wall is not None and self._wall() - self._last_status_wall < self.stale_s
             now = self._last_status_stamp
-        if not fresh:
+            context_fresh = not self.needs_context or (
+                self._context_wall is not None and self._wall() - self._context_wall < self.context_stale_s)
+        if not fresh or not context_fresh:
             return False
         slow = self.slow.build(now)
         if isinstance(slow, SafetyEvent):

@@ -13,9 +13,12 @@ next one was due.
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
+import os
 import queue
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -37,6 +40,42 @@ __all__ = ["PlannerThread", "RealtimeRunner"]
 log = logging.getLogger(__name__)
 _perf = time.perf_counter
 STARTUP_TIMEOUT_S = 2.0
+# While the loop runs, another Python thread (planner, telemetry publisher, a zenoh callback) may hold the GIL
+# for at most this long before it is asked to hand it back (CPython's default is 5 ms: a third of a period).
+SWITCH_INTERVAL_S = 0.0005
+
+
+class _RealtimePriority:
+    """SCHED_FIFO for the calling thread while the loop runs (Linux), restored afterwards.
+
+    With it the 60 Hz thread preempts everything of normal priority on its core (the planner process, the
+    telemetry publisher, other jobs) the moment its sleep ends; the kernel's RT throttling
+    (``sched_rt_runtime_us``) still leaves the others their share should the loop ever spin.
+    """
+
+    def __init__(self, priority: int | None) -> None:
+        self.priority = priority
+        self.active = False
+        self._old: tuple[int, Any] | None = None
+
+    def __enter__(self) -> _RealtimePriority:
+        if self.priority is None or not hasattr(os, "sched_setscheduler"):
+            return self
+        try:
+            self._old = (os.sched_getscheduler(0), os.sched_getparam(0))
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
+            self.active = True
+        except (OSError, AttributeError) as exc:
+            log.info("control thread stays at normal priority (SCHED_FIFO %d refused: %s)", self.priority, exc)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.active and self._old is not None:
+            try:
+                os.sched_setscheduler(0, self._old[0], self._old[1])
+            except OSError as err:
+                log.warning("could not restore the control thread's scheduling policy: %s", err)
+        self.active = False
 
 
 class PlannerThread(threading.Thread):
@@ -120,6 +159,12 @@ class RealtimeRunner:
         self.wall = WallClock()
         self.holding = False
         self.resumes = 0
+        self.realtime_priority_active = False
+        # process mode: the remote planner sees the task (a simulated cell's workpiece) through the bus
+        provider = cell.context.resources.get("task_context")
+        self._task_provider = provider if mode == "process" and telemetry is not None and callable(
+            getattr(telemetry, "publish_task", None)) and callable(provider) else None
+        self._task_every = max(1, round(cfg.rates.control_hz / cfg.rates.planner_hz))
 
     def request_estop(self, reason: str = "e-stop") -> None:
         self.core.request_estop(reason)
@@ -181,9 +226,17 @@ class RealtimeRunner:
                 core.record_history(first)
                 planner = PlannerThread(self.policy, builder, self.buffer, clock, 1.0 / cell.config.rates.planner_hz)
                 planner.start()
+            switch = sys.getswitchinterval()
+            sys.setswitchinterval(SWITCH_INTERVAL_S)
+            gc.collect()
+            gc.freeze()  # the cell, models and solvers are long-lived: later collections skip them
             try:
-                completed = self._loop(duration, stepper, planner, on_tick)
+                with _RealtimePriority(cell.config.runtime.realtime_priority) as prio:
+                    self.realtime_priority_active = prio.active
+                    completed = self._loop(duration, stepper, planner, on_tick)
             finally:
+                sys.setswitchinterval(switch)
+                gc.unfreeze()
                 if planner is not None:
                     planner.stop()
                     planner.join(timeout=1.0)  # a hung planner stays behind as a daemon thread
@@ -195,7 +248,8 @@ class RealtimeRunner:
             aborted=stopped is not None,
             abort_reason="" if stopped is None else f"{stopped.kind.value}: {stopped.message}",
             stats=stats.summary(), completed=completed, plans=planner.plans if planner is not None else 0,
-            seed=seed, suppressed_events=core.suppressed_events, extra={"resumes": self.resumes})
+            seed=seed, suppressed_events=core.suppressed_events,
+            extra={"resumes": self.resumes, "realtime_priority": self.realtime_priority_active})
         if self.recorder is not None:
             self.recorder.close(metrics={"duration": result.duration, "ticks": result.ticks,
                                          "aborted": result.aborted, "abort_reason": result.abort_reason,
@@ -224,6 +278,8 @@ class RealtimeRunner:
                 return False
             core.record_history(obs)
             sense_cost = _perf() - t_s
+            if self._task_provider is not None and k % self._task_every == 0:
+                self._publish_task(now)
             self._drain(planner)
             if self.holding:
                 self._hold_tick(k, now, obs)
@@ -247,6 +303,14 @@ class RealtimeRunner:
                 stats.overruns += 1
                 t_due = end  # start again from now rather than firing a burst of late ticks
         return False
+
+    def _publish_task(self, now: float) -> None:
+        t0 = _perf()
+        try:
+            self.telemetry.publish_task(now, self._task_provider())
+        except Exception as exc:  # the task view is for the planner; its failure shows as missing plans
+            log.warning("task context not published: %s", exc)
+        self.stats.add("task", _perf() - t0)
 
     # -- hold (control node waiting for the planner) -----------------------------------------------------
     def _enter_hold(self) -> None:

@@ -66,6 +66,8 @@ class TimingStats:
         out["tick_total_us"] = self.channels["tick"].summary(1e6)
         out["stage_cost_us"] = {name: self.channels[name].summary(1e6) for name in self.STAGES
                                 if name in self.channels and self.channels[name].count}
+        if "task" in self.channels and self.channels["task"].count:
+            out["task_publish_us"] = self.channels["task"].summary(1e6)
         for name, key in (("jitter", "jitter_ms"), ("physics", "physics_ms"), ("plan", "plan_ms"),
                           ("handover", "handover_ms")):
             if self.channels[name].count:

@@ -121,13 +121,17 @@ class _ArmCapsules:
         if jac is None:
             jac = self._jac_cache[carrier] = pin.getFrameJacobian(self.arm.model.model, self._data, carrier,
                                                                   pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-        # Work in base axes: n_b = R' n, lever_b = R' (p - o); v_p . n = n_b' J_lin + (lever_b x n_b)' J_ang
-        n = self._R.T @ normal
-        lever = self._R.T @ (point - self._p) - self._data.oMf[carrier].translation
-        moment = np.array([lever[1] * n[2] - lever[2] * n[1],  # np.cross is slow on 3-vectors
-                           lever[2] * n[0] - lever[0] * n[2],
-                           lever[0] * n[1] - lever[1] * n[0]])
-        return n @ jac[:3] + moment @ jac[3:]
+        # Work in base axes: n_b = R' n, lever_b = R' (p - o); v_p . n = n_b' J_lin + (lever_b x n_b)' J_ang,
+        # i.e. one product [n_b, lever_b x n_b] @ J (3-vector numpy calls cost more than their arithmetic)
+        origin = self._data.oMf[carrier].translation
+        if self._identity:
+            nx, ny, nz = normal.tolist()
+            lx, ly, lz = (point - self._p - origin).tolist()
+        else:
+            nx, ny, nz = (self._R.T @ normal).tolist()
+            lx, ly, lz = (self._R.T @ (point - self._p) - origin).tolist()
+        w = np.array((nx, ny, nz, ly * nz - lz * ny, lz * nx - lx * nz, lx * ny - ly * nx))
+        return w @ jac
 
 
 CULL_PIECES = 6
@@ -242,20 +246,20 @@ class ArmDistance(Limit):
         surface, s, t, m = self._exact(candidates)
         order = np.argsort(surface)[: self.count]
         self.last_distance = float(surface[order[0]])
+        order = order[surface[order] - self.min_distance <= self.activation]  # the others are further still
+        k = candidates[order]
+        p1 = self._points[self._p1[k]]
+        pa = p1 + s[order, None] * m[order, 0]
+        pb = p1 - m[order, 2] + t[order, None] * m[order, 1]
+        gap = pb - pa
+        centre = np.sqrt((gap * gap).sum(1))
+        normals = gap / np.maximum(centre, 1e-12)[:, None]
         gain = barrier_rate(self.rate, ctx.dt)
-        for row, j in enumerate(order):
-            k = candidates[j]
-            if surface[j] - self.min_distance > self.activation:
-                break  # sorted: the others are further still
-            p1 = self._points[self._p1[k]]
-            pa = p1 + s[j] * m[j, 0]
-            pb = p1 - m[j, 2] + t[j] * m[j, 1]
-            gap = pb - pa
-            centre_distance = float(np.sqrt(gap @ gap))
-            if centre_distance < 1e-9:  # axes intersect: no direction to separate along, leave the row off
+        ia, ib = self._ia[k].tolist(), self._ib[k].tolist()
+        for row in range(order.shape[0]):
+            if centre[row] < 1e-9:  # axes intersect: no direction to separate along, leave the row off
                 continue
-            normal = gap / centre_distance
-            A[row, self._cols_a] -= self.a.point_row(int(self._ia[k]), pa, normal)
-            A[row, self._cols_b] += self.b.point_row(int(self._ib[k]), pb, normal)
-            lo[row] = -gain * (surface[j] - self.min_distance)
+            A[row, self._cols_a] -= self.a.point_row(ia[row], pa[row], normals[row])
+            A[row, self._cols_b] += self.b.point_row(ib[row], pb[row], normals[row])
+            lo[row] = -gain * (surface[order[row]] - self.min_distance)
         return Rows(self.name, self.columns, lo, hi, soft=True, A=A)
