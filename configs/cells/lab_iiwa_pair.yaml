@@ -14,6 +14,9 @@ robots:
     controller_host: 192.170.10.2
     fri_version: "1"
     send_period_ms: 5
+    reply_loop: process          # the reply loop in its own process (docs/drivers/kuka_fri.md)
+    reply_priority: 40           # SCHED_FIFO where permitted (CAP_SYS_NICE or an rtprio limit)
+    # reply_cpu: 2               # pin it to an isolated core (isolcpus=2,3 on the kernel command line)
     base_pose: {xyz: [0.0, -0.45, 0.0], rpy: [0.0, 0.0, 0.0]}
     tool_frame: chisel_tip
   - name: gripper_arm
@@ -23,6 +26,9 @@ robots:
     controller_host: 192.170.10.3
     fri_version: "1"
     send_period_ms: 5
+    reply_loop: process
+    reply_priority: 40
+    # reply_cpu: 3
     base_pose: {xyz: [0.0, 0.45, 0.0], rpy: [0.0, 0.0, 0.0]}
     tool_frame: gripper_tcp
 force_sensors:
@@ -119,3 +125,4 @@ bus:
 runtime:
   mode: process
   plan_timeout: 0.6
+  realtime_priority: 30  # SCHED_FIFO for the 60 Hz thread where permitted; below the 1 kHz FRI reply loops (docs/runtime.md)
