@@ -16,24 +16,46 @@ from dpaftg_ctrl.bus.nodes import PlannerNode
 from dpaftg_ctrl.bus.session import free_tcp_endpoint, open_session, zenoh_config
 from dpaftg_ctrl.bus.telemetry import ControlTelemetry
 from dpaftg_ctrl.clock import SimClock
+from dpaftg_ctrl.policy import Plan
 from dpaftg_ctrl.runtime.tick import TickInfo
 from dpaftg_ctrl.types import FastObservation, GripperState, JointState, SafetyEvent, SafetyEventKind, Severity, Wrench
 
 DT = 1 / 60
 
 
-@pytest.fixture
-def sessions():
+def _open_pair():
     cfg = cell_config(mode="process")
     endpoint = free_tcp_endpoint()
-    control = open_session(cfg.bus, listen=(endpoint,), connect=())
-    opened = [control]
+    opened: list = []
 
     def planner_session():
         s = open_session(cfg.bus, listen=(), connect=(endpoint,))
         opened.append(s)
         return s
 
+    return cfg, endpoint, opened, planner_session
+
+
+@pytest.fixture(params=["in_process", "bridge"])
+def sessions(request):
+    """(control side, planner session factory): the control node subscribes in this process, or its zenoh
+    session lives in a bus bridge process (the default of ``bus.io_process``)."""
+    cfg, endpoint, opened, planner_session = _open_pair()
+    if request.param == "bridge":
+        control = ("bridge", endpoint)
+    else:
+        control = open_session(cfg.bus, listen=(endpoint,), connect=())
+        opened.append(control)
+    yield control, planner_session
+    for s in reversed(opened):
+        s.close()
+
+
+@pytest.fixture
+def plain_sessions():
+    cfg, endpoint, opened, planner_session = _open_pair()
+    control = open_session(cfg.bus, listen=(endpoint,), connect=())
+    opened.append(control)
     yield control, planner_session
     for s in reversed(opened):
         s.close()
@@ -50,9 +72,13 @@ def start_planner(session, policy=None) -> tuple[PlannerNode, threading.Thread]:
     return node, thread
 
 
-def control_node(session, timeout=0.6):
+def control_node(control, timeout=0.6):
     cell = make_cell(mode="process", timeout=timeout, clock=SimClock())
-    return cell, ControlNode.create(cell, SinePolicy(), session, safety_filter=ClipFilter(), monitor=ForceMonitor())
+    if isinstance(control, tuple):  # a bus bridge process listening on the endpoint
+        node = ControlNode.create(cell, SinePolicy(), None, safety_filter=ClipFilter(), monitor=ForceMonitor(),
+                                  listen=(control[1],), connect=())
+        return cell, node
+    return cell, ControlNode.create(cell, SinePolicy(), control, safety_filter=ClipFilter(), monitor=ForceMonitor())
 
 
 def test_default_bus_config_is_loopback_peer_without_multicast() -> None:
@@ -82,8 +108,8 @@ def test_plans_cross_the_bus_and_drive_the_control_loop(sessions) -> None:
     assert planner.policy.plans and all(obs.context == {"edge_xyz": [0.5, 0.0, 0.01]} for obs in planner.policy.plans)
 
 
-def test_a_context_needing_planner_waits_for_the_task_context(sessions) -> None:
-    control, planner_session = sessions
+def test_a_context_needing_planner_waits_for_the_task_context(plain_sessions) -> None:
+    control, planner_session = plain_sessions
     cfg = cell_config(mode="process")
     policy = SinePolicy()
     policy.reset(0)
@@ -211,8 +237,8 @@ def test_bad_plans_from_the_bus_are_refused(sessions) -> None:
     assert node.plans.refused == 4
 
 
-def test_telemetry_queue_drops_ticks_but_never_events_when_the_bus_lags(sessions) -> None:
-    control, _ = sessions
+def test_telemetry_queue_drops_ticks_but_never_events_when_the_bus_lags(plain_sessions) -> None:
+    control, _ = plain_sessions
     cfg = cell_config(mode="process")
     telemetry = ControlTelemetry(control, Keys(cfg.bus.key_prefix, cfg.name), ["chisel_arm"], [], [], queue_ticks=2)
     published: list[str] = []
@@ -235,3 +261,47 @@ def test_telemetry_queue_drops_ticks_but_never_events_when_the_bus_lags(sessions
         assert "event" in published and published.count("tick") == 20 - telemetry.dropped
     finally:
         telemetry.close()
+
+
+def test_bridge_death_stops_the_arms_at_the_plan_timeout() -> None:
+    _cfg, endpoint, opened, planner_session = _open_pair()
+    cell, node = control_node(("bridge", endpoint), timeout=0.4)
+    planner, thread = start_planner(planner_session())
+    killed: dict[str, float] = {}
+
+    def on_tick(info):
+        if info.t > 1.0 and "t" not in killed:
+            killed["t"] = info.t
+            node.telemetry._proc.kill()
+        return False
+
+    try:
+        with cell:
+            res = node.runner.run(3.0, seed=0, on_tick=on_tick)
+    finally:
+        planner.stop()
+        thread.join(2)
+        node.close()
+        for sess in opened:
+            sess.close()
+    assert node.plans.received >= 3 and not node.telemetry.alive
+    stop = res.events[-1]
+    assert res.aborted and stop.kind is SafetyEventKind.PLAN_TIMEOUT
+    assert stop.stamp - killed["t"] <= 0.4 + 0.2 + 2 * DT  # the timeout after the last plan (<= 1 plan period)
+    assert cell.robots["chisel_arm"].stops >= 1
+
+
+def test_tick_layout_round_trip() -> None:
+    from dpaftg_ctrl.bus.bridge import TickLayout
+    from dpaftg_ctrl.runtime.plan_buffer import PlanSlot
+
+    layout = TickLayout((("chisel_arm", 7), ("gripper_arm", 7)), ("chisel_ft",), ("gripper",))
+    obs = _fake_obs(0.25)
+    slot = PlanSlot(Plan(0.2, None, {"skill": 3}), 5, 0.21, 0.01)
+    info = TickInfo(15, 0.25, obs, None, {"chisel_arm": np.arange(7.0), "gripper_arm": -np.arange(7.0)}, slot,
+                    stopped=False, filter_active=True, costs={"control": 4e-4})
+    out, holding = layout.unpack(layout.pack(info, holding=True))
+    assert holding and out.index == 15 and out.t == 0.25 and out.filter_active and not out.stopped
+    assert out.plan.skill == 3 and out.plan.version == 5 and out.plan.age(0.25) == pytest.approx(0.05)
+    np.testing.assert_array_equal(out.command["gripper_arm"], -np.arange(7.0))
+    assert out.obs.grippers["gripper"].width == 0.08 and out.costs["control"] == 4e-4

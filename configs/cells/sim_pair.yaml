@@ -69,3 +69,4 @@ bus:
 runtime:
   mode: lockstep
   plan_timeout: 0.6
+  realtime_priority: 30  # SCHED_FIFO for the 60 Hz thread where permitted; below the 1 kHz FRI reply loops (docs/runtime.md)

@@ -14,7 +14,6 @@ import argparse
 import json
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -71,28 +70,36 @@ def run_process(cell_path: str, policy_spec: str, duration: float) -> dict[str, 
     from dpaftg_ctrl.bus.control import ControlNode
     from dpaftg_ctrl.bus.session import free_tcp_endpoint, open_session
     from dpaftg_ctrl.cell import Cell
-    from dpaftg_ctrl.cli.run import _load_cell, load_policy
+    from dpaftg_ctrl.cli.run import _load_cell, load_policy, wait_for_planner
 
     cfg = _load_cell(cell_path)
     endpoint = free_tcp_endpoint()
-    session = open_session(cfg.bus, listen=(endpoint,), connect=())
-    child = subprocess.Popen([sys.executable, "-m", "dpaftg_ctrl", "planner-node", "--cell", cell_path,
-                              "--policy", policy_spec, "--connect", endpoint], stdout=subprocess.DEVNULL)
+    session = None if cfg.bus.io_process else open_session(cfg.bus, listen=(endpoint,), connect=())
+    cell = Cell.from_config(cfg)
+    child = None
     try:
-        cell = Cell.from_config(cfg)
         with cell:
-            node = ControlNode.create(cell, load_policy(policy_spec, cfg), session, hold_on_plan_timeout=True)
-            time.sleep(2.0)  # the planner process imports, loads its policy and connects
+            node = ControlNode.create(cell, load_policy(policy_spec, cfg), session, hold_on_plan_timeout=True,
+                                      listen=(endpoint,), connect=())
             try:
+                child = subprocess.Popen([sys.executable, "-m", "dpaftg_ctrl", "planner-node", "--cell", cell_path,
+                                          "--policy", policy_spec, "--connect", endpoint], stdout=subprocess.PIPE,
+                                         text=True)
+                wait_for_planner(child, 60.0)
                 res = node.runner.run(duration)
             finally:
                 node.close()
-        return summarise(res, node.plans.handover.summary(1e3)) | {"plans_received": node.plans.received,
-                                                                   "resumes": res.extra.get("resumes", 0)}
+        out = summarise(res, node.plans.handover.summary(1e3))
+        return out | {"plans_received": node.plans.received, "plans_refused": node.plans.refused,
+                      "resumes": res.extra.get("resumes", 0), "bus_bridge": session is None,
+                      "realtime_priority": res.extra.get("realtime_priority", False),
+                      "telemetry_dropped": node.telemetry.dropped}
     finally:
-        child.terminate()
-        child.wait(10)
-        session.close()
+        if child is not None:
+            child.terminate()
+            child.wait(10)
+        if session is not None:
+            session.close()
 
 
 def _rss_bytes() -> int:

@@ -54,7 +54,11 @@ def plan_from_msg(msg: PlanMsg) -> Plan:
 
 
 class RemotePlans:
-    """Control-node side: plans and e-stops from the bus into the loop. Refusals are counted and reported."""
+    """Control-node side: plans and e-stops from the bus into the loop. Refusals are counted and reported.
+
+    With a ``session`` it subscribes itself (callbacks on zenoh's threads); with ``session=None`` the
+    :class:`~dpaftg_ctrl.bus.bridge.BusBridge` feeds :meth:`accept` and :meth:`estop` from the loop thread.
+    """
 
     def __init__(self, session: Any, keys: Keys, buffer: PlanBuffer, clock: Any, *,
                  plan_timeout: float, on_estop: Callable[[str], None],
@@ -71,8 +75,8 @@ class RemotePlans:
         self.last_reason = ""
         self.handover = Channel()
         self._lock = threading.Lock()
-        self._subs = [session.declare_subscriber(keys.plan, self._on_plan),
-                      session.declare_subscriber(keys.estop, self._on_estop)]
+        self._subs = [] if session is None else [session.declare_subscriber(keys.plan, self._on_plan),
+                                                 session.declare_subscriber(keys.estop, self._on_estop)]
 
     def _refuse(self, why: str) -> None:
         self.refused += 1
@@ -83,41 +87,48 @@ class RemotePlans:
             self.on_refused(why)
 
     def _on_plan(self, sample: Any) -> None:
-        recv_ns = time.monotonic_ns()
+        self.accept(sample.payload.to_bytes(), time.monotonic_ns())
+
+    def accept(self, raw: bytes, recv_ns: int) -> bool:
+        """Validate one plan datagram that arrived at ``recv_ns`` (monotonic) and publish it; False if refused."""
         try:
-            msg = PlanMsg.decode(sample.payload.to_bytes())
+            msg = PlanMsg.decode(raw)
         except DecodeError as exc:
             self._refuse(str(exc))
-            return
+            return False
         with self._lock:
             self.handover.add((recv_ns - msg.sent_ns) * 1e-9)
             now = self.clock.now()
             if msg.stamp > now + FUTURE_TOLERANCE_S:
                 self._refuse(f"plan stamp {msg.stamp:.3f} is ahead of the control clock ({now:.3f})")
-                return
+                return False
             if now - msg.stamp > self.plan_timeout:
                 self._refuse(f"plan observed at {msg.stamp:.3f} is older than the timeout at {now:.3f}")
-                return
+                return False
             if msg.skill < -1:
                 self._refuse(f"skill index {msg.skill} < -1")
-                return
+                return False
             if msg.payload.size and float(np.max(np.abs(msg.payload))) > MAX_PAYLOAD_ABS:
                 self._refuse(f"plan payload beyond +-{MAX_PAYLOAD_ABS:g}")
-                return
+                return False
             if self.shape is None:
                 self.shape = msg.payload.shape
             elif msg.payload.shape != self.shape:
                 self._refuse(f"plan payload shape {msg.payload.shape} differs from {self.shape}")
-                return
+                return False
             if not self.seq.accept("plan", msg.seq):
                 self._refuse(f"plan sequence {msg.seq} not after {self.seq.last['plan']}")
-                return
+                return False
             self.received += 1
             self.buffer.publish(plan_from_msg(msg), now, (recv_ns - msg.sent_ns) * 1e-9)
+            return True
 
     def _on_estop(self, sample: Any) -> None:
+        self.estop(sample.payload.to_bytes())
+
+    def estop(self, raw: bytes) -> None:
         try:
-            msg = EStopMsg.decode(sample.payload.to_bytes())
+            msg = EStopMsg.decode(raw)
         except DecodeError as exc:
             # a malformed e-stop still stops: better a needless stop than a missed one
             self.on_estop(f"malformed e-stop message ({exc})")

@@ -103,20 +103,45 @@ def _run_realtime(cell: Any, policy: Any, mode: str, args: argparse.Namespace, s
     from dpaftg_ctrl.bus.control import ControlNode
 
     endpoint = free_tcp_endpoint()
-    session = open_session(cfg.bus, listen=(endpoint,), connect=())
-    child = subprocess.Popen([sys.executable, "-m", "dpaftg_ctrl", "planner-node", "--cell", args.cell,
-                              "--policy", args.policy, "--connect", endpoint, "--seed", str(args.seed)])
+    session = None if cfg.bus.io_process else open_session(cfg.bus, listen=(endpoint,), connect=())
+    child = None
     try:
-        node = ControlNode.create(cell, policy, session, recorder=writer, hold_on_plan_timeout=False)
-        time.sleep(1.0)  # let the planner node load its policy and connect
+        node = ControlNode.create(cell, policy, session, recorder=writer, hold_on_plan_timeout=False,
+                                  listen=(endpoint,), connect=())
         try:
+            child = subprocess.Popen([sys.executable, "-m", "dpaftg_ctrl", "planner-node", "--cell", args.cell,
+                                      "--policy", args.policy, "--connect", endpoint, "--seed", str(args.seed)],
+                                     stdout=subprocess.PIPE, text=True)
+            wait_for_planner(child, 60.0)
             return node.runner.run(args.duration, seed=args.seed)
         finally:
             node.close()
     finally:
-        child.terminate()
-        child.wait(5)
-        session.close()
+        if child is not None:
+            child.terminate()
+            child.wait(5)
+        if session is not None:
+            session.close()
+
+
+def wait_for_planner(proc: subprocess.Popen, timeout: float) -> None:
+    """Block until a planner-node child printed its start line (its session is open), or fail."""
+    import threading
+
+    started = threading.Event()
+
+    def read() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:  # keep draining: a full pipe would block the child
+            if "planner node for cell" in line:
+                started.set()
+            print(line, end="", flush=True)
+
+    threading.Thread(target=read, name="planner-node-stdout", daemon=True).start()
+    deadline = time.monotonic() + timeout
+    while not started.wait(0.1):
+        if proc.poll() is not None or time.monotonic() > deadline:
+            raise SystemExit(f"the planner node did not start (exit code {proc.poll()})")
 
 
 def _cmd_planner_node(args: argparse.Namespace) -> int:
@@ -170,7 +195,7 @@ def _cmd_control_node(args: argparse.Namespace) -> int:
         from dpaftg_ctrl.recording import EpisodeStore
 
         writer = EpisodeStore(args.record, mode="a").create_episode({})
-    session = open_session(cfg.bus)
+    session = None if cfg.bus.io_process else open_session(cfg.bus)
     cell = Cell.from_config(cfg)
     try:
         with cell:
@@ -183,7 +208,8 @@ def _cmd_control_node(args: argparse.Namespace) -> int:
         print(f"plans received {node.plans.received}, refused {node.plans.refused}, resumes "
               f"{res.extra.get('resumes', 0)}", flush=True)
     finally:
-        session.close()
+        if session is not None:
+            session.close()
     return 1 if res.aborted else 0
 
 

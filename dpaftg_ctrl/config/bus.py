@@ -29,3 +29,6 @@ class BusConfig(StrictModel):
     key_prefix: str = Field("dpaftg", pattern=r"^[A-Za-z0-9_\-/]+$")
     tls: TlsConfig | None = None
     access_control: dict[str, object] | None = Field(None, description="zenoh access_control block")
+    io_process: bool = Field(
+        True, description="control node: its zenoh session lives in a bridge process, so that zenoh's threads "
+                          "never wait for (or take) the control loop's GIL (dpaftg_ctrl/bus/bridge.py)")

@@ -18,7 +18,7 @@ class RuntimeConfig(StrictModel):
         None, description="lockstep: fixed planner latency (s); None: the measured wall time of each call")
     telemetry: bool = True
     realtime_priority: int | None = Field(
-        80, ge=1, le=99,
+        None, ge=1, le=99,
         description="real-time modes: SCHED_FIFO priority of the control thread while it runs (Linux; needs "
                     "CAP_SYS_NICE or an rtprio limit, otherwise the loop runs at normal priority with a note "
                     "in the log); None: never ask")

@@ -160,6 +160,7 @@ class RealtimeRunner:
         self.holding = False
         self.resumes = 0
         self.realtime_priority_active = False
+        self.inbox: Callable[[], int] | None = None  # process mode with a bus bridge: polled once per tick
         # process mode: the remote planner sees the task (a simulated cell's workpiece) through the bus
         provider = cell.context.resources.get("task_context")
         self._task_provider = provider if mode == "process" and telemetry is not None and callable(
@@ -212,6 +213,7 @@ class RealtimeRunner:
         if self.recorder is not None:
             self.recorder.attrs(**episode_attrs(cell, self.policy, seed), mode=self.mode)
         core.start(clock.now())
+        version0 = self.buffer.version
         first = self._wait_first_samples(stepper)
         planner: PlannerThread | None = None
         completed = False
@@ -247,7 +249,7 @@ class RealtimeRunner:
             duration=stats.ticks * self.dt, ticks=stats.ticks, events=list(core.events),
             aborted=stopped is not None,
             abort_reason="" if stopped is None else f"{stopped.kind.value}: {stopped.message}",
-            stats=stats.summary(), completed=completed, plans=planner.plans if planner is not None else 0,
+            stats=stats.summary(), completed=completed, plans=planner.plans if planner is not None else self.buffer.version - version0,
             seed=seed, suppressed_events=core.suppressed_events,
             extra={"resumes": self.resumes, "realtime_priority": self.realtime_priority_active})
         if self.recorder is not None:
@@ -272,6 +274,8 @@ class RealtimeRunner:
                 stats.add("physics", wall.now() - start)
             t_s = _perf()
             now = clock.now()
+            if self.inbox is not None:  # plans and e-stops that came over the bus since the last tick
+                self.inbox()
             obs = core.sense(now)
             if not isinstance(obs, FastObservation):
                 core.safe_stop(obs)
