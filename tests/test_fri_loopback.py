@@ -270,3 +270,16 @@ def test_the_reply_process_exits_when_the_control_process_dies():
     finally:
         if parent.poll() is None:
             parent.kill()
+
+
+def test_receive_multiplier_every_third_message_answered_none_missed():
+    robot, emu = make_pair("1", receive_multiplier=3)
+    qd = np.zeros(7)
+    qd[6] = 0.3
+    with emu, robot:
+        assert wait_for(lambda: active(robot))
+        drive(robot, qd, 0.5)
+    s = emu.log.summary()
+    assert s["missed"] == 0 and s["phase_resyncs"] == 0 and s["position_commands"] > 20
+    assert s["not_due"] == pytest.approx(2 * (s["in_time"] + s["late"]), abs=3)  # two of every three
+    assert s["velocity_violations"] == 0 and s["commands_outside_active"] == 0
