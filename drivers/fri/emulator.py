@@ -92,6 +92,9 @@ class EmulatorLog:
     never answered, while a later message was answered (a real miss). ``after_client``: due, never answered,
     and no later message was answered either (the client stopped or died: shutdown). ``unjudged_at_stop``:
     its reply window had not ended when the emulator stopped. ``unsent_at_stop``: still held by a delay spike.
+
+    The records cost ~34 bytes per message (~120 MB per hour at 1 ms): fine for benches and tests; a standalone
+    emulator left running for days at 1 ms should be restarted now and then.
     """
 
     sent: int = 0
