@@ -60,7 +60,7 @@ EVENT_SLOTS = 256
 EVENT_SLOT_BYTES = 1024
 RING = 1 << 17  # 131072 replies: 131 s at 1 ms
 _EVENT_LEN = struct.Struct("<I")
-_SEQLOCK_TRIES = 10_000
+_SEQLOCK_TRIES = 2_000  # a state write takes ~20 us; past this the reader keeps its cached sample
 
 
 @dataclass(frozen=True)
