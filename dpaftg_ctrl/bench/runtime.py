@@ -3,7 +3,8 @@
 Reports period jitter p50/p99/max, overruns, the tick-cost breakdown (sensors + act + filter + monitor +
 commands; physics of a simulated cell excluded and reported apart) and, in process mode, the plan hand-over
 latency over zenoh between the planner-node process and this one. ``--soak S`` instead runs S seconds of
-lockstep simulation and reports the memory growth. JSON:
+real time in process mode and reports the memory growth of the control, bridge and planner processes
+with the overruns (``--soak-mode lockstep``: simulated time, memory only). JSON:
 ``{"thread": {...}, "process": {"jitter_ms": {"p50", "p99", "max"}, "overruns", "tick_cost_us": {"p50", "p99"},
 "handover_ms": {"p50", "p99"}}}``.
 """
@@ -66,7 +67,10 @@ def run_thread(cell_path: str, policy_spec: str, duration: float) -> dict[str, A
         return summarise(runner.run(duration))
 
 
-def run_process(cell_path: str, policy_spec: str, duration: float) -> dict[str, Any]:
+def run_process(cell_path: str, policy_spec: str, duration: float, *, soak: bool = False) -> dict[str, Any]:
+    """Process mode: this process runs the control node (its zenoh session in the bus bridge when
+    ``bus.io_process``), a ``dpaftg planner-node`` child plans. ``soak`` also samples the resident memory of
+    the control, bridge and planner processes every 10 s."""
     from dpaftg_ctrl.bus.control import ControlNode
     from dpaftg_ctrl.bus.session import free_tcp_endpoint, open_session
     from dpaftg_ctrl.cell import Cell
@@ -77,6 +81,7 @@ def run_process(cell_path: str, policy_spec: str, duration: float) -> dict[str, 
     session = None if cfg.bus.io_process else open_session(cfg.bus, listen=(endpoint,), connect=())
     cell = Cell.from_config(cfg)
     child = None
+    memory: dict[str, list[tuple[float, int]]] = {"control": [], "bridge": [], "planner": []}
     try:
         with cell:
             node = ControlNode.create(cell, load_policy(policy_spec, cfg), session, hold_on_plan_timeout=True,
@@ -86,14 +91,27 @@ def run_process(cell_path: str, policy_spec: str, duration: float) -> dict[str, 
                                           "--policy", policy_spec, "--connect", endpoint], stdout=subprocess.PIPE,
                                          text=True)
                 wait_for_planner(child, 60.0)
-                res = node.runner.run(duration)
+                pids = {"control": None, "planner": child.pid,
+                        "bridge": getattr(getattr(node.telemetry, "_proc", None), "pid", None)}
+
+                def on_tick(info: Any) -> bool:
+                    if soak and info.index % 600 == 0:
+                        for name, pid in pids.items():
+                            if name == "control" or pid is not None:
+                                memory[name].append((info.t, _rss_bytes(pid)))
+                    return False
+
+                res = node.runner.run(duration, on_tick=on_tick)
             finally:
                 node.close()
         out = summarise(res, node.plans.handover.summary(1e3))
-        return out | {"plans_received": node.plans.received, "plans_refused": node.plans.refused,
-                      "resumes": res.extra.get("resumes", 0), "bus_bridge": session is None,
-                      "realtime_priority": res.extra.get("realtime_priority", False),
-                      "telemetry_dropped": node.telemetry.dropped}
+        out |= {"plans_received": node.plans.received, "plans_refused": node.plans.refused,
+                "resumes": res.extra.get("resumes", 0), "bus_bridge": session is None,
+                "realtime_priority": res.extra.get("realtime_priority", False),
+                "telemetry_dropped": node.telemetry.dropped}
+        if soak:
+            out["memory"] = {name: _growth(samples, duration) for name, samples in memory.items() if samples}
+        return out
     finally:
         if child is not None:
             child.terminate()
@@ -102,15 +120,30 @@ def run_process(cell_path: str, policy_spec: str, duration: float) -> dict[str, 
             session.close()
 
 
-def _rss_bytes() -> int:
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) * 1024
+def _growth(samples: list[tuple[float, int]], duration: float) -> dict[str, float]:
+    """RSS after warm-up (the first sample at >= min(60 s, duration / 10)) against the last sample."""
+    warm = next((rss for t, rss in samples if t >= min(60.0, duration / 10)), samples[0][1])
+    end = samples[-1][1]
+    return {"rss_warm_mb": warm / 2**20, "rss_end_mb": end / 2**20, "rss_growth_pct": 100.0 * (end - warm) / warm,
+            "samples": len(samples)}
+
+
+def _rss_bytes(pid: int | None = None) -> int:
+    path = Path(f"/proc/{pid}/status") if pid is not None else Path("/proc/self/status")
+    try:
+        for line in path.read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
     return 0
 
 
-def run_soak(cell_path: str, policy_spec: str, duration: float) -> dict[str, Any]:
-    """Lockstep for ``duration`` simulated seconds in one episode; RSS after warm-up vs at the end."""
+def run_soak(cell_path: str, policy_spec: str, duration: float, mode: str) -> dict[str, Any]:
+    """``mode`` "process": real time with the planner node (overruns count); "lockstep": simulated time as fast
+    as it goes (memory only: a lockstep run has no deadlines to overrun)."""
+    if mode == "process":
+        return run_process(cell_path, policy_spec, duration, soak=True)
     from dpaftg_ctrl.cell import Cell
     from dpaftg_ctrl.cli.run import _load_cell, load_policy
     from dpaftg_ctrl.runtime.lockstep import LockstepRunner
@@ -127,17 +160,14 @@ def run_soak(cell_path: str, policy_spec: str, duration: float) -> dict[str, Any
             return False
 
         res = runner.run_episode(duration, seed=0, on_tick=on_tick)
-    warm = next((rss for t, rss in samples if t >= min(60.0, duration / 10)), samples[0][1])
-    end = samples[-1][1]
     return {"sim_s": res.duration, "ticks": res.ticks, "aborted": res.aborted, "abort_reason": res.abort_reason,
-            "overruns": res.stats["overruns"], "rss_warm_mb": warm / 2**20, "rss_end_mb": end / 2**20,
-            "rss_growth_pct": 100.0 * (end - warm) / warm}
+            "memory": {"control": _growth(samples, duration)}}
 
 
 def _cmd(args: argparse.Namespace) -> int:
     report: dict[str, Any] = {}
     if args.soak:
-        report["soak"] = run_soak(args.cell, args.policy, args.soak)
+        report["soak"] = run_soak(args.cell, args.policy, args.soak, args.soak_mode)
         print(json.dumps(report["soak"], indent=1), flush=True)
     else:
         for mode in args.modes:
@@ -155,6 +185,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--policy", default="expert", help="checkpoint directory or policy name (default expert)")
     p.add_argument("--duration", type=float, default=60.0, help="seconds per mode (acceptance: 300)")
     p.add_argument("--modes", nargs="+", choices=("thread", "process"), default=["thread", "process"])
-    p.add_argument("--soak", type=float, default=None, help="instead: S seconds of lockstep, memory growth")
+    p.add_argument("--soak", type=float, default=None,
+                   help="instead: one S-second run, memory growth of every process and overruns (acceptance: 1800)")
+    p.add_argument("--soak-mode", choices=("process", "lockstep"), default="process",
+                   help="soak in real time with the planner node (default) or in lockstep (memory only)")
     p.add_argument("--json", help="write the figures as JSON")
     p.set_defaults(func=_cmd)

@@ -142,7 +142,9 @@ class BusBridge:
     """Control-loop side of the bridge: the telemetry API of :class:`ControlTelemetry` plus :meth:`poll`."""
 
     def __init__(self, bus: BusConfig, keys: Keys, layout: TickLayout, *, listen: tuple[str, ...] | None = None,
-                 connect: tuple[str, ...] | None = None, start_timeout: float = START_TIMEOUT_S) -> None:
+                 connect: tuple[str, ...] | None = None, start_timeout: float = START_TIMEOUT_S,
+                 priority: int | None = None) -> None:
+        """``priority``: SCHED_FIFO priority for the bridge and the zenoh threads it starts (where permitted)."""
         self.layout = layout
         self.keys = keys
         self.holding = False
@@ -163,6 +165,8 @@ class BusBridge:
         args = [sys.executable, "-m", "dpaftg_ctrl.bus.bridge", "--fd", str(child_sock.fileno()),
                 "--bus", bus.model_dump_json(), "--overrides", json.dumps(overrides), "--prefix", keys.prefix,
                 "--cell", keys.cell, "--layout", layout.to_json(), "--parent", str(os.getpid())]
+        if priority is not None:
+            args += ["--priority", str(int(priority))]
         self._proc = subprocess.Popen(args, pass_fds=(child_sock.fileno(),))
         child_sock.close()
         self.alive = True
@@ -265,8 +269,14 @@ class BusBridge:
 
 # -- the bridge process ---------------------------------------------------------------------------------
 def _bridge_main(fd: int, bus: BusConfig, overrides: dict[str, Any], keys: Keys, layout: TickLayout, *,
-                 parent: int) -> int:
+                 parent: int, priority: int | None = None) -> int:
     import zenoh
+
+    if priority is not None:  # before the session: zenoh's threads inherit the policy of the thread that makes them
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except (OSError, AttributeError) as exc:
+            log.info("bus bridge stays at normal priority (SCHED_FIFO %d refused: %s)", priority, exc)
 
     from dpaftg_ctrl.bus.session import open_session
     from dpaftg_ctrl.bus.telemetry import ControlTelemetry
@@ -332,12 +342,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cell", required=True)
     p.add_argument("--layout", required=True)
     p.add_argument("--parent", type=int, required=True)
+    p.add_argument("--priority", type=int, default=None)
     a = p.parse_args(argv)
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the control process; it tells us to quit
     return _bridge_main(a.fd, BusConfig.model_validate_json(a.bus), json.loads(a.overrides),
-                        Keys(a.prefix, a.cell), TickLayout.from_json(a.layout), parent=a.parent)
+                        Keys(a.prefix, a.cell), TickLayout.from_json(a.layout), parent=a.parent,
+                        priority=a.priority)
 
 
 if __name__ == "__main__":

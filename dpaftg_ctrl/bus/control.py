@@ -39,7 +39,9 @@ class ControlNode:
         if session is None:
             layout = TickLayout(tuple((name, r.dof) for name, r in cell.robots.items()), tuple(cell.force_sensors),
                                 tuple(cell.grippers))
-            telemetry = BusBridge(cfg.bus, keys, layout, listen=listen, connect=connect)
+            prio = cfg.runtime.realtime_priority
+            telemetry = BusBridge(cfg.bus, keys, layout, listen=listen, connect=connect,
+                                  priority=None if prio is None else max(1, prio - 1))
         else:
             telemetry = ControlTelemetry(session, keys, list(cell.robots), list(cell.force_sensors),
                                          list(cell.grippers))
