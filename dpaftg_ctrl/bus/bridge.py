@@ -311,6 +311,8 @@ def _bridge_main(fd: int, bus: BusConfig, overrides: dict[str, Any], keys: Keys,
                 if os.getppid() != parent:  # the control process is gone
                     return 0
                 continue
+            except OSError:  # the control process closed the link (with replies it no longer reads)
+                return 0
             if not msg or msg[:1] == b"Q":
                 return 0
             kind, body = msg[:1], msg[1:]
