@@ -82,3 +82,41 @@ def test_mode_must_be_real_time() -> None:
     cell = make_cell(clock=SimClock())
     with pytest.raises(ValueError, match="thread"):
         RealtimeRunner(cell, SinePolicy(), ClipFilter(), ForceMonitor(), mode="lockstep")
+
+
+def test_realtime_priority_is_taken_while_running_and_given_back(monkeypatch) -> None:
+    import os
+    import sys
+
+    calls: list[tuple[int, int]] = []
+    seen: dict[str, float] = {}
+    monkeypatch.setattr(os, "sched_getscheduler", lambda pid: os.SCHED_OTHER)
+    monkeypatch.setattr(os, "sched_setscheduler", lambda pid, policy, param: calls.append((policy,
+                                                                                          param.sched_priority)))
+    cell, r = make_runner(SinePolicy(), realtime_priority=42)
+
+    def on_tick(info):
+        seen["switch"] = sys.getswitchinterval()
+        return False
+
+    before = sys.getswitchinterval()
+    with cell:
+        res = r.run(0.2, seed=0, on_tick=on_tick)
+    assert calls[0] == (os.SCHED_FIFO, 42) and calls[-1][0] == os.SCHED_OTHER  # taken, then given back
+    assert res.extra["realtime_priority"] is True
+    assert seen["switch"] == pytest.approx(5e-4) and sys.getswitchinterval() == before
+
+
+def test_refused_realtime_priority_runs_at_normal_priority(monkeypatch, caplog) -> None:
+    import logging
+    import os
+
+    def refuse(pid, policy, param):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    cell, r = make_runner(SinePolicy(), realtime_priority=42)
+    with caplog.at_level(logging.INFO, logger="dpaftg_ctrl.runtime.realtime"), cell:
+        res = r.run(0.3, seed=0)
+    assert not res.aborted and res.ticks == 18 and res.extra["realtime_priority"] is False
+    assert "normal priority" in caplog.text

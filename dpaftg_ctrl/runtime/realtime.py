@@ -22,6 +22,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from types import EllipsisType
 from typing import Any
 
 from dpaftg_ctrl.clock import WallClock
@@ -133,7 +134,10 @@ class RealtimeRunner:
 
     def __init__(self, cell: Any, policy: Policy, safety_filter: Any = None, monitor: Any = None, *,
                  mode: str | None = None, recorder: Any = None, telemetry: Any = None,
-                 plan_buffer: PlanBuffer | None = None, hold_on_plan_timeout: bool = False) -> None:
+                 plan_buffer: PlanBuffer | None = None, hold_on_plan_timeout: bool = False,
+                 realtime_priority: int | EllipsisType | None = ...) -> None:
+        """``realtime_priority``: SCHED_FIFO priority of the loop thread; ``...`` (default) takes
+        ``runtime.realtime_priority`` from the cell config, None runs at normal priority."""
         cfg = cell.config
         mode = mode or cfg.runtime.mode
         if mode not in ("thread", "process"):
@@ -159,6 +163,7 @@ class RealtimeRunner:
         self.wall = WallClock()
         self.holding = False
         self.resumes = 0
+        self.realtime_priority = cfg.runtime.realtime_priority if realtime_priority is ... else realtime_priority
         self.realtime_priority_active = False
         self.inbox: Callable[[], int] | None = None  # process mode with a bus bridge: polled once per tick
         # process mode: the remote planner sees the task (a simulated cell's workpiece) through the bus
@@ -233,7 +238,7 @@ class RealtimeRunner:
             gc.collect()
             gc.freeze()  # the cell, models and solvers are long-lived: later collections skip them
             try:
-                with _RealtimePriority(cell.config.runtime.realtime_priority) as prio:
+                with _RealtimePriority(self.realtime_priority) as prio:
                     self.realtime_priority_active = prio.active
                     completed = self._loop(duration, stepper, planner, on_tick)
             finally:
@@ -249,7 +254,8 @@ class RealtimeRunner:
             duration=stats.ticks * self.dt, ticks=stats.ticks, events=list(core.events),
             aborted=stopped is not None,
             abort_reason="" if stopped is None else f"{stopped.kind.value}: {stopped.message}",
-            stats=stats.summary(), completed=completed, plans=planner.plans if planner is not None else self.buffer.version - version0,
+            stats=stats.summary(), completed=completed,
+            plans=planner.plans if planner is not None else self.buffer.version - version0,
             seed=seed, suppressed_events=core.suppressed_events,
             extra={"resumes": self.resumes, "realtime_priority": self.realtime_priority_active})
         if self.recorder is not None:
