@@ -81,9 +81,10 @@ def test_session_reaches_commanding_active_and_tracks(version, mode):
         assert health.detail["reply_loop"] == mode
         assert health.detail["replies_sent"] > 50 and health.detail["position_commands_sent"] > 50
         assert health.detail["received"] >= health.detail["replies_sent"]
-        processing, turnaround = robot.reply_times()
-        assert processing.size == health.detail["replies_sent"] and np.all(processing > 0)
-        assert np.all(turnaround >= 0)
+        processing, turnaround = robot.reply_times()  # one entry per reply; the loop goes on replying meanwhile
+        replies = robot.health().detail["replies_sent"]
+        assert processing.size <= replies <= processing.size + 100 and np.all(processing > 0)
+        assert turnaround.size == processing.size and np.all(turnaround >= 0)
     log = emu.log
     assert log.replies > 50 and log.position_commands > 50
     assert log.sequence_errors == 0 and log.decode_errors == 0 and log.wrong_id == 0
