@@ -59,10 +59,10 @@ def test_lifting_an_edge_loads_nearby_bonds_more_than_far_ones(world):
     assert world.signals.released == 0
     n = len(t)
     ring = [min(abs(i - 1), n - abs(i - 1)) for i in range(n)]
-    near = np.mean([t[i] for i in range(n) if ring[i] <= 1])
+    near = [t[i] for i in range(n) if ring[i] <= 1]
     far = np.mean([t[i] for i in range(n) if ring[i] >= 4])
-    assert near > 0.8  # the pulled flap's own magnet and its neighbours carry the pull
-    assert near > 5 * max(far, 0.05)
+    assert sum(near) > 0.7 * 3.0  # the pulled flap's own magnet and its neighbours carry most of the pull
+    assert np.mean(near) > 5 * max(far, 0.05)
 
 
 def test_release_is_progressive_and_permanent(world):
@@ -76,9 +76,9 @@ def test_release_is_progressive_and_permanent(world):
     assert released_over_time[0] == 0  # not all at once: the first pulls release nothing
     first = [e["bond"] for e in world.signals.events if e["kind"] == "bond_release"][:2]
     assert set(first) <= {0, 1, 2}  # it starts where the sheet is pulled
-    released = {b.index for b in world.bonds if b.constraint is None}
+    released = set(np.flatnonzero(~world.bonds.held))
     world.advance(0.5)  # pulling stopped: released bonds stay released
-    assert released <= {b.index for b in world.bonds if b.constraint is None}
+    assert released <= set(np.flatnonzero(~world.bonds.held))
 
 
 def test_force_sensor_reads_the_tool_weight_and_no_contact_at_rest(world):
@@ -91,14 +91,94 @@ def test_same_seed_same_world_and_episode_reset_redraws():
     cfg = parse_cell_config(CELL.replace("strength_spread: 0.0", "strength_spread: 0.3"))
     a, b = PybulletWorld(cfg, SimClock()), PybulletWorld(cfg, SimClock())
     try:
-        assert [x.strength for x in a.bonds] == [x.strength for x in b.bonds]
+        assert np.array_equal(a.bonds.strength, b.bonds.strength)
         for w in (a, b):
             _pull_edge(w, 3, 12.0, 60)
         assert np.array_equal(a.bond_tensions(), b.bond_tensions(), equal_nan=True)
-        before = [x.strength for x in a.bonds]
+        before = a.bonds.strength.copy()
         a.reset_episode(11)
-        assert a.signals.released == 0 and [x.strength for x in a.bonds] != before
+        assert a.signals.released == 0 and not np.array_equal(a.bonds.strength, before)
         assert "bond_strengths" in a.task_hidden() and "bond_strengths" not in str(a.task_context())
     finally:
         a.close()
         b.close()
+
+
+def _arm_world(hz: int, q0: str = "[0.0, 0.7, 0.0, -1.3, 0.0, 1.1, 0.0]") -> PybulletWorld:
+    cell = CELL.replace("physics_hz: 600", f"physics_hz: {hz}").replace(
+        "initial_q: [0.0, 0.7, 0.0, -1.3, 0.0, 1.1, 0.0]", f"initial_q: {q0}")
+    return PybulletWorld(parse_cell_config(cell), SimClock())
+
+
+@pytest.mark.parametrize("hz", [600, 1020])
+def test_arm_holds_a_steady_load_with_its_full_joint_stiffness(hz):
+    """q_cmd - q = K^-1 J^T F under a steady force F on the tool: the wrist too (an implicit spring had held a
+    load with a fifth of joint 7's stiffness: the held sheet bent it 0.15 rad, tracking aborts)."""
+    w = _arm_world(hz)
+    try:
+        arm = w.arms["chisel_arm"]
+        force = np.array([0.0, 12.0, 0.0])
+        for _ in range(round(0.8 * hz)):
+            pos, orn = w.c.getBasePositionAndOrientation(w.chisel.body)
+            rot = np.array(w.c.getMatrixFromQuaternion(orn)).reshape(3, 3)
+            tip = np.array(pos) + rot @ w.chisel.tip_in_body
+            w.c.applyExternalForce(w.chisel.body, -1, force.tolist(), tip.tolist(), p.WORLD_FRAME)
+            w.advance(w.h)
+        arm.model.update(arm.q)
+        jac = arm.model.frame_jacobian("chisel_tip")[:3]
+        expected = (jac.T @ force) / arm.stiffness
+        deflection = arm.q - arm.q_cmd
+        assert np.abs(expected[6]) > 5e-3  # the load turns the wrist
+        assert np.allclose(deflection, expected, rtol=0.1, atol=1e-3)
+        assert np.abs(arm.qd).max() < 1e-3  # settled
+    finally:
+        w.close()
+
+
+@pytest.mark.parametrize("hz", [600, 1020])
+def test_wrist_is_stable_with_joints_3_and_5_aligned(hz):
+    """Elbow straight: joints 3 and 5 share an axis and their counter-rotation has little inertia (the mode an
+    explicit damping law drove into a growing 2-step oscillation, 130 N on the F/T)."""
+    w = _arm_world(hz, "[0.0, 0.5, 0.0, 0.0, 0.0, 1.2, 0.0]")
+    try:
+        w.command_velocity("chisel_arm", np.array([0.0, 0.0, 0.3, 0.0, -0.3, 0.0, 0.2]))
+        w.advance(0.1)
+        w.command_velocity("chisel_arm", np.zeros(7))
+        w.advance(0.4)
+        peaks = []
+        for _ in range(30):
+            w.advance(1 / 60)
+            peaks.append(w.signals.force_peak_tick)
+        assert max(peaks) < 0.3  # nothing touches the tool: no force but noise
+        assert np.abs(w.arms["chisel_arm"].qd).max() < 1e-2
+    finally:
+        w.close()
+
+
+def test_bond_tensions_follow_the_magnet_points(world):
+    """The bond map (linear in the sheet's state about each tick's start) against the exact spring law at the
+    flaps' magnet points, with an edge lifted and the plate tilted."""
+    from dpaftg_ctrl.drivers.sim.world import BOND_STIFFNESS
+
+    world.advance(0.1)
+    _pull_edge(world, 2, 4.0, 200)
+    c, body, b = world.c, world.sheet.body, world.bonds
+    exact = []
+    for i, flap in enumerate(world.layout.flaps):
+        pos, orn = c.getLinkState(body, i, computeForwardKinematics=True)[4:6]  # the hinge frame
+        rot = np.array(c.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        point = np.array(pos) + rot @ np.r_[flap.magnet - flap.hinge, 0.0]
+        exact.append(BOND_STIFFNESS * (point[2] - b.anchor[i, 2]))
+    exact = np.array(exact)
+    assert exact.max() > 1.0  # the pulled edge loads its magnet
+    assert np.allclose(world.bond_tensions(), exact, atol=0.05 + 0.02 * np.abs(exact).max())
+
+
+def test_the_sim_cell_runs_physics_and_its_force_sensor_at_1_khz_or_more():
+    from pathlib import Path
+
+    from dpaftg_ctrl.config import load_cell_config
+
+    cfg = load_cell_config(Path(__file__).resolve().parents[1] / "configs/cells/sim_pair.yaml")
+    assert cfg.simulation.physics_hz >= 1000
+    assert cfg.force_sensors[0].rate_hz == cfg.simulation.physics_hz  # one F/T sample per physics step

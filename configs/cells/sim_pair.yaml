@@ -6,8 +6,8 @@ rates:
   control_hz: 60
   planner_hz: 5
 simulation:
-  physics_hz: 600  # 10 substeps per tick; with 60 solver iterations bond release stays local (measured)
-  solver_iterations: 60
+  physics_hz: 1020  # 17 substeps per 60 Hz tick: >= 1 kHz physics and F/T samples (docs/simulation.md)
+  solver_iterations: 20  # the bonds are applied forces, no solver rows: 60 only made contacts dearer
   gui: false
   seed: 0
   workpiece: square
@@ -27,7 +27,7 @@ force_sensors:
     type: pybullet
     robot: chisel_arm
     frame: ft_sensor
-    rate_hz: 600  # one sample per physics step
+    rate_hz: 1020  # one sample per physics step
     noise_std: 0.05
 cameras:
   - name: global_left

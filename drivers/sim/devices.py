@@ -137,9 +137,10 @@ class PybulletForceSensor(_WorldDevice, ForceSensor):
         self._require_connected()
         rot = self.world.ft_rotation()
         out = []
-        for step, w in self.world.ft_history:
+        for step, sample in self.world.ft_history:
             if step <= self._drained_step or step % self.decimation:
                 continue
+            w = np.asarray(sample[:6], dtype=np.float64)
             sensor = np.concatenate([rot.T @ w[:3], rot.T @ w[3:]])
             out.append(self._make(sensor, self.world._t0 + step * self.world.h))
         if self.world.ft_history:

@@ -58,7 +58,7 @@ class TaskSignals:
         self.force_peak_tick = tick_peak
         self.force_peak_vec = self.force_world if peak_vec is None else peak_vec
         self.bond_count = len(world.bonds)
-        self.released = sum(b.constraint is None for b in world.bonds)
+        self.released = world.bonds.released
         pos, _ = world.sheet_pose()
         self.sheet_lift = float(pos[2] - world.sheet.rest_z)
         self.grasped = world.grasp is not None

@@ -3,10 +3,10 @@
 Physics at ``simulation.physics_hz`` in fixed substeps. Each arm is torque-controlled by a joint impedance law
 tracking its integrated joint-velocity command, with gravity (and tool-load) compensation, as the real iiwa's
 joint impedance mode under FRI position commands. The sheet is a centre plate plus one hinged flap per magnet
-with explicit spring torques; each magnet is one rigid point constraint, removed (released for good) once its
-load exceeds its strength. The world registers itself in the device context as ``stepper`` (advance),
-``task_context`` (what a human demonstrator sees), ``task_hidden`` (bond strengths, for records only),
-``episode_reset`` and ``task_signals``.
+with explicit spring torques; each magnet is a stiff spring-damper anchor whose force is applied to the sheet
+(no solver rows), switched off for good once its load exceeds its strength. The world registers itself in the
+device context as ``stepper`` (advance), ``task_context`` (what a human demonstrator sees), ``task_hidden``
+(bond strengths, for records only), ``episode_reset`` and ``task_signals``.
 """
 
 from __future__ import annotations
@@ -39,9 +39,15 @@ __all__ = ["PybulletWorld", "get_world"]
 log = logging.getLogger(__name__)
 
 GRAVITY = 9.81
-# getConstraintState of a POINT2POINT on a flap: +z is tension (measured: the resting weight reads -m g)
-P2P_TENSION_SIGN = 1.0
-SETTLE_STEPS = 24  # substeps after a (re)build before bonds may release (constraint start-up transients)
+SETTLE_TIME = 0.04  # s after a (re)build or a grasp before loads count (constraint start-up transients)
+# magnet bonds: a spring-damper anchor per magnet, an applied force on the sheet. A 9 N bond stretches 0.22 mm
+# before it lets go (at 20 kN/m, 0.45 mm, the blade levered the still-held edge into the substrate: gouges)
+BOND_STIFFNESS = 40000.0  # N/m
+BOND_DAMPING = 6.0  # N s/m
+BOND_OMEGA_H = 1.0  # the plate's stiffest mode on its bonds, omega * h, kept at half the explicit limit of 2
+# contact points are made within this distance (Bullet's 0.02 m kept the resting pairs of the plate and flaps
+# with the substrate, 1.5 mm apart, and of the tools near the sheet in every solve)
+CONTACT_THRESHOLD = 0.005  # m
 CURL_RATE = 0.6  # rad/s: how fast a freed flap springs up to its curl
 GRIP_FRICTION = 0.8  # pad friction of the friction-grasp model
 
@@ -89,23 +95,58 @@ class ArmSim:
     stopping: bool = False
     payload_mass: float = 0.0
     payload_frame: str = "iiwa_flange"
+    payload_id: int = -1
     gravity_tau: np.ndarray = field(default_factory=lambda: np.zeros(7))
-    implicit_b: np.ndarray = field(default_factory=lambda: np.zeros((7, 7)))  # (M + hD + h^2 K)^-1 M
-    implicit_a: np.ndarray = field(default_factory=lambda: np.zeros((7, 7)))  # h (M + hD + h^2 K)^-1
+    implicit_damping: np.ndarray = field(default_factory=lambda: np.zeros((7, 7)))  # D (M + h D)^-1 M
+    law: np.ndarray = field(default_factory=lambda: np.zeros((7, 14)))  # tau = law @ [q; qd] + offset[k]
+    offsets: np.ndarray = field(default_factory=lambda: np.zeros((1, 7)))  # per substep of this tick
+    q_cmd_next: np.ndarray = field(default_factory=lambda: np.zeros(7))  # the command at the tick's end
+    qd_cmd_next: np.ndarray = field(default_factory=lambda: np.zeros(7))
     stop_decel: float = 4.0  # rad/s^2 while stopping
 
+    def __post_init__(self) -> None:
+        self.tau_min = -self.tau_max
+        self.upper = np.triu(np.ones((len(self.tau_max), len(self.tau_max)), dtype=bool))
 
-@dataclass
-class Bond:
-    index: int
-    flap: int
-    point: np.ndarray  # world
-    strength: float
-    effective: float
-    constraint: int | None
-    released_at: float | None = None
-    last_load: float = 0.0
-    peak_load: float = 0.0
+
+class BondSet:
+    """The magnets of one sheet as arrays (one entry per flap): drawn strength, fatigued strength, whether it
+    still holds, its newest load and the kinematic constants that place its magnet point on the sheet."""
+
+    def __init__(self, strengths: np.ndarray, anchors: np.ndarray, hinge: np.ndarray, axis: np.ndarray,
+                 magnet: np.ndarray) -> None:
+        n = len(strengths)
+        self.strength = np.asarray(strengths, dtype=np.float64).copy()
+        self.effective = self.strength.copy()
+        self.held = np.ones(n, dtype=bool)
+        self.released_at = np.full(n, np.nan)
+        self.load = np.zeros(n)
+        self.last_load = np.zeros(n)
+        self.peak_load = np.zeros(n)
+        self.tension = np.zeros(n)
+        self.anchor = anchors  # (n, 3) world: the magnet under each flap
+        # the magnet point of flap i in the sheet (base) frame at hinge angle q: hinge + c3 + c1 cos q + c2 sin q
+        # (Rodrigues about the hinge axis); its derivative along q is c2 cos q - c1 sin q
+        m = magnet - hinge
+        along = (axis * m).sum(axis=1, keepdims=True) * axis
+        self.hinge = hinge
+        self.c1 = m - along
+        self.c2 = np.cross(axis, m)
+        self.c3 = along
+        self.index = np.arange(n)
+
+    def __len__(self) -> int:
+        return len(self.strength)
+
+    @property
+    def released(self) -> int:
+        return int(np.count_nonzero(~self.held))
+
+    def release(self, i: int, t: float) -> None:
+        self.held[i] = False
+        self.released_at[i] = t
+        self.load[i] = 0.0
+        self.index = np.flatnonzero(self.held)
 
 
 class PybulletWorld:
@@ -144,13 +185,16 @@ class PybulletWorld:
         self.ft_world = np.zeros(6)  # newest flange load of the tool, world axes, noise-free
         self.ft_world_force = np.zeros(3)
         substeps = max(1, round(sim.physics_hz / cell.rates.control_hz))
-        self.ft_history: deque[tuple[int, np.ndarray]] = deque(maxlen=4 * substeps)  # (step, ft_world)
+        # (step, the tool's flange load in world axes) of every physics step: the F/T's native-rate samples
+        self.ft_history: deque[tuple[int, tuple[float, ...]]] = deque(maxlen=4 * substeps)
         self.episode_seed = sim.seed
         self.rng = np.random.default_rng(sim.seed)
-        self.bonds: list[Bond] = []
+        self.bonds = BondSet(np.zeros(0), *(np.zeros((0, 3)),) * 4)
         self.signals = TaskSignals()
         self.draw: EpisodeDraw | None = None
         self._settle = 0
+        self._grasp_settle = 0
+        self.settle_steps = max(1, round(SETTLE_TIME / self.h))
         self.reset_episode(sim.seed)
 
     def _build_scene(self) -> None:
@@ -161,7 +205,8 @@ class PybulletWorld:
         c.resetSimulation()
         c.setGravity(0, 0, -GRAVITY)
         c.setPhysicsEngineParameter(fixedTimeStep=self.h, numSolverIterations=sim.solver_iterations,
-                                    deterministicOverlappingPairs=1, numSubSteps=0)
+                                    deterministicOverlappingPairs=1, numSubSteps=0,
+                                    contactBreakingThreshold=CONTACT_THRESHOLD)
         self.substrate = build_substrate(c, sim.substrate_center, sim.substrate_size)
         self.surface_z = float(sim.substrate_center[2])
         for rc in cell.robots:
@@ -187,7 +232,7 @@ class PybulletWorld:
             self._attach_gripper(g.robot, g.max_width)
         self.grasp = None
         self.sheet = None
-        self.bonds = []
+        self.bonds = BondSet(np.zeros(0), *(np.zeros((0, 3)),) * 4)
 
     # -- construction -----------------------------------------------------------------------------
     def _load_arm(self, rc: Any) -> ArmSim:
@@ -232,6 +277,7 @@ class PybulletWorld:
         self.ft_link = arm.links["ft_sensor"]
         arm.payload_mass = self.chisel.mass
         arm.payload_frame = "ft_sensor"
+        arm.payload_id = -1
 
     def _attach_gripper(self, arm_name: str, max_width: float) -> None:
         arm = self.arms[arm_name]
@@ -239,6 +285,7 @@ class PybulletWorld:
         self.gripper_constraint = self._attach(arm, "iiwa_flange", self.gripper.body)
         arm.payload_mass = self.gripper.mass
         arm.payload_frame = "iiwa_flange"
+        arm.payload_id = -1
         self._command_fingers(max_width, 40.0)
 
     # -- episodes ---------------------------------------------------------------------------------
@@ -274,16 +321,21 @@ class PybulletWorld:
         self._build_sheet(self.draw)
         self.signals = TaskSignals()
         self.ft_history.clear()
-        self._settle = SETTLE_STEPS
+        self._settle = self.settle_steps
 
-    def _settle_tools(self, steps: int = 120) -> None:
+    def _settle_tools(self, duration: float = 0.2) -> None:
         """Step the arms holding still before the episode's clock runs: a freshly made tool constraint
         kicks for its first steps (a kN spike on the F/T), which must never reach the safety monitor."""
-        for _ in range(steps):
-            for arm in self.arms.values():
-                self._arm_torques(arm)
+        n = max(1, round(duration / self.h))
+        arms = list(self.arms.values())
+        law, offsets, tau_lo, tau_hi = self._prepare_arms(arms, n)
+        bodies = self._arm_blocks(arms)
+        for k in range(n):
+            if arms:
+                self._arm_step(bodies, law, offsets[k], tau_lo, tau_hi)
             self.c.stepSimulation()
-        for arm in self.arms.values():
+        for arm in arms:
+            self._read_arm(arm)
             self._update_gravity(arm)
         self._read_ft()
 
@@ -297,9 +349,12 @@ class PybulletWorld:
         self.sheet_yaw = draw.yaw
         self.sheet = build_sheet(c, self.layout, wp.sheet, self.sheet_origin, draw.yaw, dt=self.h)
         body = self.sheet.body
+        # bonded flaps and the plate hang on the magnets 1.5 mm above the substrate and never touch it (their
+        # resting, speculative contacts were a third of a physics step): a flap collides with it once free,
+        # the plate once its first magnet has let go
         for j in range(-1, c.getNumJoints(body)):
-            if j >= 0:
-                c.setCollisionFilterPair(body, self.substrate, j, -1, 0)
+            c.setCollisionFilterPair(body, self.substrate, j, -1, 0)
+        self._plate_contact = False
         for arm in self.arms.values():  # the arms' links never reach the sheet: skip their pairs
             for j in range(c.getNumJoints(arm.body)):
                 for k in range(-1, c.getNumJoints(body)):
@@ -307,26 +362,41 @@ class PybulletWorld:
         n = len(self.layout.flaps)
         self.flap_joints = list(range(n))
         rot = _rot_z(draw.yaw)
-        self.bonds = []
-        for i, flap in enumerate(self.layout.flaps):
-            world_xy = self.sheet_origin[:2] + rot @ flap.magnet
-            point = np.array([world_xy[0], world_xy[1], z_mid])
-            com_pos, com_orn = c.getLinkState(body, i, computeForwardKinematics=True)[0:2]
-            inv_pos, inv_orn = c.invertTransform(com_pos, com_orn)
-            local, _ = c.multiplyTransforms(inv_pos, inv_orn, point.tolist(), [0, 0, 0, 1])
-            cid = c.createConstraint(body, i, -1, -1, p.JOINT_POINT2POINT, [0, 0, 0], local, point.tolist())
-            c.changeConstraint(cid, maxForce=1e4)
-            s = float(draw.strengths[i])
-            self.bonds.append(Bond(i, i, point, s, s, cid))
+        flaps = self.layout.flaps
+
+        def lift(xy: np.ndarray) -> np.ndarray:  # sheet-frame 2-vectors -> (n, 3), z = 0 (the mid-plane)
+            return np.c_[xy, np.zeros(len(xy))]
+
+        magnets = lift(np.array([f.magnet for f in flaps]))
+        anchors = np.c_[self.sheet_origin[:2] + magnets[:, :2] @ rot.T, np.full(n, z_mid)]
+        self.bonds = BondSet(draw.strengths, anchors, lift(np.array([f.hinge for f in flaps])),
+                             lift(np.array([f.axis for f in flaps])), magnets)
         self.hinge_k = wp.sheet.hinge_stiffness
         self.hinge_kc = wp.sheet.hinge_coupling
         self.hinge_c = wp.sheet.hinge_damping
-        self.flap_q = np.zeros(n)
         self.flap_q0 = np.zeros(n)  # rest angles: 0 while bonded, rising to the release curl once free
         self.flap_q0_target = np.zeros(n)
         self._curling = False
-        self._prev = np.roll(np.arange(n), 1)
-        self._next = np.roll(np.arange(n), -1)
+        ring = np.eye(n)
+        self.hinge_matrix = self.hinge_k * ring + self.hinge_kc * (2 * ring - np.roll(ring, 1, axis=1)
+                                                                   - np.roll(ring, -1, axis=1))
+        self._held_tension = self._held_load = np.zeros(0)
+        self._raise_plate_inertia(body, magnets)
+
+    def _raise_plate_inertia(self, body: int, magnets: np.ndarray) -> None:
+        """An explicit spring is stable only while (omega h)^2 < 4: the plate's mass and inertia are raised to
+        what its stiffest rigid mode on the bonds needs (omega h = ``BOND_OMEGA_H``), as the flaps' inertias
+        are for their hinge springs. Gravity on the added mass is cancelled, so the sheet weighs what it is."""
+        c = self.c
+        info = c.getDynamicsInfo(body, -1)
+        mass, inertia = float(info[0]), [float(v) for v in info[2]]
+        scale = BOND_STIFFNESS * (self.h / BOND_OMEGA_H) ** 2
+        x2, y2 = float(np.sum(magnets[:, 0] ** 2)), float(np.sum(magnets[:, 1] ** 2))
+        need = [scale * y2, scale * x2, scale * (x2 + y2)]  # about the plate's x, y, z axes (COM at origin)
+        new_mass = max(mass, scale * len(magnets))
+        new_inertia = [max(a, b) for a, b in zip(inertia, need, strict=True)]
+        c.changeDynamics(body, -1, mass=new_mass, localInertiaDiagonal=new_inertia)
+        self.plate_lift = (new_mass - mass) * GRAVITY  # N, applied upward at the plate's centre every step
 
     # -- commands from devices --------------------------------------------------------------------
     def command_velocity(self, arm: str, qd: np.ndarray) -> None:
@@ -369,89 +439,293 @@ class PybulletWorld:
         return self._t0 + self.step_count * self.h
 
     def advance(self, dt: float) -> None:
-        """Step physics by ``dt`` (a whole number of substeps) and advance the cell clock with it."""
+        """Step physics by ``dt`` (a whole number of substeps) and advance the cell clock with it.
+
+        What changes only at the control rate (the arms' commands and impedance matrices, the sheet's
+        linearization) is folded into matrices and per-substep offsets before the loop, which then reads each
+        body's state once per substep and does one product per group of bodies."""
         n = max(1, round(dt / self.h))
         c = self.c
-        tick_peak = 0.0
-        peak_vec = np.zeros(3)
-        for _ in range(n):
-            for arm in self.arms.values():
-                self._arm_torques(arm)
-            self._sheet_torques()
-            c.stepSimulation()
+        arms = list(self.arms.values())
+        law, offsets, tau_lo, tau_hi = self._prepare_arms(arms, n)
+        bodies = self._arm_blocks(arms)
+        ft_cid = self.ft_constraint
+        weight = self.chisel.mass * GRAVITY if self.chisel is not None else 0.0
+        history = self.ft_history
+        step_sim, constraint_state = c.stepSimulation, c.getConstraintState
+        arm_step = self._arm_step
+        tick_peak2, peak = 0.0, (0.0, 0.0, 0.0)
+        ft = None
+        tau = np.zeros(0)
+        sheet = self.sheet is not None
+        if sheet:
+            self._linearize_sheet(0, n)
+        for k in range(n):
+            if arms:
+                tau = arm_step(bodies, law, offsets[k], tau_lo, tau_hi)
+            if sheet:
+                self._sheet_forces(k, n)
+            step_sim()
             self.step_count += 1
-            for arm in self.arms.values():
-                self._integrate(arm)
-            self._read_ft()
-            if self.ft_constraint is not None:
-                self.ft_history.append((self.step_count, self.ft_world))
-            self._check_bonds()
-            self._check_grasp_load()
-            f = self.contact_force_world()
-            norm = float(np.linalg.norm(f))
-            if norm > tick_peak:
-                tick_peak, peak_vec = norm, f
-            self.clock.set(self.time)
-        for arm in self.arms.values():
+            if ft_cid is not None:
+                ft = constraint_state(ft_cid)
+                history.append((self.step_count, ft))
+                fz = ft[2] + weight  # the contact force: the flange load less the tool's weight
+                f2 = ft[0] * ft[0] + ft[1] * ft[1] + fz * fz
+                if f2 > tick_peak2:
+                    tick_peak2, peak = f2, (ft[0], ft[1], fz)
+            if self.grasp is not None:
+                self._check_grasp_load()
+        if sheet:
+            self._store_bond_loads()
+            self.flap_q0 = self._lin_q0_end
+            self._curling = bool(np.any(self.flap_q0 < self.flap_q0_target))
+        if ft is not None:
+            self.ft_world = np.array(ft[0:6])
+            self.ft_world_force = self.ft_world[:3]
+        self.clock.set(self.time)
+        for arm, (_, _, i0, i1) in zip(arms, bodies, strict=True):
+            arm.q_cmd, arm.qd_cmd = arm.q_cmd_next, arm.qd_cmd_next
+            arm.tau = tau[i0:i1].copy() if len(tau) else arm.tau
+            self._read_arm(arm)
             self._update_gravity(arm)
         self._update_grasp()
         self._update_fatigue()
-        self.signals.update(self, tick_peak, peak_vec)
+        self.signals.update(self, math.sqrt(tick_peak2), np.array(peak))
 
-    def _arm_torques(self, arm: ArmSim) -> None:
-        """The joint impedance law, evaluated implicitly: with the joint velocity the law itself leads to at the
-        end of the step (M + h D + h^2 K) qd' = M qd + h (K e + D qd_cmd), so that it is stable at any gain and
-        step. An explicit law went unstable (a growing 2-step oscillation of the wrist, 130 N on the F/T) when
-        joints 3 and 5 lined up: their counter-rotation has little inertia for D h / I < 2."""
-        states = self.c.getJointStates(arm.body, arm.joints)
-        arm.q = np.fromiter((s[0] for s in states), np.float64, len(states))
-        arm.qd = np.fromiter((s[1] for s in states), np.float64, len(states))
-        e = arm.q_cmd - arm.q
-        qd_next = arm.implicit_b @ arm.qd + arm.implicit_a @ (arm.stiffness * e + arm.damping * arm.qd_cmd)
-        tau = arm.stiffness * (e - self.h * qd_next) + arm.damping * (arm.qd_cmd - qd_next) + arm.gravity_tau
-        arm.tau = np.clip(tau, -arm.tau_max, arm.tau_max)
-        self.c.setJointMotorControlArray(arm.body, arm.joints, p.TORQUE_CONTROL, forces=arm.tau.tolist())
+    def _arm_step(self, bodies: list[tuple[int, list[int], int, int]], law: np.ndarray, offset: np.ndarray,
+                  tau_lo: np.ndarray, tau_hi: np.ndarray) -> np.ndarray:
+        """Read every arm, apply its impedance torque (clipped to the limits) for one physics step."""
+        c = self.c
+        x: list[float] = []
+        for body, joints, _, _ in bodies:
+            states = c.getJointStates(body, joints)
+            x += [st[0] for st in states]
+            x += [st[1] for st in states]
+        tau = law @ np.array(x) + offset
+        np.minimum(np.maximum(tau, tau_lo, out=tau), tau_hi, out=tau)
+        forces = tau.tolist()
+        for body, joints, i0, i1 in bodies:
+            c.setJointMotorControlArray(body, joints, p.TORQUE_CONTROL, forces=forces[i0:i1])
+        return tau
 
-    def _integrate(self, arm: ArmSim) -> None:
+    @staticmethod
+    def _arm_blocks(arms: list[ArmSim]) -> list[tuple[int, list[int], int, int]]:
+        """(body, joints, first, end) of every arm in the stacked torque vector."""
+        out, i0 = [], 0
+        for arm in arms:
+            out.append((arm.body, arm.joints, i0, i0 + len(arm.joints)))
+            i0 += len(arm.joints)
+        return out
+
+    def _prepare_arms(self, arms: list[ArmSim], n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Every arm's law for the next ``n`` substeps as one block-diagonal map: tau = law @ x + offsets[k] with
+        x = [q_1; qd_1; q_2; qd_2 ...], and the torque limits."""
+        dof = 0
+        for arm in arms:
+            self._prepare_tick(arm, n)
+            dof += len(arm.joints)
+        law = np.zeros((dof, 2 * dof))
+        i0 = 0
+        for arm in arms:
+            i1 = i0 + len(arm.joints)
+            law[i0:i1, 2 * i0:2 * i1] = arm.law
+            i0 = i1
+        if not arms:
+            return law, np.zeros((n, 0)), np.zeros(0), np.zeros(0)
+        return (law, np.hstack([arm.offsets for arm in arms]), np.concatenate([arm.tau_min for arm in arms]),
+                np.concatenate([arm.tau_max for arm in arms]))
+
+    def _prepare_tick(self, arm: ArmSim, n: int) -> None:
+        """The joint impedance law for the next ``n`` substeps: tau = K (q_cmd - q) + D (qd_cmd - qd') + g, its
+        damping evaluated implicitly with the velocity qd' it leads to at the end of the step,
+        (M + h D) qd' = M qd + h D qd_cmd, so tau = K (q_cmd - q) + D (M + h D)^-1 M (qd_cmd - qd) + g.
+
+        The damping has to be implicit: explicit, it went unstable (a growing 2-step oscillation of the wrist,
+        130 N on the F/T) when joints 3 and 5 lined up, as their counter-rotation has little inertia. The spring
+        stays explicit (stable while sqrt(K / I) h < 2, met by every mode of the arm at >= 600 Hz): made
+        implicit too, (M + h D + h^2 K) qd' = ..., it holds a steady load with only M (M + h S)^-1 K of its
+        stiffness, S = h K + D; for the light wrist that was a fifth, and the held sheet bent joint 7 by
+        0.15 rad during the peel (tracking-error aborts). The command q_cmd follows the integrated velocity
+        (which holds within a tick, or brakes at ``stop_decel`` while stopping), so the torque is affine in
+        [q; qd] with an offset per substep known before the loop."""
+        h = self.h
+        kk = arm.stiffness
+        damp = arm.implicit_damping
+        arm.law = np.hstack([-np.diag(kk), -damp])
+        qd0 = arm.qd_cmd
+        steps = np.arange(n + 1, dtype=np.float64)[:, None]
         if arm.stopping:
-            dv = arm.stop_decel * self.h
-            arm.qd_cmd = np.sign(arm.qd_cmd) * np.maximum(np.abs(arm.qd_cmd) - dv, 0.0)
-        q_next = arm.q_cmd + arm.qd_cmd * self.h
-        lo, hi = arm.model.limits.q_min, arm.model.limits.q_max
-        arm.q_cmd = np.clip(q_next, lo, hi)
+            qd = np.sign(qd0) * np.maximum(np.abs(qd0) - arm.stop_decel * h * steps, 0.0)
+            travel = np.vstack([np.zeros(len(qd0)), np.cumsum(qd[1:], axis=0) * h])
+        else:
+            qd = np.broadcast_to(qd0, (n + 1, len(qd0)))
+            travel = steps * (h * qd0)
+        # the command moves monotonically per joint within a tick: clipping the sum = clipping every step
+        q = np.clip(arm.q_cmd + travel, arm.model.limits.q_min, arm.model.limits.q_max)
+        arm.offsets = q[:n] * kk + qd[:n] @ damp.T + arm.gravity_tau
+        arm.q_cmd_next, arm.qd_cmd_next = q[n].copy(), qd[n].copy()
+
+    def _read_arm(self, arm: ArmSim) -> None:
+        """The arm's joint state after the newest physics step (what its device reports)."""
+        states = self.c.getJointStates(arm.body, arm.joints)
+        arm.q = np.array([s[0] for s in states])
+        arm.qd = np.array([s[1] for s in states])
 
     def _update_gravity(self, arm: ArmSim) -> None:
         """Gravity compensation and the implicit impedance matrices, once per control period."""
         import pinocchio as pin
 
-        g = arm.model.gravity(arm.q)
-        mass = pin.crba(arm.model.model, arm.model.data, arm.q).copy()
-        mass = np.triu(mass) + np.triu(mass, 1).T
+        model = arm.model
+        g = model.gravity(arm.q)
+        mass = pin.crba(model.model, model.data, arm.q)
+        mass = np.where(arm.upper, mass, mass.T)  # crba fills the upper triangle
         if arm.payload_mass > 0:
-            arm.model.update(arm.q)
-            jac = arm.model.frame_jacobian(arm.payload_frame)
-            g = g + jac[:3].T @ np.array([0.0, 0.0, arm.payload_mass * GRAVITY])
-            mass += arm.payload_mass * jac[:3].T @ jac[:3]
+            fid = model.frame_id(arm.payload_frame) if arm.payload_id < 0 else arm.payload_id
+            arm.payload_id = fid
+            jac = pin.computeFrameJacobian(model.model, model.data, arm.q, fid,
+                                           pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]  # in the arm's base axes
+            up = model.base[:3, :3].T @ np.array([0.0, 0.0, arm.payload_mass * GRAVITY])
+            g = g + jac.T @ up
+            mass = mass + arm.payload_mass * (jac.T @ jac)
         arm.gravity_tau = g
-        h = self.h
-        inv = np.linalg.inv(mass + np.diag(h * arm.damping + h * h * arm.stiffness))
-        arm.implicit_b = inv @ mass
-        arm.implicit_a = h * inv
+        arm.implicit_damping = arm.damping[:, None] * np.linalg.solve(mass + np.diag(self.h * arm.damping), mass)
 
-    def _sheet_torques(self) -> None:
-        if self.sheet is None:
-            return
-        states = self.c.getJointStates(self.sheet.body, self.flap_joints)
-        q = np.fromiter((s[0] for s in states), np.float64, len(states))
-        qd = np.fromiter((s[1] for s in states), np.float64, len(states))
-        self.flap_q = q
-        if self._curling:
-            step = CURL_RATE * self.h
-            self.flap_q0 = np.minimum(self.flap_q0 + step, self.flap_q0_target)
-            self._curling = bool(np.any(self.flap_q0 < self.flap_q0_target))
-        d = q - self.flap_q0
-        tau = -self.hinge_k * d - self.hinge_c * qd - self.hinge_kc * (2 * d - d[self._prev] - d[self._next])
-        self.c.setJointMotorControlArray(self.sheet.body, self.flap_joints, p.TORQUE_CONTROL, forces=tau.tolist())
+    def _sheet_state(self) -> tuple[list[float], list[float], tuple, tuple, tuple, tuple]:
+        c = self.c
+        body = self.sheet.body
+        states = c.getJointStates(body, self.flap_joints)
+        pos, orn = c.getBasePositionAndOrientation(body)
+        lin, ang = c.getBaseVelocity(body)
+        return [s[0] for s in states], [s[1] for s in states], pos, orn, lin, ang
+
+    def _linearize_sheet(self, k0: int, n: int) -> None:
+        """Hinge springs and magnet bonds as one map, linear in the sheet's state about where it is now, for
+        substeps ``k0`` .. ``n - 1`` of this tick.
+
+        Hinges: tau = -k (q - q0) - c qd - kc (2 q - q_left - q_right). Bonds: each held magnet pulls its flap's
+        magnet point x back to its anchor a, F = -K_b (x - a) - D_b v, an applied force (the rigid point
+        constraints they replace took over half of every physics step at the solver iterations that release
+        locality needed). With J the Jacobian of the magnet points in the sheet's coordinates (plate position,
+        plate rotation, hinge angles), the generalized force is J^T F and F = F0 - K_b J dxi - D_b J dxi/dt.
+        Within a tick the sheet moves far less than the linearization needs (checked every substep, redone
+        once a held flap has turned 0.02 rad or the plate 0.01 rad); it is redone every tick and on every
+        release, so that the map is exact where it is made."""
+        q, _, pos, orn, _, _ = self._sheet_state()
+        nf = len(q)
+        q = np.array(q)
+        b = self.bonds
+        idx = b.index
+        m = len(idx)
+        dof = 6 + nf
+        rot = np.array(self.c.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        qi = q[idx, None]
+        r = (b.hinge[idx] + b.c3[idx] + b.c1[idx] * np.cos(qi) + b.c2[idx] * np.sin(qi)) @ rot.T
+        t = (b.c2[idx] * np.cos(qi) - b.c1[idx] * np.sin(qi)) @ rot.T
+        jac = np.zeros((m, 3, dof))
+        jac[:, :, 0:3] = np.eye(3)
+        jac[:, 0, 4], jac[:, 0, 5] = r[:, 2], -r[:, 1]  # -[r]x: a small plate rotation th moves x by th x r
+        jac[:, 1, 3], jac[:, 1, 5] = -r[:, 2], r[:, 0]
+        jac[:, 2, 3], jac[:, 2, 4] = r[:, 1], -r[:, 0]
+        jac[np.arange(m), :, 6 + idx] = t
+        jac = jac.reshape(3 * m, dof)
+        jtj = jac.T @ jac
+        kb, db = BOND_STIFFNESS, BOND_DAMPING
+        rows = dof + 3 * m
+        gain = np.zeros((rows, 2 * dof))
+        gain[:dof, :dof] = -kb * jtj
+        gain[:dof, dof:] = -db * jtj
+        gain[6:dof, 6:dof] -= self.hinge_matrix
+        gain[6:dof, dof + 6:] -= self.hinge_c * np.eye(nf)
+        # bond forces, rows by axis: [Fx of every held bond, Fy ..., Fz ...]
+        by_axis = jac.reshape(m, 3, dof).transpose(1, 0, 2).reshape(3 * m, dof)
+        gain[dof:, :dof] = -kb * by_axis
+        gain[dof:, dof:] = -db * by_axis
+        f0 = -kb * (np.asarray(pos) + r - b.anchor[idx])
+        self._lin_y0 = np.concatenate([jac.T @ f0.reshape(-1), f0.T.reshape(-1)])
+        self._lin_gain = gain
+        # the hinges' rest angles over the remaining substeps (a freed flap's rest angle rises to its curl)
+        steps = np.arange(k0 + 1, n + 1, dtype=np.float64)[:, None]  # counted from the tick's start
+        q0 = np.minimum(self.flap_q0 + CURL_RATE * self.h * steps, self.flap_q0_target) if self._curling \
+            else np.broadcast_to(self.flap_q0, (n - k0, nf))
+        self._lin_hinge = np.zeros((n, nf))
+        self._lin_hinge[k0:] = (q0 - q) @ self.hinge_matrix.T
+        self._lin_q0_end = q0[-1].copy()
+        self._lin_q = q
+        self._lin_pos = pos
+        self._lin_orn_inv = (-orn[0], -orn[1], -orn[2], orn[3])
+        self._lin_idx = idx
+        self._lin_dof = dof
+        self._lin_held = np.zeros(nf)
+        self._lin_held[idx] = 1.0
+        self._lin_m = m
+        self._lin_eff = b.effective[idx]
+        self._lin_shear = self.workpiece.bonds.shear_factor
+
+    def _sheet_forces(self, k: int, n: int) -> None:
+        """Apply the sheet's hinge torques and bond forces for substep ``k`` of ``n`` (see _linearize_sheet)."""
+        c = self.c
+        body = self.sheet.body
+        q, qd, pos, orn, lin, ang = self._sheet_state()
+        x, y, z, w = orn  # the plate's small rotation since the linearization: 2 vec(orn * orn0^-1)
+        x0, y0, z0, w0 = self._lin_orn_inv
+        rw = w * w0 - x * x0 - y * y0 - z * z0
+        sign = 2.0 if rw >= 0 else -2.0
+        th = (sign * (w * x0 + x * w0 + y * z0 - z * y0), sign * (w * y0 - x * z0 + y * w0 + z * x0),
+              sign * (w * z0 + x * y0 - y * x0 + z * w0))
+        p0 = self._lin_pos
+        state = np.array([pos[0] - p0[0], pos[1] - p0[1], pos[2] - p0[2], *th, *q, *lin, *ang, *qd])
+        dof = self._lin_dof
+        state[6:dof] -= self._lin_q
+        idx = self._lin_idx
+        m = self._lin_m
+        if m:
+            dq = state[6:dof]
+            if th[0] * th[0] + th[1] * th[1] + th[2] * th[2] > 1e-4 or (dq * dq) @ self._lin_held > 4e-4:
+                self._linearize_sheet(k, n)
+                return self._sheet_forces(k, n)
+        out = self._lin_y0 + self._lin_gain @ state
+        if m:
+            tension = -out[dof + 2 * m:]
+            load = np.maximum(tension, 0.0)
+            load += self._lin_shear * np.hypot(out[dof:dof + m], out[dof + m:dof + 2 * m])
+            self._held_tension, self._held_load = tension, load
+            if self._settle > 0:
+                self._settle -= 1
+            else:
+                over = load > self._lin_eff
+                if over.any():
+                    self._store_bond_loads()
+                    self._release_bonds(idx[over])
+                    self._linearize_sheet(k, n)
+                    return self._sheet_forces(k, n)
+        else:
+            self._held_tension = self._held_load = np.zeros(0)
+        hinge = out[6:dof] + self._lin_hinge[k]
+        c.setJointMotorControlArray(body, self.flap_joints, p.TORQUE_CONTROL, forces=hinge.tolist())
+        c.applyExternalForce(body, -1, (out[0], out[1], out[2] + self.plate_lift), pos, p.WORLD_FRAME)
+        c.applyExternalTorque(body, -1, (out[3], out[4], out[5]), p.WORLD_FRAME)
+        return None
+
+    def _store_bond_loads(self) -> None:
+        b = self.bonds
+        b.tension[self._lin_idx] = self._held_tension
+        b.load[self._lin_idx] = self._held_load
+
+    def _release_bonds(self, which: np.ndarray) -> None:
+        c = self.c
+        for i in which.tolist():
+            load = float(self.bonds.load[i])
+            self.bonds.release(i, self.time)
+            self.flap_q0_target[i] = self.workpiece.sheet.release_curl
+            # a free flap can be pushed onto the substrate: from now on it collides with it (and so does the
+            # plate, which the magnets no longer all hold)
+            c.setCollisionFilterPair(self.sheet.body, self.substrate, i, -1, 1)
+            self._curling = True
+            self.signals.event(self.time, "bond_release", bond=i, load=round(load, 3))
+        if not self._plate_contact:
+            c.setCollisionFilterPair(self.sheet.body, self.substrate, -1, -1, 1)
+            self._plate_contact = True
 
     def _read_ft(self) -> None:
         if self.ft_constraint is None:
@@ -478,48 +752,20 @@ class PybulletWorld:
             return np.zeros(3)
         return self.ft_world_force - np.array([0.0, 0.0, -self.chisel.mass * GRAVITY])
 
-    def _check_bonds(self) -> None:
-        if self._settle > 0:
-            self._settle -= 1
-            return
-        c = self.c
-        shear_factor = self.workpiece.bonds.shear_factor
-        for b in self.bonds:
-            if b.constraint is None:
-                continue
-            f = c.getConstraintState(b.constraint)
-            tension = P2P_TENSION_SIGN * f[2]
-            load = max(tension, 0.0) + shear_factor * math.hypot(f[0], f[1])
-            b.peak_load = max(b.peak_load, load)
-            b.current_load = load
-            if load > b.effective:
-                c.removeConstraint(b.constraint)
-                b.constraint = None
-                b.released_at = self.time
-                self.flap_q0_target[b.flap] = self.workpiece.sheet.release_curl
-                # a free flap can be pushed onto the substrate: from now on it collides with it
-                c.setCollisionFilterPair(self.sheet.body, self.substrate, b.flap, -1, 1)
-                self._curling = True
-                self.signals.event(self.time, "bond_release", bond=b.index, load=round(load, 3))
-
     def bond_tensions(self) -> np.ndarray:
         """Tension (N, positive pulling the sheet off its magnet) of every bond; NaN where released."""
-        out = np.full(len(self.bonds), np.nan)
-        for b in self.bonds:
-            if b.constraint is not None:
-                out[b.index] = P2P_TENSION_SIGN * self.c.getConstraintState(b.constraint)[2]
-        return out
+        return np.where(self.bonds.held, self.bonds.tension, np.nan)
 
     def _update_fatigue(self) -> None:
+        """A fluctuating load above ``fatigue_threshold`` of a bond's strength wears it, once per tick."""
         bc = self.workpiece.bonds
-        for b in self.bonds:
-            if b.constraint is None:
-                continue
-            load = getattr(b, "current_load", 0.0)
-            if load > bc.fatigue_threshold * b.effective:
-                b.effective = max(b.effective - bc.fatigue_rate * abs(load - b.last_load),
-                                  bc.fatigue_floor * b.strength)
-            b.last_load = load
+        b = self.bonds
+        if bc.fatigue_rate > 0:
+            wear = b.held & (b.load > bc.fatigue_threshold * b.effective)
+            if wear.any():
+                worn = b.effective - bc.fatigue_rate * np.abs(b.load - b.last_load)
+                b.effective = np.where(wear, np.maximum(worn, bc.fatigue_floor * b.strength), b.effective)
+        b.last_load = b.load.copy()
 
     # -- grasp (friction model) -------------------------------------------------------------------
     def _update_grasp(self) -> None:
@@ -549,7 +795,7 @@ class PybulletWorld:
         self.grasp_link = link
         self._gripper_sheet_collisions(False)
         self.grasp_capacity = 2 * GRIP_FRICTION * self.gripper_force_cmd
-        self._grasp_settle = SETTLE_STEPS
+        self._grasp_settle = self.settle_steps
         self.signals.event(self.time, "grasp", link=int(link))
 
     def _gripper_sheet_collisions(self, enabled: bool) -> None:
@@ -601,7 +847,7 @@ class PybulletWorld:
             edge = origin + rot @ flap.edge_point
             flaps.append({"edge_point": edge.tolist(), "normal": (rot @ flap.normal).tolist(),
                           "magnet": (origin + rot @ flap.magnet).tolist(), "s": flap.s,
-                          "lifted": bool(self.bonds[i].constraint is None)})
+                          "lifted": not bool(self.bonds.held[i])})
         return {
             "shape": self.workpiece.name, "polygon": poly.tolist(), "center": origin.tolist(),
             "yaw": yaw, "scale": self.draw.scale if self.draw else 1.0,
