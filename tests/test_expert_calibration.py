@@ -117,3 +117,20 @@ def test_square_prior_plans_on_the_square_geometry_with_the_real_lifted_flags(ce
     assert [f["lifted"] for f in seen] == [f["lifted"] for f in real["flaps"]]
     with pytest.raises(ValueError, match="flaps"):
         SquarePriorExpert(cell, {"flaps": []})
+
+
+def test_peel_turns_the_held_edge_about_the_far_side_of_the_sheet(cell):
+    expert = ScriptedExpert(cell)
+    ctx = _square_context()
+    expert.plan(_slow(ctx))
+    near = ctx["flaps"][expert.flap]
+    edge, normal = np.array(near["edge_point"]), np.array(near["normal"])
+    expert.peel_lever = expert._peel_lever(edge, normal)
+    assert expert.peel_lever == pytest.approx(0.17 - 0.008)  # across the square to its far magnets
+    path = np.array([expert._peel_target(edge, normal, 0.1, u) for u in np.linspace(0.0, 1.0, 11)])
+    pivot = np.r_[edge - normal * (0.004 + expert.peel_lever), path[0, 2]]
+    radius = np.linalg.norm(path - pivot, axis=1)
+    assert np.allclose(radius, expert.peel_lever, atol=1e-9)  # an arc about the far side
+    assert path[-1, 2] - path[0, 2] == pytest.approx(0.06)
+    inward = (path[-1, :2] - path[0, :2]) @ -normal
+    assert 0.0 < inward < 0.015  # not the 4 cm straight inward stroke that pushed the plate against its magnets

@@ -21,7 +21,7 @@ def tool_rotation(heading: np.ndarray, attack: float, roll: float = 0.0) -> np.n
     h /= np.linalg.norm(h)
     z = np.array([h[0] * np.cos(attack), h[1] * np.cos(attack), -np.sin(attack)])
     x = np.array([h[0] * np.sin(attack), h[1] * np.sin(attack), np.cos(attack)])
-    y = np.cross(z, x)
+    y = np.array([z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]])
     rot = np.stack([x, y, z], axis=1)
     if roll:
         c, s = np.cos(roll), np.sin(roll)
@@ -38,15 +38,33 @@ class CartesianController:
         self.k_pos, self.k_rot, self.k_null = k_pos, k_rot, k_null
         self.damping = damping
         self.qd_max = model.limits.qd_max * speed_share
+        self._q: np.ndarray | None = None
+        self._damp = damping * np.eye(6)
+        self._eye = np.eye(model.dof)
+        self._pose: np.ndarray | None = None
+
+    def _update(self, q: np.ndarray) -> None:
+        """Forward kinematics once per configuration (the expert asks several questions about one q a tick)."""
+        if self._q is not None and np.array_equal(q, self._q):
+            return
+        self.model.update(q)
+        self._q = np.array(q, dtype=np.float64)
+        self._pose = None
 
     def pose(self, q: np.ndarray) -> np.ndarray:
-        self.model.update(q)
-        return self.model.frame_pose(self.frame)
+        self._update(q)
+        if self._pose is None:
+            self._pose = self.model.frame_pose(self.frame)
+        return self._pose.copy()
+
+    def frame_rotation(self, q: np.ndarray, frame: str) -> np.ndarray:
+        """World rotation of another frame of the same arm at ``q``."""
+        self._update(q)
+        return self.model.frame_pose(frame)[:3, :3]
 
     def velocities(self, q: np.ndarray, target_pos: np.ndarray, target_rot: np.ndarray,
                    v_ff: np.ndarray | None = None, *, max_lin: float = 0.25) -> np.ndarray:
-        self.model.update(q)
-        pose = self.model.frame_pose(self.frame)
+        pose = self.pose(q)
         err_p = target_pos - pose[:3, 3]
         v = self.k_pos * err_p
         n = np.linalg.norm(v)
@@ -56,10 +74,9 @@ class CartesianController:
             v = v + v_ff
         w = self.k_rot * pin.log3(target_rot @ pose[:3, :3].T)
         jac = self.model.frame_jacobian(self.frame)
-        jjt = jac @ jac.T + self.damping * np.eye(6)
-        pinv = jac.T @ np.linalg.solve(jjt, np.eye(6))
+        pinv = jac.T @ np.linalg.inv(jac @ jac.T + self._damp)
         qd = pinv @ np.concatenate([v, w])
-        null = np.eye(len(q)) - pinv @ jac
+        null = self._eye - pinv @ jac
         qd += null @ (self.k_null * (self.q_home - q))
         scale = np.max(np.abs(qd) / self.qd_max)
         if scale > 1:

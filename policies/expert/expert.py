@@ -32,6 +32,9 @@ HOLD_AFTER_GRASP = 0.3  # s: let the grasp settle before peeling
 # under the curled-up edge (at 14 mm the inner finger pressed the sheet down with 100-160 N: tracking aborts)
 GRASP_HEIGHT = 0.019
 PEEL_TIME = 8.0  # s for the whole peel stroke (at 5 s the load on the grasp spiked past its friction limit)
+PEEL_LIFT = 0.06  # m the held edge rises over the peel
+# the peel swings the held edge up about the far side of the sheet, where the last magnets hold it (a stroke
+# straight inward pushed the plate against them: 80 N on the grasp, the gripper arm's wrist bent 0.15 rad)
 CHISEL_TIMEOUT = 14.0  # s of chiseling after which the gripper tries with what has lifted (>= 2 edges)
 BAND_FACING = 0.6  # the chisel works edges whose outward normal faces the chisel arm this much (cos)
 WRIST_BACK = 0.15  # m: the chisel arm's wrist sits about this far behind the blade, along the heading
@@ -75,7 +78,6 @@ class ScriptedExpert(Policy):
             self.models[rc.name] = model
             frame = "chisel_tip" if rc.name == self.chisel_arm else "gripper_tcp"
             self.ctl[rc.name] = CartesianController(model, frame, q_home)
-        self.ft_model = RobotModel(cell.robot(self.chisel_arm).base_pose.matrix())
         acc = cell.safety.acceleration_limit
         self.acc_max = 0.8 * (min(acc) if isinstance(acc, tuple) else float(acc))
         self.reset(0)
@@ -118,6 +120,7 @@ class ScriptedExpert(Policy):
         self.t_flap = 0.0  # when the chisel started on its current edge
         self.retract_t = 0.0  # time left backing out of the edge just left
         self.grasp_frame: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.peel_lever = 0.15
         self.next_depth = -0.006
 
     # -- slow loop: the phase machine -------------------------------------------------------------
@@ -218,6 +221,21 @@ class ScriptedExpert(Policy):
         options = [i for i in (self.sequence or []) if lifted[i]] or [i for i in range(n) if lifted[i]] or [self.flap]
         return min(options, key=lambda i: float(np.linalg.norm(np.array(flaps[i]["edge_point"]) - middle)))
 
+    def _peel_target(self, edge: np.ndarray, normal: np.ndarray, surface: float, peel: float) -> np.ndarray:
+        """Where the gripper holds the edge at ``peel`` (0..1): turned up about the far side of the sheet, a
+        lever L away, by the angle that lifts it ``PEEL_LIFT``: L (1 - cos a) inward, L sin a up."""
+        lever = self.peel_lever
+        angle = math.asin(min(PEEL_LIFT / lever, 1.0)) * peel
+        inward = 0.004 + lever * (1.0 - math.cos(angle))
+        return np.r_[edge - normal * inward, surface + GRASP_HEIGHT + lever * math.sin(angle)]
+
+    def _peel_lever(self, edge: np.ndarray, normal: np.ndarray) -> float:
+        """Distance from the held edge to the far side of the sheet (its farthest vertex along the inward
+        normal, less the magnets' inset): the line the sheet turns about when the held edge is lifted."""
+        poly = np.asarray(self.ctx["polygon"], dtype=np.float64)
+        reach = float(np.max((edge[None, :] - poly) @ normal[:2]))
+        return max(reach - 0.008, 2 * PEEL_LIFT)
+
     # -- fast loop --------------------------------------------------------------------------------
     def act(self, plan: Plan | None, fast_obs: FastObservation) -> Action:
         self.t += self.dt
@@ -247,8 +265,7 @@ class ScriptedExpert(Policy):
         w = obs.wrenches.get(self.sensor)
         if w is None:
             return np.zeros(3)
-        self.ft_model.update(q)
-        f = self.ft_model.frame_pose("ft_sensor")[:3, :3] @ w.force
+        f = self.ctl[self.chisel_arm].frame_rotation(q, "ft_sensor") @ w.force
         if self.bias_n < 20:
             self.bias_acc += f
             self.bias_n += 1
@@ -362,6 +379,7 @@ class ScriptedExpert(Policy):
                 if grasped:
                     self._set_phase(CHISEL_AND_PEEL)
                     self.grasp_frame = (edge, normal, rot)  # peel from where it was taken: following the
+                    self.peel_lever = self._peel_lever(edge, normal)
                     # held sheet's own pose would twist the wrist against it (tracking aborts)
                 elif self.t_grip > 4.8:  # the grasp did not take: open and try again
                     self.regrasps += 1
@@ -377,7 +395,7 @@ class ScriptedExpert(Policy):
                 self._set_phase(GRIPPER_APPROACH)  # slipped: re-grasp
                 self.peel = 0.0
                 self.t_grip = 1.7
-            target = np.r_[edge - normal * (0.004 + 0.04 * self.peel), surface + GRASP_HEIGHT + 0.06 * self.peel]
+            target = self._peel_target(edge, normal, surface, self.peel)
             return ctl.velocities(q, target, rot, max_lin=0.08)
         # separation: lift the sheet clear (re-grasp if it was lost)
         if not grasped:
@@ -402,7 +420,7 @@ def _down_rotation(normal: np.ndarray, tilt: float = 0.0, near: np.ndarray | Non
         n, tilt = -n, -tilt
     z = np.array([0.0, 0.0, -1.0])
     y = n
-    x = np.cross(y, z)
+    x = np.array([-y[1], y[0], 0.0])  # y x z
     rot = np.stack([x, y, z], axis=1)
     if tilt:
         c, s = math.cos(tilt), math.sin(tilt)
