@@ -4,7 +4,8 @@ The emulator runs in its own process (as the controller is its own machine) and 
 whether a reply was due, whether it came, how late (kernel receive stamps; see ``EmulatorLog``). This process
 runs ``KukaFriRobot`` with a 60 Hz loop commanding a slow joint-velocity sine, optionally holding the GIL for
 ``--control-load-ms`` of pure-Python work per tick (what a policy or the safety filter does to a reply thread).
-The client stays connected until the emulator has stopped, so that no shutdown artefact counts as a miss.
+The client stays connected until the emulator has stopped, so that no shutdown artefact counts as a miss;
+the driver's "connection lost" that the emulator's stop itself causes is reported apart.
 
 Prints missed and late replies, the artefacts counted apart, reply latency p50/p99/max (emulator send ->
 reply received), the driver's decode-to-send and kernel-receive-to-send times, and the protocol checks;
@@ -112,6 +113,9 @@ def run(args: argparse.Namespace) -> int:
                     time.sleep(max(0.0, next_t - time.monotonic()))
                 health = robot.health()
                 processing, turnaround = robot.reply_times()
+                # wall time of each connection-lost event: the one the emulator's stop causes is no failure
+                wall_minus_cell = time.time() - robot.clock.now()
+                lost_at = [e.stamp + wall_minus_cell for e in robot.drain_events() if "connection lost" in e.message]
             finally:
                 if emu.poll() is None:
                     emu.kill()
@@ -122,6 +126,12 @@ def run(args: argparse.Namespace) -> int:
         log = json.loads(log_path.read_text())
         if args.records:
             shutil.copyfile(rec_path, args.records)
+    t_stop = log.get("t_stop")
+    lost_after_stop = sum(1 for t in lost_at if t_stop is not None and t >= t_stop)
+    errors = {k: v for k, v in health.errors.items() if v}
+    if lost_after_stop:
+        errors["connection_lost"] -= lost_after_stop
+        errors = {k: v for k, v in errors.items() if v}
     figures = {
         "fri_version": args.version, "period_ms": args.period_ms, "duration_s": args.duration,
         "reply_loop": args.reply_loop, "scheduling": health.detail.get("scheduling"),
@@ -143,7 +153,8 @@ def run(args: argparse.Namespace) -> int:
         "position_commands": log["position_commands"], "sequence_errors": log["sequence_errors"],
         "commands_outside_active": log["commands_outside_active"],
         "velocity_violations": log["velocity_violations"], "final_state": log["state"],
-        "driver_errors": {k: v for k, v in health.errors.items() if v},
+        "driver_errors": errors,
+        "connection_lost_after_emulator_stop": lost_after_stop,
         "state_changes": len(log["state_changes"]),
         "missed_seqs": log["missed_seqs"][:10], "late_seqs": log["late_seqs"][:10],
     }
