@@ -76,7 +76,8 @@ class WorkpieceFileConfig(StrictModel):
 
 
 class SimulationConfig(StrictModel):
-    physics_hz: PositiveFloat = Field(1000.0, description="physics step rate; a multiple of control_hz")
+    physics_hz: PositiveFloat = Field(
+        1020.0, description="physics step rate; a whole multiple of control_hz (1020 = 17 steps per 60 Hz tick)")
     gui: bool = False
     seed: int = 0
     workpiece: str = Field("square", description="a built-in shape name or a workpiece YAML file")
@@ -85,7 +86,7 @@ class SimulationConfig(StrictModel):
     bonds: BondConfig = Field(default_factory=BondConfig)
     sheet: SheetConfig = Field(default_factory=SheetConfig)
     jitter: JitterConfig = Field(default_factory=JitterConfig)
-    solver_iterations: int = Field(30, ge=1, le=500)
+    solver_iterations: int = Field(20, ge=1, le=500)
     gouge_force: PositiveFloat = Field(25.0, description="chisel-substrate normal force counted as gouging (N)")
     gouge_depth: PositiveFloat = Field(0.0008, description="chisel tip below the substrate surface = gouge (m)")
     separated_height: PositiveFloat = Field(0.03, description="sheet centre lift that counts as separated (m)")
