@@ -305,3 +305,30 @@ def test_tick_layout_round_trip() -> None:
     assert out.plan.skill == 3 and out.plan.version == 5 and out.plan.age(0.25) == pytest.approx(0.05)
     np.testing.assert_array_equal(out.command["gripper_arm"], -np.arange(7.0))
     assert out.obs.grippers["gripper"].width == 0.08 and out.costs["control"] == 4e-4
+
+
+def test_bridge_carries_large_plans_and_refuses_oversized_ones() -> None:
+    _cfg, endpoint, opened, planner_session = _open_pair()
+    cell, node = control_node(("bridge", endpoint))
+    pub = planner_session().declare_publisher(Keys("dpaftg", "mem_cell").plan)
+    base = time.time_ns() // 1000
+    sent: dict[str, int] = {}
+
+    def on_tick(info):
+        if info.index == 5:  # 40,000 doubles (320 kB): within the codec's limit, must arrive whole
+            pub.put(PlanMsg(base + 1, info.t, np.full(40_000, 0.1)).encode())
+        if info.index == 30:  # beyond MAX_PLAN_VALUES: refused with a reason, not lost silently
+            raw = PlanMsg(base + 2, info.t, np.zeros(2)).encode()
+            pub.put(raw + bytes(600_000))
+            sent["big"] = 1
+        return False
+
+    try:
+        with cell:
+            node.runner.run(1.2, seed=0, on_tick=on_tick)
+    finally:
+        node.close()
+        for sess in opened:
+            sess.close()
+    assert node.plans.received >= 1 and node.plans.shape == (40_000,)
+    assert node.plans.refused >= 1

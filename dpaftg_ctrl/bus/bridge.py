@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import json
 import logging
 import os
@@ -40,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from dpaftg_ctrl.bus.codec import EventMsg, TaskMsg
+from dpaftg_ctrl.bus.codec import HEADER, MAX_PLAN_VALUES, MAX_TASK_BYTES, EventMsg, TaskMsg
 from dpaftg_ctrl.bus.keys import Keys
 from dpaftg_ctrl.bus.session import next_sequence_base
 from dpaftg_ctrl.config.bus import BusConfig
@@ -50,7 +51,9 @@ __all__ = ["BusBridge", "TickLayout"]
 
 log = logging.getLogger(__name__)
 _NS = struct.Struct("<Q")
-MAX_DATAGRAM = 1 << 17
+# the largest thing on the link: a plan of MAX_PLAN_VALUES doubles (or a task context), with its prefixes
+MAX_DATAGRAM = max(HEADER.size + 64 + 8 * MAX_PLAN_VALUES, HEADER.size + MAX_TASK_BYTES) + 16
+LINK_BUFFER = 4 * MAX_DATAGRAM
 START_TIMEOUT_S = 20.0
 _FLAG_STOPPED, _FLAG_ACTIVE, _FLAG_HOLDING, _FLAG_OBS, _FLAG_PLAN = 1, 2, 4, 8, 16
 _HEAD = 8  # t, index, flags, skill, plan_version, plan_age, control cost, spare
@@ -155,8 +158,10 @@ class BusBridge:
         self._backlog: deque[bytes] = deque(maxlen=1000)
         self._sock, child_sock = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         for s in (self._sock, child_sock):
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, LINK_BUFFER)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, LINK_BUFFER)
+        self._rx = bytearray(MAX_DATAGRAM)  # received into, not allocated per poll (most polls find nothing)
+        self._rx_view = memoryview(self._rx)
         overrides: dict[str, Any] = {}
         if listen is not None:
             overrides["listen"] = list(listen)
@@ -176,7 +181,7 @@ class BusBridge:
     def _wait_ready(self, timeout: float) -> None:
         self._sock.settimeout(timeout)
         try:
-            msg = self._sock.recv(MAX_DATAGRAM)
+            msg = self._recv()
         except TimeoutError:
             self.close()
             raise RuntimeError(f"the bus bridge did not open its zenoh session within {timeout} s") from None
@@ -228,7 +233,7 @@ class BusBridge:
         n = 0
         while True:
             try:
-                msg = self._sock.recv(MAX_DATAGRAM)
+                msg = self._recv()
             except BlockingIOError:
                 return n
             except OSError:
@@ -249,6 +254,10 @@ class BusBridge:
                 n += 1
             elif kind == b"X":
                 log.error("bus bridge: %s", msg[1:].decode("utf-8", "replace"))
+
+    def _recv(self) -> bytes:
+        n = self._sock.recv_into(self._rx)
+        return bytes(self._rx_view[:n])
 
     def close(self) -> None:
         with contextlib.suppress(OSError):
@@ -290,11 +299,25 @@ def _bridge_main(fd: int, bus: BusConfig, overrides: dict[str, Any], keys: Keys,
         sock.send(b"X" + f"{type(exc).__name__}: {exc}".encode()[:4000])
         return 1
 
+    failed = [0]
+
     def forward(kind: bytes) -> Any:
         def callback(sample: Any) -> None:
             recv_ns = time.monotonic_ns()
-            with contextlib.suppress(OSError):
-                sock.send(kind + _NS.pack(recv_ns) + sample.payload.to_bytes())
+            raw = sample.payload.to_bytes()
+            if len(raw) > MAX_DATAGRAM - 1 - _NS.size:  # larger than any valid message: the loop would refuse it
+                raw = raw[:HEADER.size]  # so that it is refused (and counted) there, with the reason
+            try:
+                try:
+                    sock.send(kind + _NS.pack(recv_ns) + raw)
+                except OSError as exc:
+                    if exc.errno != errno.EMSGSIZE:
+                        raise
+                    sock.send(kind + _NS.pack(recv_ns) + raw[:HEADER.size])  # refused and counted by the loop
+            except OSError as exc:
+                failed[0] += 1
+                if failed[0] in (1, 10, 100) or failed[0] % 1000 == 0:
+                    log.warning("bus bridge: %d datagrams not forwarded to the loop (%s)", failed[0], exc)
         return callback
 
     subs = [session.declare_subscriber(keys.plan, forward(b"P")),
@@ -306,7 +329,7 @@ def _bridge_main(fd: int, bus: BusConfig, overrides: dict[str, Any], keys: Keys,
     try:
         while True:
             try:
-                msg = sock.recv(MAX_DATAGRAM)
+                msg = sock.recv(MAX_DATAGRAM)  # blocks: one allocation per datagram is fine here
             except TimeoutError:
                 if os.getppid() != parent:  # the control process is gone
                     return 0
