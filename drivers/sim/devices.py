@@ -7,6 +7,7 @@ without a step return the same object); a device reports nothing until the world
 
 from __future__ import annotations
 
+import contextlib
 import math
 from typing import Any
 
@@ -46,6 +47,20 @@ class _WorldDevice:
             self._cache_step = self.world.step_count
         return self._cache
 
+    # A real device measures on its own clock whether or not anyone reads; so do these (cameras excepted:
+    # they render only when read). The control tick's read is then the mailbox read it is on hardware, and
+    # the cost of making the sample is counted with the simulation that produces it.
+    def _start_sampling(self) -> None:
+        if self._sample_now not in self.world.sample_hooks:
+            self.world.sample_hooks.append(self._sample_now)
+
+    def _stop_sampling(self) -> None:
+        with contextlib.suppress(ValueError):
+            self.world.sample_hooks.remove(self._sample_now)
+
+    def _sample_now(self) -> None:
+        self._read()  # type: ignore[attr-defined]
+
 
 class PybulletRobot(_WorldDevice, Robot):
     """An iiwa 7 under joint impedance tracking its integrated velocity command (torques clipped to limits)."""
@@ -61,8 +76,10 @@ class PybulletRobot(_WorldDevice, Robot):
     def _open(self) -> None:
         self._open_step = self.world.step_count
         self.world.command_velocity(self.name, np.zeros(self.dof))
+        self._start_sampling()
 
     def _close(self) -> None:
+        self._stop_sampling()
         self.world.stop_arm(self.name)
 
     def _read(self) -> JointState | None:
@@ -105,9 +122,10 @@ class PybulletForceSensor(_WorldDevice, ForceSensor):
     def _open(self) -> None:
         self._open_step = self.world.step_count
         self._drained_step = self.world.step_count
+        self._start_sampling()
 
     def _close(self) -> None:
-        pass
+        self._stop_sampling()
 
     def _sample_step(self) -> int:
         return self.world.step_count - self.world.step_count % self.decimation
@@ -215,9 +233,10 @@ class PybulletGripper(_WorldDevice, Gripper):
 
     def _open(self) -> None:
         self._open_step = self.world.step_count
+        self._start_sampling()
 
     def _close(self) -> None:
-        pass
+        self._stop_sampling()
 
     def _read(self) -> GripperState | None:
         def make() -> GripperState:

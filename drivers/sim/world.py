@@ -16,6 +16,7 @@ import functools
 import logging
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -164,6 +165,7 @@ class PybulletWorld:
         self.workpiece = workpiece if workpiece is not None else resolve_workpiece(None, sim)
         self.h = 1.0 / sim.physics_hz
         self.step_count = 0
+        self.sample_hooks: list[Callable[[], None]] = []  # devices measuring at the end of each advance
         self._t0 = clock.now()
         mode = p.GUI if sim.gui else p.DIRECT
         self.c = FastClient(mode)
@@ -492,6 +494,11 @@ class PybulletWorld:
         self._update_grasp()
         self._update_fatigue()
         self.signals.update(self, math.sqrt(tick_peak2), np.array(peak))
+        for hook in self.sample_hooks:
+            try:
+                hook()
+            except Exception as exc:  # the device's next read makes the sample again and reports the error
+                log.debug("sample hook %r failed: %s", hook, exc)
 
     def _arm_step(self, bodies: list[tuple[int, list[int], int, int]], law: np.ndarray, offset: np.ndarray,
                   tau_lo: np.ndarray, tau_hi: np.ndarray) -> np.ndarray:
