@@ -133,7 +133,7 @@ class SafetyMonitor:
                                           joints=joints))
             box = self.config.workspace.get(name)
             if box is not None:
-                model.update(js.q)
+                model.update_poses(js.q)  # its own model: the check is independent of the filter
                 p = model.frame_position(self._tool_ids[name])
                 lo, hi = self._boxes[name]
                 outside = float(max((lo - p).max(), (p - hi).max()))

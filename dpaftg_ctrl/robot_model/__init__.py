@@ -93,6 +93,15 @@ class RobotModel:
         pin.updateFramePlacements(self.model, self.data)
         self._q = q.copy()
 
+    def update_poses(self, q: np.ndarray) -> None:
+        """Forward kinematics and frame placements only (no Jacobians): enough for ``frame_pose`` and
+        ``frame_position``; ``frame_jacobian`` needs ``update``."""
+        q = np.asarray(q, dtype=np.float64)
+        if q.shape != (self.dof,):
+            raise ValueError(f"{self.name}: q must have {self.dof} values, got {q.shape}")
+        pin.framesForwardKinematics(self.model, self.data, q)
+        self._q = q.copy()
+
     def frame_pose(self, frame: str | int) -> np.ndarray:
         """4x4 world pose of ``frame`` at the last ``update``."""
         fid = frame if isinstance(frame, int) else self.frame_id(frame)
