@@ -182,3 +182,45 @@ def test_the_sim_cell_runs_physics_and_its_force_sensor_at_1_khz_or_more():
     cfg = load_cell_config(Path(__file__).resolve().parents[1] / "configs/cells/sim_pair.yaml")
     assert cfg.simulation.physics_hz >= 1000
     assert cfg.force_sensors[0].rate_hz == cfg.simulation.physics_hz  # one F/T sample per physics step
+
+
+def test_samples_after_an_episode_reset_are_of_the_new_episode():
+    """Devices measure at the end of every advance; a reset moves the arms without a step, so the samples
+    cached before it must not be handed out after it (the first read used to be the old episode's pose)."""
+    from dpaftg_ctrl.cell import Cell
+
+    cell = Cell.from_config(parse_cell_config(CELL))
+    with cell:
+        world, robot, ft = cell.stepper, cell.robots["chisel_arm"], cell.force_sensors["ft"]
+        world.reset_episode(0)
+        world.command_velocity("chisel_arm", np.full(7, 0.3))
+        for _ in range(30):
+            world.advance(1 / 60)
+        moved = robot.read().q.copy()
+        first_wrench = ft.read()
+        world.reset_episode(1)
+        after = robot.read()
+        assert np.abs(moved - world.arms["chisel_arm"].q_home).max() > 0.1
+        np.testing.assert_allclose(after.q, world.arms["chisel_arm"].q, atol=1e-9)  # the reset pose, not `moved`
+        assert ft.read() is not first_wrench
+
+
+def test_force_noise_of_an_episode_depends_on_its_seed_only():
+    from dpaftg_ctrl.cell import Cell
+
+    def readings(seeds):
+        cell = Cell.from_config(parse_cell_config(CELL))
+        out = []
+        with cell:
+            for s in seeds:
+                cell.stepper.reset_episode(s)
+                vals = []
+                for _ in range(5):
+                    cell.stepper.advance(1 / 60)
+                    vals.append(cell.force_sensors["ft"].read().as_vector())
+                out.append(np.array(vals))
+        return out
+
+    alone = readings([3])[0]
+    after_another = readings([0, 3])[1]
+    np.testing.assert_array_equal(alone, after_another)

@@ -33,7 +33,7 @@ class _WorldDevice:
 
     world: PybulletWorld
     _open_step: int = -1
-    _cache_step: int = -1
+    _cache_step: tuple[int, int] = (-1, -1)  # (world.sample_epoch, step) of the cached sample
     _cache: Any = None
 
     def _fresh(self) -> bool:
@@ -42,9 +42,10 @@ class _WorldDevice:
     def _cached(self, make: Any) -> Any:
         if not self._fresh():
             return None
-        if self._cache_step != self.world.step_count:
+        key = (self.world.sample_epoch, self.world.step_count)
+        if self._cache_step != key:
             self._cache = make()
-            self._cache_step = self.world.step_count
+            self._cache_step = key
         return self._cache
 
     # A real device measures on its own clock whether or not anyone reads; so do these (cameras excepted:
@@ -116,7 +117,8 @@ class PybulletForceSensor(_WorldDevice, ForceSensor):
         self.bias = np.array(config.bias, dtype=np.float64)
         self.offset = np.zeros(6)
         self.decimation = max(1, round(self.world.sim.physics_hz / config.rate_hz))
-        self.rng = np.random.default_rng(self.world.sim.seed + 7919)
+        self._rng_epoch = -1
+        self.rng = self._episode_rng()
         self.errors.inc("dropped", 0)
 
     def _open(self) -> None:
@@ -130,7 +132,16 @@ class PybulletForceSensor(_WorldDevice, ForceSensor):
     def _sample_step(self) -> int:
         return self.world.step_count - self.world.step_count % self.decimation
 
+    def _episode_rng(self) -> np.random.Generator:
+        """The noise stream of the current episode: from the cell and episode seeds only, so that an
+        episode's readings do not depend on the episodes run before it in the same world."""
+        self._rng_epoch = self.world.sample_epoch
+        return np.random.default_rng([int(self.world.sim.seed) & 0xFFFFFFFF,
+                                      int(self.world.episode_seed) & 0xFFFFFFFF, 7919])
+
     def _make(self, wrench_sensor: np.ndarray, stamp: float) -> Wrench:
+        if self._rng_epoch != self.world.sample_epoch:
+            self.rng = self._episode_rng()
         noise = np.zeros(6)
         if self.config.noise_std > 0:
             noise[:3] = self.rng.normal(0.0, self.config.noise_std, 3)
@@ -141,10 +152,11 @@ class PybulletForceSensor(_WorldDevice, ForceSensor):
         if self._sample_step() <= self._open_step:
             return None
         step = self._sample_step()
-        if self._cache_step != step:
+        key = (self.world.sample_epoch, step)
+        if self._cache_step != key:
             stamp = self.world._t0 + step * self.world.h
             self._cache = self._make(self.world.ft_sensor_frame(), stamp)
-            self._cache_step = step
+            self._cache_step = key
         return self._cache
 
     def _tare(self) -> None:

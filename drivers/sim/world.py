@@ -166,6 +166,7 @@ class PybulletWorld:
         self.h = 1.0 / sim.physics_hz
         self.step_count = 0
         self.sample_hooks: list[Callable[[], None]] = []  # devices measuring at the end of each advance
+        self.sample_epoch = 0  # bumped when the state jumps without a step (a reset): cached samples are void
         self._t0 = clock.now()
         mode = p.GUI if sim.gui else p.DIRECT
         self.c = FastClient(mode)
@@ -324,6 +325,7 @@ class PybulletWorld:
         self.signals = TaskSignals()
         self.ft_history.clear()
         self._settle = self.settle_steps
+        self.sample_epoch += 1
 
     def _settle_tools(self, duration: float = 0.2) -> None:
         """Step the arms holding still before the episode's clock runs: a freshly made tool constraint
