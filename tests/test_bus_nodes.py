@@ -312,7 +312,6 @@ def test_bridge_carries_large_plans_and_refuses_oversized_ones() -> None:
     cell, node = control_node(("bridge", endpoint))
     pub = planner_session().declare_publisher(Keys("dpaftg", "mem_cell").plan)
     base = time.time_ns() // 1000
-    sent: dict[str, int] = {}
 
     def on_tick(info):
         if info.index == 5:  # 40,000 doubles (320 kB): within the codec's limit, must arrive whole
@@ -320,7 +319,6 @@ def test_bridge_carries_large_plans_and_refuses_oversized_ones() -> None:
         if info.index == 30:  # beyond MAX_PLAN_VALUES: refused with a reason, not lost silently
             raw = PlanMsg(base + 2, info.t, np.zeros(2)).encode()
             pub.put(raw + bytes(600_000))
-            sent["big"] = 1
         return False
 
     try:

@@ -45,6 +45,7 @@ from dpaftg_ctrl.bus.codec import HEADER, MAX_PLAN_VALUES, MAX_TASK_BYTES, Event
 from dpaftg_ctrl.bus.keys import Keys
 from dpaftg_ctrl.bus.session import next_sequence_base
 from dpaftg_ctrl.config.bus import BusConfig
+from dpaftg_ctrl.scheduling import set_fifo
 from dpaftg_ctrl.types import SafetyEvent
 
 __all__ = ["BusBridge", "TickLayout"]
@@ -279,13 +280,11 @@ class BusBridge:
 # -- the bridge process ---------------------------------------------------------------------------------
 def _bridge_main(fd: int, bus: BusConfig, overrides: dict[str, Any], keys: Keys, layout: TickLayout, *,
                  parent: int, priority: int | None = None) -> int:
-    import zenoh
 
     if priority is not None:  # before the session: zenoh's threads inherit the policy of the thread that makes them
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        except (OSError, AttributeError) as exc:
-            log.info("bus bridge stays at normal priority (SCHED_FIFO %d refused: %s)", priority, exc)
+        why = set_fifo(priority)
+        if why is not None:
+            log.info("bus bridge stays at normal priority (SCHED_FIFO %d refused: %s)", priority, why)
 
     from dpaftg_ctrl.bus.session import open_session
     from dpaftg_ctrl.bus.telemetry import ControlTelemetry
@@ -322,8 +321,6 @@ def _bridge_main(fd: int, bus: BusConfig, overrides: dict[str, Any], keys: Keys,
 
     subs = [session.declare_subscriber(keys.plan, forward(b"P")),
             session.declare_subscriber(keys.estop, forward(b"S"))]
-    raw_event = session.declare_publisher(keys.event, congestion_control=zenoh.CongestionControl.DROP)
-    raw_task = session.declare_publisher(keys.task, congestion_control=zenoh.CongestionControl.DROP)
     sock.send(b"Y")
     sock.settimeout(1.0)
     try:
@@ -345,13 +342,13 @@ def _bridge_main(fd: int, bus: BusConfig, overrides: dict[str, Any], keys: Keys,
                     telemetry.holding = holding
                     telemetry.publish_tick(info)
                 elif kind == b"E":
-                    raw_event.put(body)
+                    telemetry.put_encoded("event", body)
                 elif kind == b"K":
-                    raw_task.put(body)
+                    telemetry.put_encoded("task", body)
             except Exception as exc:  # a bad record must not end the bridge
                 log.warning("bus bridge: %s record not published: %s", kind, exc)
     finally:
-        for ent in (*subs, raw_event, raw_task):
+        for ent in subs:
             with contextlib.suppress(Exception):
                 ent.undeclare()
         telemetry.close()

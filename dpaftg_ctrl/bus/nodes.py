@@ -218,12 +218,18 @@ class PlannerNode:
             {"joints": self._q, "wrench": self._w, "gripper": self._g}[topic][device] = value
             self._seen.add(f"{topic}/{device}")
 
-    def _on_status(self, sample: Any) -> None:
+    def _decode(self, sample: Any, decoder: Callable[[bytes], Any], what: str) -> Any:
+        """The decoded message, or None (counted and logged) when the bus carried something malformed."""
         try:
-            msg = StatusMsg.decode(sample.payload.to_bytes())
+            return decoder(sample.payload.to_bytes())
         except DecodeError as exc:
             self.errors += 1
-            log.warning("status refused: %s", exc)
+            log.warning("%s refused: %s", what, exc)
+            return None
+
+    def _on_status(self, sample: Any) -> None:
+        msg = self._decode(sample, StatusMsg.decode, "status")
+        if msg is None:
             return
         need = len(self._q) + len(self._w) + len(self._g)
         with self._lock:
@@ -239,11 +245,8 @@ class PlannerNode:
             self._last_status_stamp = msg.stamp
 
     def _on_task(self, sample: Any) -> None:
-        try:
-            msg = TaskMsg.decode(sample.payload.to_bytes())
-        except DecodeError as exc:
-            self.errors += 1
-            log.warning("task context refused: %s", exc)
+        msg = self._decode(sample, TaskMsg.decode, "task context")
+        if msg is None:
             return
         if not self.seq.accept("task", msg.seq):  # a restarted control node counts on upwards (session.py)
             return

@@ -109,6 +109,10 @@ class ControlTelemetry:
         self._task_seq += 1
         self._enqueue("task", self._task_seq, (float(stamp), dict(context)))
 
+    def put_encoded(self, what: str, raw: bytes) -> None:
+        """Put an event or task message another process encoded (the bus bridge), on this node's publisher."""
+        self._put({"event": self._event, "task": self._task}[what], raw)
+
     def flush(self, timeout: float = 1.0) -> bool:
         """Wait until everything queued so far went out; False on timeout."""
         target = self._queued

@@ -34,6 +34,7 @@ from dpaftg_ctrl.runtime.recorder import TickRecorder
 from dpaftg_ctrl.runtime.shield import default_monitor, default_shield
 from dpaftg_ctrl.runtime.stats import TimingStats
 from dpaftg_ctrl.runtime.tick import ControlCore, TickInfo
+from dpaftg_ctrl.scheduling import set_fifo
 from dpaftg_ctrl.types import FastObservation, SafetyEvent, SafetyEventKind, Severity
 
 __all__ = ["PlannerThread", "RealtimeRunner"]
@@ -64,10 +65,14 @@ class _RealtimePriority:
             return self
         try:
             self._old = (os.sched_getscheduler(0), os.sched_getparam(0))
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
+        except OSError as exc:
+            log.info("control thread stays at normal priority (its scheduling is unreadable: %s)", exc)
+            return self
+        why = set_fifo(self.priority)
+        if why is None:
             self.active = True
-        except (OSError, AttributeError) as exc:
-            log.info("control thread stays at normal priority (SCHED_FIFO %d refused: %s)", self.priority, exc)
+        else:
+            log.info("control thread stays at normal priority (SCHED_FIFO %d refused: %s)", self.priority, why)
         return self
 
     def __exit__(self, *exc: object) -> None:

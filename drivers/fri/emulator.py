@@ -22,7 +22,6 @@ import collections
 import contextlib
 import json
 import math
-import os
 import random
 import select
 import socket
@@ -58,6 +57,7 @@ from dpaftg_ctrl.drivers.fri.messages import (
     traits,
 )
 from dpaftg_ctrl.drivers.fri.netstamp import ANCILLARY_SPACE, enable_kernel_timestamps, kernel_rx_time
+from dpaftg_ctrl.scheduling import set_fifo
 
 __all__ = ["EmulatorLog", "FriControllerEmulator", "main"]
 
@@ -576,10 +576,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="SCHED_FIFO priority of the emulator (it stands for a real-time controller); 0: normal")
     args = p.parse_args(argv)
     if args.realtime_priority > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.realtime_priority))
-        except (OSError, AttributeError) as exc:
-            print(f"emulator: SCHED_FIFO {args.realtime_priority} not permitted ({exc}); normal scheduling",
+        why = set_fifo(args.realtime_priority)
+        if why is not None:
+            print(f"emulator: SCHED_FIFO {args.realtime_priority} not permitted ({why}); normal scheduling",
                   file=sys.stderr, flush=True)
     emu = FriControllerEmulator((args.client_host, args.client_port), version=args.version,
                                 send_period_ms=args.period_ms, receive_multiplier=args.receive_multiplier,

@@ -28,14 +28,7 @@ _SMALL = [bytes((i,)) for i in range(128)]
 
 
 def _varint32(value: int) -> bytes:
-    if value < 128:
-        return _SMALL[value]
-    out = bytearray()
-    while value > 0x7F:
-        out.append((value & 0x7F) | 0x80)
-        value >>= 7
-    out.append(value)
-    return bytes(out)
+    return _SMALL[value] if value < 128 else encode_varint(value)  # the counters are nearly always one byte
 
 
 class CommandEncoder:

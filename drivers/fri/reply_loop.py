@@ -46,6 +46,7 @@ from dpaftg_ctrl.drivers.fri.framing import FramingError, unpack_datagram
 from dpaftg_ctrl.drivers.fri.messages import ConnectionQuality, DecodeError, MonitoringMessage, decode_monitoring
 from dpaftg_ctrl.drivers.fri.netstamp import ANCILLARY_SPACE, enable_kernel_timestamps, kernel_rx_time
 from dpaftg_ctrl.drivers.fri.session import CommandIntegrator, FriSession, IntegratorLimits, WrongMessageId
+from dpaftg_ctrl.scheduling import set_fifo
 from dpaftg_ctrl.types import SafetyEvent, SafetyEventKind, Severity
 
 __all__ = ["ReplyLoop", "ReplyLoopSpec", "main", "process_main", "spec_from_json", "spec_to_json"]
@@ -190,24 +191,12 @@ class ReplyLoop:
             return
         try:
             msg = decode_monitoring(unpack_datagram(data, spec.version), spec.version, spec.dof)
-        except FramingError:
-            ch.inc("framing_errors")
-            self._check_silence()
-            return
-        except DecodeError:
-            ch.inc("decode_errors")
-            self._check_silence()
-            return
-        self._apply_command()
-        now = time.perf_counter()
-        try:
+            self._apply_command()
+            now = time.perf_counter()
             reply = self.session.handle(msg, now)
-        except WrongMessageId:
-            ch.inc("wrong_id")
-            self._check_silence()
-            return
-        except DecodeError:
-            ch.inc("decode_errors")
+        except DecodeError as exc:  # framing, decoding, wrong message id: counted, never answered, never raised
+            ch.inc("framing_errors" if isinstance(exc, FramingError)
+                   else "wrong_id" if isinstance(exc, WrongMessageId) else "decode_errors")
             self._check_silence()
             return
         if reply is not None:
@@ -312,11 +301,7 @@ def _tune(spec: ReplyLoopSpec) -> int:
         except (OSError, AttributeError, ValueError):
             bits |= ch_mod.AFFINITY_DENIED
     if spec.priority > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(spec.priority))
-            bits |= ch_mod.SCHED_FIFO_OK
-        except (OSError, AttributeError, ValueError):
-            bits |= ch_mod.SCHED_FIFO_DENIED
+        bits |= ch_mod.SCHED_FIFO_OK if set_fifo(spec.priority) is None else ch_mod.SCHED_FIFO_DENIED
     return bits
 
 
