@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import pytest
 from test_runtime_support import ClipFilter, ForceMonitor, MemoryWriter, SinePolicy, make_cell
@@ -24,10 +25,14 @@ def test_thread_mode_runs_both_loops_and_reports_timing() -> None:
     policy = SinePolicy()
     cell, r = make_runner(policy, recorder=writer)
     with cell:
+        t0 = time.perf_counter()
         res = r.run(1.0, seed=1)
+        elapsed = time.perf_counter() - t0
     assert not res.aborted, res.abort_reason
     assert res.ticks == 60
-    assert 3 <= res.plans <= 7  # 5 Hz on the wall clock
+    # 5 Hz on the wall clock while the planner thread lives, which includes the start-up before the first tick
+    # and any stall of the machine, so the bound is the run's wall time, not its 60 ticks
+    assert 3 <= res.plans <= int(elapsed * 5) + 1
     assert sum(ps is not None for _, ps in policy.acts) > 30
     stats = res.stats
     assert stats["jitter_ms"]["n"] == 60 and "p99" in stats["tick_cost_us"]
