@@ -24,6 +24,9 @@ class Harness:
     static: bool = True
     static_tolerance: float = 1.0
     options: dict = field(default_factory=dict)
+    # the device accepts motion commands (a robot whose controller session comes up after its first sample,
+    # like FRI's MONITORING -> COMMANDING_ACTIVE); None: as soon as it has a sample
+    ready: Callable[[Device], bool] | None = None
 
 
 @dataclass(frozen=True)
@@ -45,6 +48,22 @@ def wait_for_sample(h: Harness, timeout: float = 2.0, step: float = 0.01):
         h.advance(step)
         t += step
     raise AssertionError(f"{h.device.name}: no sample within {timeout} s")
+
+
+def wait_until_ready(h: Harness, timeout: float = 10.0, step: float = 0.01):
+    """The newest sample once the device accepts commands; fail after ``timeout`` seconds of device time.
+
+    The timeout is generous because on a loaded machine a driver's helper process can take seconds to start."""
+    sample = wait_for_sample(h)
+    t = 0.0
+    while h.ready is not None and not h.ready(h.device):
+        if t > timeout:
+            raise AssertionError(f"{h.device.name}: not ready for commands within {timeout} s "
+                                 f"(state {h.device.health().state!r})")
+        h.advance(step)
+        t += step
+        sample = h.device.read()
+    return sample
 
 
 def iter_kinds() -> Iterator[str]:

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from harness import Harness, wait_for_sample
+from harness import Harness, wait_for_sample, wait_until_ready
 
 from dpaftg_ctrl.devices import Camera, DeviceHealth, DeviceNotConnectedError, ForceSensor, Gripper, Robot
 from dpaftg_ctrl.types import Frame, GripperCommand, GripperState, JointState, Wrench
@@ -91,7 +91,7 @@ def test_robot_moves_on_command_and_stops(robot_harness: Harness):
     h = robot_harness
     dev = h.device
     with dev:
-        s0 = wait_for_sample(h)
+        s0 = wait_until_ready(h)
         qd = np.zeros(dev.dof)
         qd[-1] = 0.2 * dev.velocity_limits[-1]
         for _ in range(10):
