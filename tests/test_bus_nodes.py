@@ -102,6 +102,13 @@ def test_plans_cross_the_bus_and_drive_the_control_loop(sessions) -> None:
     assert res.ticks >= 100 and not res.aborted, res.abort_reason
     handover = node.plans.handover.summary(1e3)
     assert 0 < handover["p50"] < 50
+    # with a bridge the loop takes plans in itself: a stage of its own, in the tick's total but not in its
+    # control cost (sensors to commands)
+    stages = res.stats["stage_cost_us"]
+    assert ("inbox" in stages) == isinstance(control, tuple)
+    if "inbox" in stages:
+        assert stages["inbox"]["n"] == res.ticks
+        assert res.stats["tick_total_us"]["max"] >= res.stats["tick_cost_us"]["max"]
     # the planner's history came from the control node's telemetry
     assert planner.history.window(6, 2)[1]["chisel_arm"].shape == (6, 7)
     # and its task context (the policy needs one) from the control node's task messages

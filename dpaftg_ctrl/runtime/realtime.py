@@ -285,8 +285,11 @@ class RealtimeRunner:
                 stats.add("physics", wall.now() - start)
             t_s = _perf()
             now = clock.now()
+            inbox_cost = None
             if self.inbox is not None:  # plans and e-stops that came over the bus since the last tick
                 self.inbox()
+                t_in = _perf()
+                inbox_cost, t_s = t_in - t_s, t_in
             obs = core.sense(now)
             if not isinstance(obs, FastObservation):
                 core.safe_stop(obs)
@@ -303,7 +306,7 @@ class RealtimeRunner:
             elif core.stopped is not None:
                 return False
             else:
-                info = core.control(k, now, obs, self.buffer.latest(), sense_cost)
+                info = core.control(k, now, obs, self.buffer.latest(), sense_cost, inbox_cost=inbox_cost)
                 core.account(info)
                 if info.stopped:
                     if not (self.hold_on_plan_timeout and core.stopped is not None

@@ -43,7 +43,7 @@ class Channel:
 class TimingStats:
     """Named channels (seconds) of a run: tick stages, the tick total, period jitter, plan hand-over."""
 
-    STAGES = ("sense", "act", "filter", "monitor", "command", "record", "telemetry")
+    STAGES = ("inbox", "sense", "act", "filter", "monitor", "command", "record", "telemetry")
 
     def __init__(self, stages: Iterable[str] = STAGES, capacity: int = 1 << 16) -> None:
         self.capacity = capacity

@@ -187,9 +187,12 @@ class ControlCore:
                             {g: gs.width for g, gs in obs.grippers.items()})
 
     def control(self, index: int, now: float, obs: FastObservation, slot: PlanSlot | None,
-                sense_cost: float = 0.0) -> TickInfo:
-        """act -> filter -> monitor -> command -> record -> telemetry for one sensed observation."""
-        costs = {"sense": sense_cost}
+                sense_cost: float = 0.0, *, inbox_cost: float | None = None) -> TickInfo:
+        """act -> filter -> monitor -> command -> record -> telemetry for one sensed observation.
+
+        ``inbox_cost``: what taking in the bus's plans and e-stops cost before sensing (process mode); a stage
+        of the tick's total, like record and telemetry, not of its control cost (sensors to commands)."""
+        costs = {"sense": sense_cost} if inbox_cost is None else {"inbox": inbox_cost, "sense": sense_cost}
         n_events = len(self.events)
         t_a = _perf()
         command = self._prev_cmd

@@ -31,7 +31,9 @@ def _factory(version: str):
         emu = FriControllerEmulator(("127.0.0.1", port), version=version, send_period_ms=5.0, stage_cycles=3)
         try:
             with emu:
-                yield Harness(robot, advance=time.sleep, ready=lambda dev: dev.health().state == "COMMANDING_ACTIVE")  # a real-time driver: time passes by sleeping
+                # a real-time driver: time passes by sleeping; it takes commands once the session is active
+                yield Harness(robot, advance=time.sleep,
+                              ready=lambda dev: dev.health().state == "COMMANDING_ACTIVE")
         finally:
             robot.close()
 
