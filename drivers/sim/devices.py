@@ -117,6 +117,7 @@ class PybulletForceSensor(_WorldDevice, ForceSensor):
         self.bias = np.array(config.bias, dtype=np.float64)
         self.offset = np.zeros(6)
         self.decimation = max(1, round(self.world.sim.physics_hz / config.rate_hz))
+        self._noise_scale = np.array([config.noise_std] * 3 + [config.noise_std * 0.02] * 3)
         self._rng_epoch = -1
         self.rng = self._episode_rng()
         self.errors.inc("dropped", 0)
@@ -142,10 +143,11 @@ class PybulletForceSensor(_WorldDevice, ForceSensor):
     def _make(self, wrench_sensor: np.ndarray, stamp: float) -> Wrench:
         if self._rng_epoch != self.world.sample_epoch:
             self.rng = self._episode_rng()
-        noise = np.zeros(6)
         if self.config.noise_std > 0:
-            noise[:3] = self.rng.normal(0.0, self.config.noise_std, 3)
-            noise[3:] = self.rng.normal(0.0, self.config.noise_std * 0.02, 3)
+            # one draw of six: the same stream and values as three force then three torque draws
+            noise = self.rng.normal(0.0, self._noise_scale)
+        else:
+            noise = np.zeros(6)
         return Wrench.from_vector(stamp, wrench_sensor + self.bias + noise - self.offset, "ft_sensor", stamp)
 
     def _read(self) -> Wrench | None:
@@ -252,11 +254,11 @@ class PybulletGripper(_WorldDevice, Gripper):
 
     def _read(self) -> GripperState | None:
         def make() -> GripperState:
-            width = min(max(self.world.gripper_width(), 0.0), self.max_width)
+            width, velocity = self.world.gripper_motion()
+            width = min(max(width, 0.0), self.max_width)
             grasped = self.world.grasp is not None
             force = self.world.gripper_force_cmd if grasped else 0.0
-            return GripperState(self.world.time, width, self.world.gripper_velocity(), force, grasped,
-                                device_stamp=self.world.time)
+            return GripperState(self.world.time, width, velocity, force, grasped, device_stamp=self.world.time)
 
         return self._cached(make)
 

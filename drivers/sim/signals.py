@@ -7,6 +7,7 @@ releases, sheet lift and separation. Each is both a current value and, where it 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,6 +45,7 @@ class TaskSignals:
     _prev_tip: np.ndarray | None = None
     _gouge_active: bool = False
     _limit_active: bool = False
+    _limit_cache: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray]] = field(default_factory=dict, repr=False)
 
     def event(self, t: float, kind: str, **data: Any) -> None:
         self.events.append({"t": round(float(t), 6), "kind": kind, **data})
@@ -59,8 +61,7 @@ class TaskSignals:
         self.force_peak_vec = self.force_world if peak_vec is None else peak_vec
         self.bond_count = len(world.bonds)
         self.released = world.bonds.released
-        pos, _ = world.sheet_pose()
-        self.sheet_lift = float(pos[2] - world.sheet.rest_z)
+        self.sheet_lift = float(c.getBasePositionAndOrientation(world.sheet.body)[0][2] - world.sheet.rest_z)
         self.grasped = world.grasp is not None
         self.separated = (self.released == self.bond_count and self.sheet_lift > world.sim.separated_height
                           and self.grasped)  # held by the gripper: a sheet flung off is no separation
@@ -68,13 +69,24 @@ class TaskSignals:
             self._update_chisel(world, c)
         limits = []
         for name, arm in world.arms.items():
-            lim = arm.model.limits
-            if np.any(arm.q <= lim.q_min + LIMIT_MARGIN) or np.any(arm.q >= lim.q_max - LIMIT_MARGIN):
+            low, high = self._limit_bands(arm)
+            if (arm.q <= low).any() or (arm.q >= high).any():
                 limits.append(name)
         self.at_joint_limit = limits
         if limits and not self._limit_active:
             self.event(self.t, "joint_limit", robots=limits)
         self._limit_active = bool(limits)
+
+    def _limit_bands(self, arm: Any) -> tuple[np.ndarray, np.ndarray]:
+        """The joint angles that count as at a limit (at or below the first, at or above the second), made once
+        per arm and limits."""
+        lim = arm.model.limits
+        key = (id(arm), id(lim.q_min), id(lim.q_max))
+        bands = self._limit_cache.get(key)
+        if bands is None:
+            bands = (lim.q_min + LIMIT_MARGIN, lim.q_max - LIMIT_MARGIN)
+            self._limit_cache[key] = bands
+        return bands
 
     def _update_chisel(self, world: Any, c: Any) -> None:
         body = world.chisel.body
@@ -89,7 +101,8 @@ class TaskSignals:
             self.event(self.t, "gouge", force=round(self.gouge_force, 2), depth=round(self.tip_depth, 5))
         self._gouge_active = self.gouging
         on_sheet = bool(c.getContactPoints(body, world.sheet.body))
-        force = float(np.linalg.norm(self.force_world))
+        f = self.force_world
+        force = math.sqrt(f.dot(f))  # np.linalg.norm's own sum, without its overhead
         if self._prev_tip is not None and self.chisel_on_sheet and not on_sheet:
             speed = float(np.linalg.norm((tip - self._prev_tip)[:2])) / max(world.h, 1e-9)
             speed /= max(1, round((1 / world.cell.rates.control_hz) / world.h))

@@ -99,8 +99,8 @@ class ArmSim:
     payload_id: int = -1
     gravity_tau: np.ndarray = field(default_factory=lambda: np.zeros(7))
     implicit_damping: np.ndarray = field(default_factory=lambda: np.zeros((7, 7)))  # D (M + h D)^-1 M
-    law: np.ndarray = field(default_factory=lambda: np.zeros((7, 14)))  # tau = law @ [q; qd] + offset[k]
-    offsets: np.ndarray = field(default_factory=lambda: np.zeros((1, 7)))  # per substep of this tick
+    payload_up: tuple[float, np.ndarray] | None = None  # (payload mass, its weight in the base axes)
+    step_damping: tuple[float, np.ndarray] | None = None  # (h, diag(h D))
     q_cmd_next: np.ndarray = field(default_factory=lambda: np.zeros(7))  # the command at the tick's end
     qd_cmd_next: np.ndarray = field(default_factory=lambda: np.zeros(7))
     stop_decel: float = 4.0  # rad/s^2 while stopping
@@ -141,13 +141,45 @@ class BondSet:
 
     @property
     def released(self) -> int:
-        return int(np.count_nonzero(~self.held))
+        return len(self.held) - len(self.index)  # index: the held bonds
 
     def release(self, i: int, t: float) -> None:
         self.held[i] = False
         self.released_at[i] = t
         self.load[i] = 0.0
         self.index = np.flatnonzero(self.held)
+
+
+class _BondConstants:
+    """The parts of the sheet's linearization fixed by its set of held bonds (see _linearize_sheet)."""
+
+    def __init__(self, b: BondSet, nf: int, hinge_c: float) -> None:
+        self.bonds = b
+        self.index = b.index  # BondSet.release replaces the array: identity tells a changed set
+        idx = b.index
+        m = len(idx)
+        self.idx, self.m, self.dof = idx, m, 6 + nf
+        self.hinge_c3 = b.hinge[idx] + b.c3[idx]  # the first sum of the magnet point's expression
+        self.c1, self.c2 = b.c1[idx], b.c2[idx]
+        self.anchor = b.anchor[idx]
+        self.jac_template = np.zeros((m, 3, self.dof))
+        self.jac_template[:, :, 0:3] = np.eye(3)
+        self.rows, self.cols = np.arange(m), 6 + idx
+        self.gain = np.zeros((self.dof + 3 * m, 2 * self.dof))
+        self.hinge_damping = hinge_c * np.eye(nf)
+        self.held = np.zeros(nf)
+        self.held[idx] = 1.0
+
+
+_EMPTY = np.zeros(0)
+_EMPTY.flags.writeable = False
+
+
+@functools.cache
+def _pinocchio() -> Any:
+    import pinocchio as pin
+
+    return pin
 
 
 class PybulletWorld:
@@ -198,6 +230,10 @@ class PybulletWorld:
         self._settle = 0
         self._grasp_settle = 0
         self.settle_steps = max(1, round(SETTLE_TIME / self.h))
+        self._arm_buffers: dict[tuple, tuple[Any, ...]] = {}
+        self._steps_cache: dict[int, np.ndarray] = {}
+        self._bond_consts: _BondConstants | None = None
+        self._tool_weight: np.ndarray | None = None  # the chisel's weight on the F/T, world axes
         self.reset_episode(sim.seed)
 
     def _build_scene(self) -> None:
@@ -332,11 +368,11 @@ class PybulletWorld:
         kicks for its first steps (a kN spike on the F/T), which must never reach the safety monitor."""
         n = max(1, round(duration / self.h))
         arms = list(self.arms.values())
-        law, offsets, tau_lo, tau_hi = self._prepare_arms(arms, n)
+        law, offsets, limits, tau = self._prepare_arms(arms, n)
         bodies = self._arm_blocks(arms)
         for k in range(n):
             if arms:
-                self._arm_step(bodies, law, offsets[k], tau_lo, tau_hi)
+                self._arm_step(bodies, law, offsets[k], limits, tau)
             self.c.stepSimulation()
         for arm in arms:
             self._read_arm(arm)
@@ -433,6 +469,13 @@ class PybulletWorld:
         states = self.c.getJointStates(self.gripper.body, list(self.gripper.fingers))
         return float(states[0][0] + states[1][0])
 
+    def gripper_motion(self) -> tuple[float, float]:
+        """(width, opening rate) of the fingers from one read."""
+        if self.gripper is None:
+            return 0.0, 0.0
+        states = self.c.getJointStates(self.gripper.body, self.gripper.fingers)
+        return float(states[0][0] + states[1][0]), float(states[0][1] + states[1][1])
+
     def gripper_velocity(self) -> float:
         states = self.c.getJointStates(self.gripper.body, list(self.gripper.fingers))
         return float(states[0][1] + states[1][1])
@@ -451,24 +494,26 @@ class PybulletWorld:
         n = max(1, round(dt / self.h))
         c = self.c
         arms = list(self.arms.values())
-        law, offsets, tau_lo, tau_hi = self._prepare_arms(arms, n)
+        law, offsets, limits, tau = self._prepare_arms(arms, n)
         bodies = self._arm_blocks(arms)
         ft_cid = self.ft_constraint
         weight = self.chisel.mass * GRAVITY if self.chisel is not None else 0.0
         history = self.ft_history
         step_sim, constraint_state = c.stepSimulation, c.getConstraintState
-        arm_step = self._arm_step
+        arm_step, sheet_forces = self._arm_step, self._sheet_forces
         tick_peak2, peak = 0.0, (0.0, 0.0, 0.0)
         ft = None
-        tau = np.zeros(0)
         sheet = self.sheet is not None
+        state = None
         if sheet:
-            self._linearize_sheet(0, n)
+            state = self._sheet_state()
+            self._linearize_sheet(0, n, state)
         for k in range(n):
             if arms:
-                tau = arm_step(bodies, law, offsets[k], tau_lo, tau_hi)
+                arm_step(bodies, law, offsets[k], limits, tau)
             if sheet:
-                self._sheet_forces(k, n)
+                sheet_forces(k, n, state)  # substep 0 reuses the state the map was made at
+                state = None
             step_sim()
             self.step_count += 1
             if ft_cid is not None:
@@ -490,7 +535,7 @@ class PybulletWorld:
         self.clock.set(self.time)
         for arm, (_, _, i0, i1) in zip(arms, bodies, strict=True):
             arm.q_cmd, arm.qd_cmd = arm.q_cmd_next, arm.qd_cmd_next
-            arm.tau = tau[i0:i1].copy() if len(tau) else arm.tau
+            arm.tau = tau[i0:i1].copy()
             self._read_arm(arm)
             self._update_gravity(arm)
         self._update_grasp()
@@ -503,20 +548,22 @@ class PybulletWorld:
                 log.debug("sample hook %r failed: %s", hook, exc)
 
     def _arm_step(self, bodies: list[tuple[int, list[int], int, int]], law: np.ndarray, offset: np.ndarray,
-                  tau_lo: np.ndarray, tau_hi: np.ndarray) -> np.ndarray:
-        """Read every arm, apply its impedance torque (clipped to the limits) for one physics step."""
+                  limits: tuple[np.ndarray, np.ndarray], tau: np.ndarray) -> None:
+        """Read every arm, apply its impedance torque (clipped to ``limits``, low and high) for one physics
+        step; the torque is written into ``tau``."""
         c = self.c
-        x: list[float] = []
+        get = c.getJointStates
+        x: tuple[float, ...] = ()
         for body, joints, _, _ in bodies:
-            states = c.getJointStates(body, joints)
-            x += [st[0] for st in states]
-            x += [st[1] for st in states]
-        tau = law @ np.array(x) + offset
-        np.minimum(np.maximum(tau, tau_lo, out=tau), tau_hi, out=tau)
+            q, qd, _, _ = zip(*get(body, joints), strict=True)
+            x += q + qd
+        np.matmul(law, np.array(x), out=tau)
+        tau += offset
+        np.minimum(np.maximum(tau, limits[0], out=tau), limits[1], out=tau)
         forces = tau.tolist()
+        control = c.setJointMotorControlArray
         for body, joints, i0, i1 in bodies:
-            c.setJointMotorControlArray(body, joints, p.TORQUE_CONTROL, forces=forces[i0:i1])
-        return tau
+            control(body, joints, p.TORQUE_CONTROL, forces=forces[i0:i1])
 
     @staticmethod
     def _arm_blocks(arms: list[ArmSim]) -> list[tuple[int, list[int], int, int]]:
@@ -527,25 +574,31 @@ class PybulletWorld:
             i0 += len(arm.joints)
         return out
 
-    def _prepare_arms(self, arms: list[ArmSim], n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _prepare_arms(self, arms: list[ArmSim], n: int) -> tuple[Any, ...]:
         """Every arm's law for the next ``n`` substeps as one block-diagonal map: tau = law @ x + offsets[k] with
-        x = [q_1; qd_1; q_2; qd_2 ...], and the torque limits."""
-        dof = 0
-        for arm in arms:
-            self._prepare_tick(arm, n)
-            dof += len(arm.joints)
-        law = np.zeros((dof, 2 * dof))
+        x = [q_1; qd_1; q_2; qd_2 ...], the torque limits (low, high) and the torque vector the loop writes. The
+        arrays are kept from tick to tick (per substep count and arm set): only the damping blocks and offsets
+        change."""
+        key = (n, tuple(id(arm) for arm in arms))
+        bufs = self._arm_buffers.get(key)
+        if bufs is None:
+            dof = sum(len(arm.joints) for arm in arms)
+            limits = (np.concatenate([arm.tau_min for arm in arms]) if arms else np.zeros(0),
+                      np.concatenate([arm.tau_max for arm in arms]) if arms else np.zeros(0))
+            bufs = (np.zeros((dof, 2 * dof)), np.zeros((n, dof)), limits, np.zeros(dof))
+            self._arm_buffers[key] = bufs
+        law, offsets = bufs[0], bufs[1]
         i0 = 0
         for arm in arms:
-            i1 = i0 + len(arm.joints)
-            law[i0:i1, 2 * i0:2 * i1] = arm.law
-            i0 = i1
-        if not arms:
-            return law, np.zeros((n, 0)), np.zeros(0), np.zeros(0)
-        return (law, np.hstack([arm.offsets for arm in arms]), np.concatenate([arm.tau_min for arm in arms]),
-                np.concatenate([arm.tau_max for arm in arms]))
+            d = len(arm.joints)
+            block = law[i0:i0 + d, 2 * i0:2 * (i0 + d)]
+            block[:, :d] = -np.diag(arm.stiffness)
+            np.negative(arm.implicit_damping, out=block[:, d:])
+            self._prepare_tick(arm, n, offsets[:, i0:i0 + d])
+            i0 += d
+        return bufs
 
-    def _prepare_tick(self, arm: ArmSim, n: int) -> None:
+    def _prepare_tick(self, arm: ArmSim, n: int, offsets: np.ndarray) -> None:
         """The joint impedance law for the next ``n`` substeps: tau = K (q_cmd - q) + D (qd_cmd - qd') + g, its
         damping evaluated implicitly with the velocity qd' it leads to at the end of the step,
         (M + h D) qd' = M qd + h D qd_cmd, so tau = K (q_cmd - q) + D (M + h D)^-1 M (qd_cmd - qd) + g.
@@ -557,13 +610,13 @@ class PybulletWorld:
         stiffness, S = h K + D; for the light wrist that was a fifth, and the held sheet bent joint 7 by
         0.15 rad during the peel (tracking-error aborts). The command q_cmd follows the integrated velocity
         (which holds within a tick, or brakes at ``stop_decel`` while stopping), so the torque is affine in
-        [q; qd] with an offset per substep known before the loop."""
+        [q; qd] with an offset per substep known before the loop; the offsets are written into ``offsets``
+        (n rows, this arm's columns)."""
         h = self.h
         kk = arm.stiffness
         damp = arm.implicit_damping
-        arm.law = np.hstack([-np.diag(kk), -damp])
         qd0 = arm.qd_cmd
-        steps = np.arange(n + 1, dtype=np.float64)[:, None]
+        steps = self._steps(n)
         if arm.stopping:
             qd = np.sign(qd0) * np.maximum(np.abs(qd0) - arm.stop_decel * h * steps, 0.0)
             travel = np.vstack([np.zeros(len(qd0)), np.cumsum(qd[1:], axis=0) * h])
@@ -571,46 +624,70 @@ class PybulletWorld:
             qd = np.broadcast_to(qd0, (n + 1, len(qd0)))
             travel = steps * (h * qd0)
         # the command moves monotonically per joint within a tick: clipping the sum = clipping every step
-        q = np.clip(arm.q_cmd + travel, arm.model.limits.q_min, arm.model.limits.q_max)
-        arm.offsets = q[:n] * kk + qd[:n] @ damp.T + arm.gravity_tau
+        lim = arm.model.limits
+        q = np.minimum(np.maximum(arm.q_cmd + travel, lim.q_min), lim.q_max)
+        offsets[:] = q[:n] * kk + qd[:n] @ damp.T + arm.gravity_tau
         arm.q_cmd_next, arm.qd_cmd_next = q[n].copy(), qd[n].copy()
+
+    def _steps(self, n: int) -> np.ndarray:
+        """The column [0, 1, .. n] (float), made once per substep count."""
+        steps = self._steps_cache.get(n)
+        if steps is None:
+            steps = np.arange(n + 1, dtype=np.float64)[:, None]
+            self._steps_cache[n] = steps
+        return steps
 
     def _read_arm(self, arm: ArmSim) -> None:
         """The arm's joint state after the newest physics step (what its device reports)."""
-        states = self.c.getJointStates(arm.body, arm.joints)
-        arm.q = np.array([s[0] for s in states])
-        arm.qd = np.array([s[1] for s in states])
+        q, qd, _, _ = zip(*self.c.getJointStates(arm.body, arm.joints), strict=True)
+        arm.q = np.array(q)
+        arm.qd = np.array(qd)
 
     def _update_gravity(self, arm: ArmSim) -> None:
         """Gravity compensation and the implicit impedance matrices, once per control period."""
-        import pinocchio as pin
-
+        pin = _pinocchio()
         model = arm.model
         g = model.gravity(arm.q)
         mass = pin.crba(model.model, model.data, arm.q)
         mass = np.where(arm.upper, mass, mass.T)  # crba fills the upper triangle
         if arm.payload_mass > 0:
-            fid = model.frame_id(arm.payload_frame) if arm.payload_id < 0 else arm.payload_id
-            arm.payload_id = fid
-            jac = pin.computeFrameJacobian(model.model, model.data, arm.q, fid,
+            if arm.payload_id < 0 or arm.payload_up is None or arm.payload_up[0] != arm.payload_mass:
+                arm.payload_id = model.frame_id(arm.payload_frame)
+                # the payload's weight in the arm's base axes (constant while the payload is)
+                arm.payload_up = (arm.payload_mass,
+                                  model.base[:3, :3].T @ np.array([0.0, 0.0, arm.payload_mass * GRAVITY]))
+            jac = pin.computeFrameJacobian(model.model, model.data, arm.q, arm.payload_id,
                                            pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]  # in the arm's base axes
-            up = model.base[:3, :3].T @ np.array([0.0, 0.0, arm.payload_mass * GRAVITY])
-            g = g + jac.T @ up
+            g = g + jac.T @ arm.payload_up[1]
             mass = mass + arm.payload_mass * (jac.T @ jac)
         arm.gravity_tau = g
-        arm.implicit_damping = arm.damping[:, None] * np.linalg.solve(mass + np.diag(self.h * arm.damping), mass)
+        if arm.step_damping is None or arm.step_damping[0] != self.h:
+            arm.step_damping = (self.h, np.diag(self.h * arm.damping))
+        arm.implicit_damping = arm.damping[:, None] * np.linalg.solve(mass + arm.step_damping[1], mass)
 
-    def _sheet_state(self) -> tuple[list[float], list[float], tuple, tuple, tuple, tuple]:
+    def _sheet_state(self) -> tuple[tuple[float, ...], tuple[float, ...], tuple, tuple, tuple, tuple]:
+        """(hinge angles, hinge rates, plate position, orientation, linear and angular velocity), read once."""
         c = self.c
         body = self.sheet.body
-        states = c.getJointStates(body, self.flap_joints)
+        q, qd, _, _ = zip(*c.getJointStates(body, self.flap_joints), strict=True)
         pos, orn = c.getBasePositionAndOrientation(body)
         lin, ang = c.getBaseVelocity(body)
-        return [s[0] for s in states], [s[1] for s in states], pos, orn, lin, ang
+        return q, qd, pos, orn, lin, ang
 
-    def _linearize_sheet(self, k0: int, n: int) -> None:
+    def _bond_constants(self) -> _BondConstants:
+        """What the linearization needs of the held bonds that does not depend on the sheet's state: made again
+        only when the held set changes (a release, a new sheet)."""
+        b = self.bonds
+        k = self._bond_consts
+        if k is not None and k.index is b.index and k.bonds is b:
+            return k
+        k = _BondConstants(b, len(self.flap_joints), self.hinge_c)
+        self._bond_consts = k
+        return k
+
+    def _linearize_sheet(self, k0: int, n: int, state: tuple | None = None) -> None:
         """Hinge springs and magnet bonds as one map, linear in the sheet's state about where it is now, for
-        substeps ``k0`` .. ``n - 1`` of this tick.
+        substeps ``k0`` .. ``n - 1`` of this tick; ``state``: the sheet's state now, if already read.
 
         Hinges: tau = -k (q - q0) - c qd - kc (2 q - q_left - q_right). Bonds: each held magnet pulls its flap's
         magnet point x back to its anchor a, F = -K_b (x - a) - D_b v, an applied force (the rigid point
@@ -620,43 +697,45 @@ class PybulletWorld:
         Within a tick the sheet moves far less than the linearization needs (checked every substep, redone
         once a held flap has turned 0.02 rad or the plate 0.01 rad); it is redone every tick and on every
         release, so that the map is exact where it is made."""
-        q, _, pos, orn, _, _ = self._sheet_state()
-        nf = len(q)
+        q, _, pos, orn, _, _ = self._sheet_state() if state is None else state
         q = np.array(q)
+        nf = len(q)
         b = self.bonds
-        idx = b.index
-        m = len(idx)
-        dof = 6 + nf
+        bk = self._bond_constants()
+        idx = bk.idx
+        m = bk.m
+        dof = bk.dof
         rot = np.array(self.c.getMatrixFromQuaternion(orn)).reshape(3, 3)
         qi = q[idx, None]
-        r = (b.hinge[idx] + b.c3[idx] + b.c1[idx] * np.cos(qi) + b.c2[idx] * np.sin(qi)) @ rot.T
-        t = (b.c2[idx] * np.cos(qi) - b.c1[idx] * np.sin(qi)) @ rot.T
-        jac = np.zeros((m, 3, dof))
-        jac[:, :, 0:3] = np.eye(3)
+        cq, sq = np.cos(qi), np.sin(qi)
+        r = (bk.hinge_c3 + bk.c1 * cq + bk.c2 * sq) @ rot.T
+        t = (bk.c2 * cq - bk.c1 * sq) @ rot.T
+        jac = bk.jac_template.copy()
         jac[:, 0, 4], jac[:, 0, 5] = r[:, 2], -r[:, 1]  # -[r]x: a small plate rotation th moves x by th x r
         jac[:, 1, 3], jac[:, 1, 5] = -r[:, 2], r[:, 0]
         jac[:, 2, 3], jac[:, 2, 4] = r[:, 1], -r[:, 0]
-        jac[np.arange(m), :, 6 + idx] = t
+        jac[bk.rows, :, bk.cols] = t
         jac = jac.reshape(3 * m, dof)
         jtj = jac.T @ jac
         kb, db = BOND_STIFFNESS, BOND_DAMPING
-        rows = dof + 3 * m
-        gain = np.zeros((rows, 2 * dof))
-        gain[:dof, :dof] = -kb * jtj
-        gain[:dof, dof:] = -db * jtj
+        gain = bk.gain  # every entry is written below
+        np.multiply(jtj, -kb, out=gain[:dof, :dof])
+        np.multiply(jtj, -db, out=gain[:dof, dof:])
         gain[6:dof, 6:dof] -= self.hinge_matrix
-        gain[6:dof, dof + 6:] -= self.hinge_c * np.eye(nf)
+        gain[6:dof, dof + 6:] -= bk.hinge_damping
         # bond forces, rows by axis: [Fx of every held bond, Fy ..., Fz ...]
         by_axis = jac.reshape(m, 3, dof).transpose(1, 0, 2).reshape(3 * m, dof)
-        gain[dof:, :dof] = -kb * by_axis
-        gain[dof:, dof:] = -db * by_axis
-        f0 = -kb * (np.asarray(pos) + r - b.anchor[idx])
+        np.multiply(by_axis, -kb, out=gain[dof:, :dof])
+        np.multiply(by_axis, -db, out=gain[dof:, dof:])
+        f0 = -kb * (np.asarray(pos) + r - bk.anchor)
         self._lin_y0 = np.concatenate([jac.T @ f0.reshape(-1), f0.T.reshape(-1)])
         self._lin_gain = gain
         # the hinges' rest angles over the remaining substeps (a freed flap's rest angle rises to its curl)
-        steps = np.arange(k0 + 1, n + 1, dtype=np.float64)[:, None]  # counted from the tick's start
-        q0 = np.minimum(self.flap_q0 + CURL_RATE * self.h * steps, self.flap_q0_target) if self._curling \
-            else np.broadcast_to(self.flap_q0, (n - k0, nf))
+        if self._curling:
+            steps = self._steps(n)[k0 + 1:]  # counted from the tick's start
+            q0 = np.minimum(self.flap_q0 + CURL_RATE * self.h * steps, self.flap_q0_target)
+        else:
+            q0 = np.broadcast_to(self.flap_q0, (n - k0, nf))
         self._lin_hinge = np.zeros((n, nf))
         self._lin_hinge[k0:] = (q0 - q) @ self.hinge_matrix.T
         self._lin_q0_end = q0[-1].copy()
@@ -665,35 +744,35 @@ class PybulletWorld:
         self._lin_orn_inv = (-orn[0], -orn[1], -orn[2], orn[3])
         self._lin_idx = idx
         self._lin_dof = dof
-        self._lin_held = np.zeros(nf)
-        self._lin_held[idx] = 1.0
+        self._lin_held = bk.held
         self._lin_m = m
         self._lin_eff = b.effective[idx]
         self._lin_shear = self.workpiece.bonds.shear_factor
 
-    def _sheet_forces(self, k: int, n: int) -> None:
-        """Apply the sheet's hinge torques and bond forces for substep ``k`` of ``n`` (see _linearize_sheet)."""
-        c = self.c
-        body = self.sheet.body
-        q, qd, pos, orn, lin, ang = self._sheet_state()
+    def _sheet_forces(self, k: int, n: int, state: tuple | None = None) -> None:
+        """Apply the sheet's hinge torques and bond forces for substep ``k`` of ``n`` (see _linearize_sheet);
+        ``state``: the sheet's state now, if already read."""
+        if state is None:
+            state = self._sheet_state()
+        q, qd, pos, orn, lin, ang = state
         x, y, z, w = orn  # the plate's small rotation since the linearization: 2 vec(orn * orn0^-1)
         x0, y0, z0, w0 = self._lin_orn_inv
         rw = w * w0 - x * x0 - y * y0 - z * z0
         sign = 2.0 if rw >= 0 else -2.0
-        th = (sign * (w * x0 + x * w0 + y * z0 - z * y0), sign * (w * y0 - x * z0 + y * w0 + z * x0),
-              sign * (w * z0 + x * y0 - y * x0 + z * w0))
+        th0 = sign * (w * x0 + x * w0 + y * z0 - z * y0)
+        th1 = sign * (w * y0 - x * z0 + y * w0 + z * x0)
+        th2 = sign * (w * z0 + x * y0 - y * x0 + z * w0)
         p0 = self._lin_pos
-        state = np.array([pos[0] - p0[0], pos[1] - p0[1], pos[2] - p0[2], *th, *q, *lin, *ang, *qd])
+        xi = np.array((pos[0] - p0[0], pos[1] - p0[1], pos[2] - p0[2], th0, th1, th2, *q, *lin, *ang, *qd))
         dof = self._lin_dof
-        state[6:dof] -= self._lin_q
-        idx = self._lin_idx
+        dq = xi[6:dof]
+        dq -= self._lin_q
         m = self._lin_m
-        if m:
-            dq = state[6:dof]
-            if th[0] * th[0] + th[1] * th[1] + th[2] * th[2] > 1e-4 or (dq * dq) @ self._lin_held > 4e-4:
-                self._linearize_sheet(k, n)
-                return self._sheet_forces(k, n)
-        out = self._lin_y0 + self._lin_gain @ state
+        if m and (th0 * th0 + th1 * th1 + th2 * th2 > 1e-4 or (dq * dq) @ self._lin_held > 4e-4):
+            self._linearize_sheet(k, n, state)
+            return self._sheet_forces(k, n, state)
+        out = self._lin_gain @ xi
+        out += self._lin_y0
         if m:
             tension = -out[dof + 2 * m:]
             load = np.maximum(tension, 0.0)
@@ -705,15 +784,19 @@ class PybulletWorld:
                 over = load > self._lin_eff
                 if over.any():
                     self._store_bond_loads()
-                    self._release_bonds(idx[over])
-                    self._linearize_sheet(k, n)
-                    return self._sheet_forces(k, n)
+                    self._release_bonds(self._lin_idx[over])
+                    self._linearize_sheet(k, n, state)
+                    return self._sheet_forces(k, n, state)
         else:
-            self._held_tension = self._held_load = np.zeros(0)
-        hinge = out[6:dof] + self._lin_hinge[k]
-        c.setJointMotorControlArray(body, self.flap_joints, p.TORQUE_CONTROL, forces=hinge.tolist())
-        c.applyExternalForce(body, -1, (out[0], out[1], out[2] + self.plate_lift), pos, p.WORLD_FRAME)
-        c.applyExternalTorque(body, -1, (out[3], out[4], out[5]), p.WORLD_FRAME)
+            self._held_tension = self._held_load = _EMPTY
+        hinge = out[6:dof]
+        hinge += self._lin_hinge[k]
+        f = out[:dof].tolist()
+        c = self.c
+        body = self.sheet.body
+        c.setJointMotorControlArray(body, self.flap_joints, p.TORQUE_CONTROL, forces=f[6:])
+        c.applyExternalForce(body, -1, (f[0], f[1], f[2] + self.plate_lift), pos, p.WORLD_FRAME)
+        c.applyExternalTorque(body, -1, (f[3], f[4], f[5]), p.WORLD_FRAME)
         return None
 
     def _store_bond_loads(self) -> None:
@@ -759,7 +842,10 @@ class PybulletWorld:
         """External (contact) force on the chisel, world frame: the sensor's reading less the tool's weight."""
         if self.ft_constraint is None:
             return np.zeros(3)
-        return self.ft_world_force - np.array([0.0, 0.0, -self.chisel.mass * GRAVITY])
+        weight = self._tool_weight
+        if weight is None or weight[2] != -self.chisel.mass * GRAVITY:
+            weight = self._tool_weight = np.array([0.0, 0.0, -self.chisel.mass * GRAVITY])
+        return self.ft_world_force - weight
 
     def bond_tensions(self) -> np.ndarray:
         """Tension (N, positive pulling the sheet off its magnet) of every bond; NaN where released."""
