@@ -125,3 +125,36 @@ def test_refused_realtime_priority_runs_at_normal_priority(monkeypatch, caplog) 
         res = r.run(0.3, seed=0)
     assert not res.aborted and res.ticks == 18 and res.extra["realtime_priority"] is False
     assert "normal priority" in caplog.text
+
+
+def test_an_overrun_says_whether_the_loop_computed_or_was_kept_off_the_cpu() -> None:
+    cell, r = make_runner(SinePolicy())
+
+    def on_tick(info):
+        if info.index == 10:
+            time.sleep(0.05)  # off the CPU for three periods: a stall, not computation
+        return False
+
+    with cell:
+        res = r.run(0.5, seed=0, on_tick=on_tick)
+    assert not res.aborted, res.abort_reason
+    stats = res.stats
+    assert stats["overruns"] >= 1
+    causes = stats["overrun_causes"]
+    assert causes["stalled"] >= 1 and causes["logged"] == stats["overruns"]
+    worst = causes["worst"][0]
+    assert worst["tick"] == 10 and worst["wall_ms"] >= 50 and worst["cpu_ms"] < 25
+    assert worst["late_ms"] >= 50 - 1e3 * DT
+
+
+def test_overrun_log_is_bounded_and_classifies_by_cpu_share() -> None:
+    from dpaftg_ctrl.runtime.stats import OVERRUN_LOG, TimingStats
+
+    s = TimingStats()
+    s.add_overrun(1, 0.030, 0.028, 0.005, 0.013)  # computing
+    s.add_overrun(2, 0.030, 0.001, 0.0, 0.013)  # stalled
+    assert s.summary()["overrun_causes"] | {"worst": None} == {"stalled": 1, "computing": 1, "logged": 2,
+                                                                "worst": None}
+    for k in range(OVERRUN_LOG + 10):
+        s.add_overrun(k, 0.02, 0.0, 0.0, 0.001)
+    assert s.overruns == OVERRUN_LOG + 12 and len(s.overrun_log) == OVERRUN_LOG

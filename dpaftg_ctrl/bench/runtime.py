@@ -32,8 +32,11 @@ def summarise(res: Any, handover: dict[str, float] | None = None) -> dict[str, A
         "tick_cost_us": {k: s["tick_cost_us"][k] for k in ("p50", "p99", "max")},
         "stage_cost_us": {name: {"p50": v["p50"], "p99": v["p99"]} for name, v in s["stage_cost_us"].items()},
     }
+    for key in ("overrun_causes", "steal_ms", "tick_total_us"):
+        if key in s:
+            out[key] = s[key]
     if "physics_ms" in s:
-        out["physics_ms"] = {k: s["physics_ms"][k] for k in ("p50", "p99")}
+        out["physics_ms"] = {k: s["physics_ms"][k] for k in ("p50", "p99", "max")}
     if "plan_ms" in s:
         out["plan_ms"] = {k: s["plan_ms"][k] for k in ("p50", "p99")}
     if handover is not None:
@@ -53,6 +56,22 @@ def _print(mode: str, r: dict[str, Any]) -> None:
     print(line, flush=True)
     print("         stages (us p50/p99): " + ", ".join(f"{k} {v['p50']:.0f}/{v['p99']:.0f}"
                                                        for k, v in r["stage_cost_us"].items()), flush=True)
+    if "physics_ms" in r:
+        p = r["physics_ms"]
+        print(f"         simulated physics in the loop thread (not tick cost): p50 {p['p50']:.2f} p99 {p['p99']:.2f} "
+              f"max {p['max']:.2f} ms", flush=True)
+    causes, steal = r.get("overrun_causes"), r.get("steal_ms")
+    if causes or steal is not None:
+        line = "         "
+        if causes:
+            worst = causes["worst"][0]
+            line += (f"overruns: {causes['stalled']} stalled (the loop thread had the CPU < half the tick), "
+                     f"{causes['computing']} computing; worst {worst['late_ms']:.1f} ms late "
+                     f"(tick {worst['wall_ms']:.1f} ms wall, {worst['cpu_ms']:.1f} ms on the CPU, "
+                     f"physics {worst['physics_ms']:.1f} ms); ")
+        if steal is not None:
+            line += f"host steal time during the run: {steal:.0f} ms"
+        print(line, flush=True)
 
 
 def run_thread(cell_path: str, policy_spec: str, duration: float) -> dict[str, Any]:

@@ -32,7 +32,7 @@ from dpaftg_ctrl.runtime.plan_buffer import PlanBuffer
 from dpaftg_ctrl.runtime.planning import SlowObservationBuilder, call_planner
 from dpaftg_ctrl.runtime.recorder import TickRecorder
 from dpaftg_ctrl.runtime.shield import default_monitor, default_shield
-from dpaftg_ctrl.runtime.stats import TimingStats
+from dpaftg_ctrl.runtime.stats import TimingStats, read_steal_s
 from dpaftg_ctrl.runtime.tick import ControlCore, TickInfo
 from dpaftg_ctrl.scheduling import set_fifo
 from dpaftg_ctrl.types import FastObservation, SafetyEvent, SafetyEventKind, Severity
@@ -273,16 +273,28 @@ class RealtimeRunner:
 
     def _loop(self, duration: float, stepper: Any, planner: PlannerThread | None,
               on_tick: Callable[[TickInfo], bool] | None) -> bool:
+        steal0 = read_steal_s()
+        try:
+            return self._ticks(max(1, round(duration / self.dt)), stepper, planner, on_tick)
+        finally:
+            steal1 = read_steal_s()
+            self.stats.steal_s = None if steal0 is None or steal1 is None else steal1 - steal0
+
+    def _ticks(self, n_ticks: int, stepper: Any, planner: PlannerThread | None,
+               on_tick: Callable[[TickInfo], bool] | None) -> bool:
         core, stats, wall, clock = self.core, self.stats, self.wall, self.cell.clock
-        n_ticks = max(1, round(duration / self.dt))
+        cpu = time.thread_time
         t_due = wall.now()
         for k in range(n_ticks):
             wall.sleep_until(t_due)
             start = wall.now()
+            c_start = cpu()
             stats.add("jitter", start - t_due)
+            physics = 0.0
             if stepper is not None:
                 stepper.advance(self.dt)
-                stats.add("physics", wall.now() - start)
+                physics = wall.now() - start
+                stats.add("physics", physics)
             t_s = _perf()
             now = clock.now()
             inbox_cost = None
@@ -318,7 +330,7 @@ class RealtimeRunner:
             t_due += self.dt
             end = wall.now()
             if end > t_due:
-                stats.overruns += 1
+                stats.add_overrun(k, end - start, cpu() - c_start, physics, end - t_due)
                 t_due = end  # start again from now rather than firing a burst of late ticks
         return False
 

@@ -6,11 +6,15 @@ and maximum, so that a 30-minute soak does not grow.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterable
 
 import numpy as np
 
-__all__ = ["Channel", "TimingStats"]
+__all__ = ["Channel", "TimingStats", "read_steal_s"]
+
+OVERRUN_LOG = 256
+STALLED_CPU_SHARE = 0.5  # an overrun whose tick had the CPU for less than this share of its wall time stalled
 
 
 class Channel:
@@ -52,6 +56,19 @@ class TimingStats:
             self.channels.setdefault(extra, Channel(capacity))
         self.overruns = 0
         self.ticks = 0
+        # what each overrun was made of (the newest OVERRUN_LOG): whether the loop computed too long or was
+        # kept off the CPU (preempted, or a virtual machine's vCPU descheduled by its host)
+        self.overrun_log: list[dict[str, float]] = []
+        self.steal_s: float | None = None  # the host's steal time over the run (all CPUs), where it is known
+
+    def add_overrun(self, tick: int, wall_s: float, cpu_s: float, physics_s: float, late_s: float) -> None:
+        """One tick that ended after the next was due: its wall time, the loop thread's CPU time within it,
+        the simulated world's share (0 on hardware) and how late it ended."""
+        self.overruns += 1
+        if len(self.overrun_log) >= OVERRUN_LOG:
+            del self.overrun_log[0]
+        self.overrun_log.append({"tick": tick, "wall_ms": wall_s * 1e3, "cpu_ms": cpu_s * 1e3,
+                                 "physics_ms": physics_s * 1e3, "late_ms": late_s * 1e3})
 
     def add(self, name: str, seconds: float) -> None:
         ch = self.channels.get(name)
@@ -62,6 +79,13 @@ class TimingStats:
     def summary(self) -> dict[str, object]:
         """Figures in the units people read them in: costs in microseconds, jitter and latencies in ms."""
         out: dict[str, object] = {"ticks": self.ticks, "overruns": self.overruns}
+        if self.overruns:
+            stalled = sum(o["cpu_ms"] < STALLED_CPU_SHARE * o["wall_ms"] for o in self.overrun_log)
+            out["overrun_causes"] = {"stalled": stalled, "computing": len(self.overrun_log) - stalled,
+                                     "logged": len(self.overrun_log), "worst": sorted(
+                                         self.overrun_log, key=lambda o: -o["late_ms"])[:5]}
+        if self.steal_s is not None:
+            out["steal_ms"] = self.steal_s * 1e3
         out["tick_cost_us"] = self.channels["control"].summary(1e6)
         out["tick_total_us"] = self.channels["tick"].summary(1e6)
         out["stage_cost_us"] = {name: self.channels[name].summary(1e6) for name in self.STAGES
@@ -73,3 +97,16 @@ class TimingStats:
             if self.channels[name].count:
                 out[key] = self.channels[name].summary(1e3)
         return out
+
+
+def read_steal_s() -> float | None:
+    """The host's steal time so far (seconds, summed over CPUs) from /proc/stat; None where not known.
+
+    Steal is time a virtual CPU was ready to run but its host ran something else: on a VM it explains
+    deadline misses that no scheduling inside the guest can prevent."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK") if fields[0] == "cpu" and len(fields) > 8 else None
+    except (OSError, ValueError, IndexError):
+        return None
