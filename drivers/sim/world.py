@@ -66,7 +66,9 @@ class FastClient:
         fn = getattr(p, name)
         if not callable(fn) or name in ("connect",):
             return fn
-        bound = functools.partial(fn, physicsClientId=self.client)
+        # every pybullet function defaults to client 0: for that client the plain function is the bound one
+        # (the keyword costs ~0.15 us a call, a dozen calls per physics step)
+        bound = fn if self.client == 0 else functools.partial(fn, physicsClientId=self.client)
         setattr(self, name, bound)
         return bound
 
@@ -153,7 +155,8 @@ class BondSet:
 class _BondConstants:
     """The parts of the sheet's linearization fixed by its set of held bonds (see _linearize_sheet)."""
 
-    def __init__(self, b: BondSet, nf: int, hinge_c: float) -> None:
+    def __init__(self, b: BondSet, hinge_matrix: np.ndarray, hinge_c: float) -> None:
+        nf = len(hinge_matrix)
         self.bonds = b
         self.index = b.index  # BondSet.release replaces the array: identity tells a changed set
         idx = b.index
@@ -165,12 +168,22 @@ class _BondConstants:
         self.jac_template = np.zeros((m, 3, self.dof))
         self.jac_template[:, :, 0:3] = np.eye(3)
         self.rows, self.cols = np.arange(m), 6 + idx
-        self.gain = np.zeros((self.dof + 3 * m, 2 * self.dof))
-        self.hinge_damping = hinge_c * np.eye(nf)
+        dof = self.dof
+        self.gain = np.zeros((dof + 3 * m, 2 * dof))
+        self.gain_top = self.gain[:dof].reshape(dof, 2, dof)  # [row, position or rate column, column]
+        self.gain_hinges = self.gain_top[6:, :, 6:]
+        self.gain_bonds = self.gain[dof:].reshape(3, m, 2, dof)  # [axis, bond, position or rate column, column]
+        self.hinge_block = np.stack([hinge_matrix, hinge_c * np.eye(nf)], axis=1)  # springs, dampers
         self.held = np.zeros(nf)
         self.held[idx] = 1.0
 
 
+# the skew part of the magnet points' Jacobian: entry (axis, column) = sign * r[from]
+_SKEW_ROWS = np.array([0, 0, 1, 1, 2, 2])
+_SKEW_COLS = np.array([4, 5, 3, 5, 3, 4])
+_SKEW_FROM = np.array([2, 1, 2, 0, 1, 0])
+_SKEW_SIGN = np.array([1.0, -1.0, -1.0, 1.0, 1.0, -1.0])
+_BOND_GAINS = np.array([[-BOND_STIFFNESS], [-BOND_DAMPING]])  # on positions, on rates
 _EMPTY = np.zeros(0)
 _EMPTY.flags.writeable = False
 
@@ -500,7 +513,10 @@ class PybulletWorld:
         weight = self.chisel.mass * GRAVITY if self.chisel is not None else 0.0
         history = self.ft_history
         step_sim, constraint_state = c.stepSimulation, c.getConstraintState
-        arm_step, sheet_forces = self._arm_step, self._sheet_forces
+        get_joints, control, torque = c.getJointStates, c.setJointMotorControlArray, p.TORQUE_CONTROL
+        matmul, add, maximum, minimum, array = np.matmul, np.add, np.maximum, np.minimum, np.array
+        tau_lo, tau_hi = limits
+        sheet_forces = self._sheet_forces
         tick_peak2, peak = 0.0, (0.0, 0.0, 0.0)
         ft = None
         sheet = self.sheet is not None
@@ -509,8 +525,17 @@ class PybulletWorld:
             state = self._sheet_state()
             self._linearize_sheet(0, n, state)
         for k in range(n):
-            if arms:
-                arm_step(bodies, law, offsets[k], limits, tau)
+            if arms:  # _arm_step, inlined (this loop is the hot path)
+                x: tuple[float, ...] = ()
+                for body, joints, _, _ in bodies:
+                    q, qd, _, _ = zip(*get_joints(body, joints), strict=False)
+                    x += q + qd
+                matmul(law, array(x), out=tau)
+                add(tau, offsets[k], out=tau)
+                minimum(maximum(tau, tau_lo, out=tau), tau_hi, out=tau)
+                forces = tau.tolist()
+                for body, joints, i0, i1 in bodies:
+                    control(body, joints, torque, forces=forces[i0:i1])
             if sheet:
                 sheet_forces(k, n, state)  # substep 0 reuses the state the map was made at
                 state = None
@@ -528,7 +553,7 @@ class PybulletWorld:
         if sheet:
             self._store_bond_loads()
             self.flap_q0 = self._lin_q0_end
-            self._curling = bool(np.any(self.flap_q0 < self.flap_q0_target))
+            self._curling = bool(np.count_nonzero(self.flap_q0 < self.flap_q0_target))
         if ft is not None:
             self.ft_world = np.array(ft[0:6])
             self.ft_world_force = self.ft_world[:3]
@@ -669,7 +694,7 @@ class PybulletWorld:
         """(hinge angles, hinge rates, plate position, orientation, linear and angular velocity), read once."""
         c = self.c
         body = self.sheet.body
-        q, qd, _, _ = zip(*c.getJointStates(body, self.flap_joints), strict=True)
+        q, qd, _, _ = zip(*c.getJointStates(body, self.flap_joints), strict=False)
         pos, orn = c.getBasePositionAndOrientation(body)
         lin, ang = c.getBaseVelocity(body)
         return q, qd, pos, orn, lin, ang
@@ -681,7 +706,7 @@ class PybulletWorld:
         k = self._bond_consts
         if k is not None and k.index is b.index and k.bonds is b:
             return k
-        k = _BondConstants(b, len(self.flap_joints), self.hinge_c)
+        k = _BondConstants(b, self.hinge_matrix, self.hinge_c)
         self._bond_consts = k
         return k
 
@@ -700,7 +725,6 @@ class PybulletWorld:
         q, _, pos, orn, _, _ = self._sheet_state() if state is None else state
         q = np.array(q)
         nf = len(q)
-        b = self.bonds
         bk = self._bond_constants()
         idx = bk.idx
         m = bk.m
@@ -711,43 +735,32 @@ class PybulletWorld:
         r = (bk.hinge_c3 + bk.c1 * cq + bk.c2 * sq) @ rot.T
         t = (bk.c2 * cq - bk.c1 * sq) @ rot.T
         jac = bk.jac_template.copy()
-        jac[:, 0, 4], jac[:, 0, 5] = r[:, 2], -r[:, 1]  # -[r]x: a small plate rotation th moves x by th x r
-        jac[:, 1, 3], jac[:, 1, 5] = -r[:, 2], r[:, 0]
-        jac[:, 2, 3], jac[:, 2, 4] = r[:, 1], -r[:, 0]
-        jac[bk.rows, :, bk.cols] = t
+        jac[:, _SKEW_ROWS, _SKEW_COLS] = r[:, _SKEW_FROM] * _SKEW_SIGN  # -[r]x: a small plate rotation th
+        jac[bk.rows, :, bk.cols] = t  # moves x by th x r
         jac = jac.reshape(3 * m, dof)
         jtj = jac.T @ jac
-        kb, db = BOND_STIFFNESS, BOND_DAMPING
-        gain = bk.gain  # every entry is written below
-        np.multiply(jtj, -kb, out=gain[:dof, :dof])
-        np.multiply(jtj, -db, out=gain[:dof, dof:])
-        gain[6:dof, 6:dof] -= self.hinge_matrix
-        gain[6:dof, dof + 6:] -= bk.hinge_damping
-        # bond forces, rows by axis: [Fx of every held bond, Fy ..., Fz ...]
-        by_axis = jac.reshape(m, 3, dof).transpose(1, 0, 2).reshape(3 * m, dof)
-        np.multiply(by_axis, -kb, out=gain[dof:, :dof])
-        np.multiply(by_axis, -db, out=gain[dof:, dof:])
-        f0 = -kb * (np.asarray(pos) + r - bk.anchor)
-        self._lin_y0 = np.concatenate([jac.T @ f0.reshape(-1), f0.T.reshape(-1)])
-        self._lin_gain = gain
+        # every entry of the gain is written here: [-K_b J^T J, -D_b J^T J] less the hinges' springs and dampers
+        # in the top rows, then the bond forces by axis, [Fx of every held bond, Fy ..., Fz ...] = [-K_b J, -D_b J]
+        np.multiply(jtj[:, None, :], _BOND_GAINS, out=bk.gain_top)
+        bk.gain_hinges -= bk.hinge_block
+        np.multiply(jac.reshape(m, 3, dof).transpose(1, 0, 2)[:, :, None, :], _BOND_GAINS, out=bk.gain_bonds)
+        f0 = -BOND_STIFFNESS * (np.asarray(pos) + r - bk.anchor)
+        y0 = np.concatenate([jac.T @ f0.reshape(-1), f0.T.reshape(-1)])
         # the hinges' rest angles over the remaining substeps (a freed flap's rest angle rises to its curl)
         if self._curling:
             steps = self._steps(n)[k0 + 1:]  # counted from the tick's start
             q0 = np.minimum(self.flap_q0 + CURL_RATE * self.h * steps, self.flap_q0_target)
+            self._lin_q0_end = q0[-1].copy()
+            rest = q0 - q
         else:
-            q0 = np.broadcast_to(self.flap_q0, (n - k0, nf))
-        self._lin_hinge = np.zeros((n, nf))
-        self._lin_hinge[k0:] = (q0 - q) @ self.hinge_matrix.T
-        self._lin_q0_end = q0[-1].copy()
-        self._lin_q = q
-        self._lin_pos = pos
-        self._lin_orn_inv = (-orn[0], -orn[1], -orn[2], orn[3])
+            self._lin_q0_end = self.flap_q0.copy()
+            rest = np.empty((n - k0, nf))
+            rest[:] = self.flap_q0 - q
+        hinge = rest @ self.hinge_matrix.T  # row k - k0: substep k
         self._lin_idx = idx
-        self._lin_dof = dof
-        self._lin_held = bk.held
-        self._lin_m = m
-        self._lin_eff = b.effective[idx]
-        self._lin_shear = self.workpiece.bonds.shear_factor
+        # what every substep needs, in one tuple (see _sheet_forces)
+        self._lin = ((-orn[0], -orn[1], -orn[2], orn[3]), pos, q, bk.held, bk.gain, y0, dof, m,
+                     self.bonds.effective[idx], self.workpiece.bonds.shear_factor, hinge, k0)
 
     def _sheet_forces(self, k: int, n: int, state: tuple | None = None) -> None:
         """Apply the sheet's hinge torques and bond forces for substep ``k`` of ``n`` (see _linearize_sheet);
@@ -755,42 +768,39 @@ class PybulletWorld:
         if state is None:
             state = self._sheet_state()
         q, qd, pos, orn, lin, ang = state
+        (x0, y0, z0, w0), p0, q_lin, held, gain, y_lin, dof, m, strength, shear, hinge, k0 = self._lin
         x, y, z, w = orn  # the plate's small rotation since the linearization: 2 vec(orn * orn0^-1)
-        x0, y0, z0, w0 = self._lin_orn_inv
         rw = w * w0 - x * x0 - y * y0 - z * z0
         sign = 2.0 if rw >= 0 else -2.0
         th0 = sign * (w * x0 + x * w0 + y * z0 - z * y0)
         th1 = sign * (w * y0 - x * z0 + y * w0 + z * x0)
         th2 = sign * (w * z0 + x * y0 - y * x0 + z * w0)
-        p0 = self._lin_pos
         xi = np.array((pos[0] - p0[0], pos[1] - p0[1], pos[2] - p0[2], th0, th1, th2, *q, *lin, *ang, *qd))
-        dof = self._lin_dof
         dq = xi[6:dof]
-        dq -= self._lin_q
-        m = self._lin_m
-        if m and (th0 * th0 + th1 * th1 + th2 * th2 > 1e-4 or (dq * dq) @ self._lin_held > 4e-4):
+        dq -= q_lin
+        if m and (th0 * th0 + th1 * th1 + th2 * th2 > 1e-4 or (dq * dq) @ held > 4e-4):
             self._linearize_sheet(k, n, state)
             return self._sheet_forces(k, n, state)
-        out = self._lin_gain @ xi
-        out += self._lin_y0
+        out = gain @ xi
+        out += y_lin
         if m:
             tension = -out[dof + 2 * m:]
             load = np.maximum(tension, 0.0)
-            load += self._lin_shear * np.hypot(out[dof:dof + m], out[dof + m:dof + 2 * m])
+            load += shear * np.hypot(out[dof:dof + m], out[dof + m:dof + 2 * m])
             self._held_tension, self._held_load = tension, load
             if self._settle > 0:
                 self._settle -= 1
             else:
-                over = load > self._lin_eff
-                if over.any():
+                over = load > strength
+                if np.count_nonzero(over):
                     self._store_bond_loads()
                     self._release_bonds(self._lin_idx[over])
                     self._linearize_sheet(k, n, state)
                     return self._sheet_forces(k, n, state)
         else:
             self._held_tension = self._held_load = _EMPTY
-        hinge = out[6:dof]
-        hinge += self._lin_hinge[k]
+        torques = out[6:dof]
+        torques += hinge[k - k0]
         f = out[:dof].tolist()
         c = self.c
         body = self.sheet.body
