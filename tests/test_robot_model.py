@@ -39,6 +39,17 @@ def test_axes_follow_z_y_z_minus_y_z_y_z():
     np.testing.assert_allclose(jac[3:].T, expected, atol=1e-12)
 
 
+def test_frame_rotation_and_position_are_the_parts_of_frame_pose():
+    base = pose_matrix([0.3, -0.2, 0.1], [0.0, 0.0, 0.7])
+    m = RobotModel(base)
+    m.update(np.random.default_rng(3).uniform(-1, 1, 7))
+    for frame in TOOL_FRAMES:
+        pose = m.frame_pose(frame)
+        np.testing.assert_array_equal(m.frame_rotation(frame), pose[:3, :3])
+        np.testing.assert_array_equal(m.frame_rotation(m.frame_id(frame)), pose[:3, :3])
+        np.testing.assert_array_equal(m.frame_position(frame), pose[:3, 3])
+
+
 def test_jacobian_matches_finite_differences():
     m = RobotModel(pose_matrix([0.1, -0.4, 0.02], [0.0, 0.0, 0.7]))
     rng = np.random.default_rng(3)

@@ -111,6 +111,11 @@ class RobotModel:
         out[:3, 3] = self._base_R @ m.translation + self._base_p
         return out
 
+    def frame_rotation(self, frame: str | int) -> np.ndarray:
+        """3x3 world rotation of ``frame`` at the last ``update`` (``frame_pose(frame)[:3, :3]``, cheaper)."""
+        fid = frame if isinstance(frame, int) else self.frame_id(frame)
+        return self._base_R @ self.data.oMf[fid].rotation
+
     def frame_position(self, frame: str | int) -> np.ndarray:
         fid = frame if isinstance(frame, int) else self.frame_id(frame)
         return self._base_R @ self.data.oMf[fid].translation + self._base_p

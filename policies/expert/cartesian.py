@@ -6,6 +6,8 @@ share of the velocity limits. Gains are rates (1/s), independent of the control 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
@@ -18,11 +20,12 @@ def tool_rotation(heading: np.ndarray, attack: float, roll: float = 0.0) -> np.n
     """World <- chisel_tip rotation: z along the shaft, pointing along ``heading`` (xy) pitched ``attack`` rad
     down; x perpendicular to it, up (the flange side of the cranked tool); ``roll`` about z."""
     h = np.array([heading[0], heading[1], 0.0])
-    h /= np.linalg.norm(h)
-    z = np.array([h[0] * np.cos(attack), h[1] * np.cos(attack), -np.sin(attack)])
-    x = np.array([h[0] * np.sin(attack), h[1] * np.sin(attack), np.cos(attack)])
+    h /= math.sqrt(h.dot(h))
+    ca, sa = np.cos(attack), np.sin(attack)
+    z = np.array([h[0] * ca, h[1] * ca, -sa])
+    x = np.array([h[0] * sa, h[1] * sa, ca])
     y = np.array([z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]])
-    rot = np.stack([x, y, z], axis=1)
+    rot = np.array(((x[0], y[0], z[0]), (x[1], y[1], z[1]), (x[2], y[2], z[2])))  # columns x, y, z
     if roll:
         c, s = np.cos(roll), np.sin(roll)
         rot = rot @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
@@ -42,13 +45,16 @@ class CartesianController:
         self._damp = damping * np.eye(6)
         self._eye = np.eye(model.dof)
         self._pose: np.ndarray | None = None
+        self._q_in: np.ndarray | None = None  # the (read-only) array ``_q`` was copied from
+        self._frames: dict[str, int] = {}
 
     def _update(self, q: np.ndarray) -> None:
         """Forward kinematics once per configuration (the expert asks several questions about one q a tick)."""
-        if self._q is not None and np.array_equal(q, self._q):
+        if self._q is not None and ((q is self._q_in and not q.flags.writeable) or np.array_equal(q, self._q)):
             return
         self.model.update(q)
         self._q = np.array(q, dtype=np.float64)
+        self._q_in = q
         self._pose = None
 
     def pose(self, q: np.ndarray) -> np.ndarray:
@@ -60,14 +66,17 @@ class CartesianController:
     def frame_rotation(self, q: np.ndarray, frame: str) -> np.ndarray:
         """World rotation of another frame of the same arm at ``q``."""
         self._update(q)
-        return self.model.frame_pose(frame)[:3, :3]
+        fid = self._frames.get(frame)
+        if fid is None:
+            fid = self._frames[frame] = self.model.frame_id(frame)
+        return self.model.frame_rotation(fid)
 
     def velocities(self, q: np.ndarray, target_pos: np.ndarray, target_rot: np.ndarray,
                    v_ff: np.ndarray | None = None, *, max_lin: float = 0.25) -> np.ndarray:
         pose = self.pose(q)
         err_p = target_pos - pose[:3, 3]
         v = self.k_pos * err_p
-        n = np.linalg.norm(v)
+        n = math.sqrt(v.dot(v))
         if n > max_lin:
             v *= max_lin / n
         if v_ff is not None:

@@ -48,7 +48,12 @@ CLEAR_HEIGHT = 0.05  # m above the substrate before the chisel arm swings back t
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
-    return v / max(float(np.linalg.norm(v)), 1e-12)
+    return v / max(math.sqrt(v.dot(v)), 1e-12)  # np.linalg.norm's own arithmetic, without its checks
+
+
+def _xyz(xy: np.ndarray, z: float) -> np.ndarray:
+    """A world point from a point of the substrate plane and a height (np.r_ costs ~10 us a call)."""
+    return np.array((xy[0], xy[1], z), dtype=np.float64)
 
 
 class ScriptedExpert(Policy):
@@ -65,6 +70,7 @@ class ScriptedExpert(Policy):
         self.chisel_arm = cell.force_sensors[0].robot
         self.gripper_arm = cell.grippers[0].robot
         self.sensor = cell.force_sensors[0].name
+        self.sensor_frame = cell.force_sensors[0].frame
         self.gripper = cell.grippers[0].name
         self.fixed_strategy = strategy
         self.cameras = tuple(c.name for c in cell.cameras) if cameras else ()
@@ -227,7 +233,7 @@ class ScriptedExpert(Policy):
         lever = self.peel_lever
         angle = math.asin(min(PEEL_LIFT / lever, 1.0)) * peel
         inward = 0.004 + lever * (1.0 - math.cos(angle))
-        return np.r_[edge - normal * inward, surface + GRASP_HEIGHT + lever * math.sin(angle)]
+        return _xyz(edge - normal * inward, surface + GRASP_HEIGHT + lever * math.sin(angle))
 
     def _peel_lever(self, edge: np.ndarray, normal: np.ndarray) -> float:
         """Distance from the held edge to the far side of the sheet (its farthest vertex along the inward
@@ -254,9 +260,13 @@ class ScriptedExpert(Policy):
 
     def _limit(self, arm: str, qd: np.ndarray) -> np.ndarray:
         """Keep within 80 % of the shield's acceleration limit, so that it shapes nothing the expert does."""
-        prev = self.prev_cmd.get(arm, np.zeros_like(qd))
+        prev = self.prev_cmd.get(arm)
+        if prev is None:
+            prev = np.zeros_like(qd)
         step = self.acc_max * self.dt
-        out = prev + np.clip(qd - prev, -step, step)
+        change = qd - prev
+        np.minimum(np.maximum(change, -step, out=change), step, out=change)  # np.clip, without its overhead
+        out = prev + change
         self.prev_cmd[arm] = out
         return out
 
@@ -265,7 +275,7 @@ class ScriptedExpert(Policy):
         w = obs.wrenches.get(self.sensor)
         if w is None:
             return np.zeros(3)
-        f = self.ctl[self.chisel_arm].frame_rotation(q, "ft_sensor") @ w.force
+        f = self.ctl[self.chisel_arm].frame_rotation(q, self.sensor_frame) @ w.force
         if self.bias_n < 20:
             self.bias_acc += f
             self.bias_n += 1
@@ -286,7 +296,7 @@ class ScriptedExpert(Policy):
             self.depth = max(self.depth - RETRACT_SPEED * self.dt, -0.006)
             if self.retract_t <= 0:
                 self.depth = self.next_depth
-            target = np.r_[self.prev_edge + self.prev_heading * self.depth, ctx["surface_z"] + self.z_off]
+            target = _xyz(self.prev_edge + self.prev_heading * self.depth, ctx["surface_z"] + self.z_off)
             rot = tool_rotation(self.prev_heading, math.radians(s.attack_deg) - self.pry)
             return self.ctl[self.chisel_arm].velocities(q, target, rot, max_lin=0.05)
         edge, heading_flap = self._edge_frame()
@@ -305,7 +315,7 @@ class ScriptedExpert(Policy):
             self.depth = -0.008
             self.z_off = max(0.0015, 0.02 - 0.02 * self.t_phase / 1.2) if self.t_phase > 1.0 else 0.02
             pos = self.ctl[self.chisel_arm].pose(q)[:3, 3]
-            goal = np.r_[edge + heading * self.depth, surface + 0.0015]
+            goal = _xyz(edge + heading * self.depth, surface + 0.0015)
             if self.t_phase > 2.2 and np.linalg.norm(pos - goal) < 0.004:
                 self._set_phase(CHISELING)
                 self.t_flap = self.t
@@ -343,10 +353,10 @@ class ScriptedExpert(Policy):
         osc = 0.0
         if self.phase in (CHISELING, GRIPPER_APPROACH, CHISEL_AND_PEEL) and self.moving <= 0:
             osc = s.osc_amp * math.sin(2 * math.pi * s.osc_hz * self.t)
-        target = np.r_[edge + heading * (self.depth + osc), surface + self.z_off + 0.0015 * (self.pry > 0)]
+        target = _xyz(edge + heading * (self.depth + osc), surface + self.z_off + 0.0015 * (self.pry > 0))
         rot = tool_rotation(heading, attack - self.pry)
-        v_ff = np.r_[heading * (2 * math.pi * s.osc_hz * s.osc_amp * math.cos(2 * math.pi * s.osc_hz * self.t)),
-                     0.0] if osc else None
+        v_ff = _xyz(heading * (2 * math.pi * s.osc_hz * s.osc_amp * math.cos(2 * math.pi * s.osc_hz * self.t)),
+                    0.0) if osc else None
         return self.ctl[self.chisel_arm].velocities(q, target, rot, v_ff, max_lin=0.2)
 
     def _gripper(self, q: np.ndarray, obs: FastObservation) -> np.ndarray:
@@ -357,7 +367,7 @@ class ScriptedExpert(Policy):
         grasped = bool(gstate.grasped) if gstate is not None else False
         if self.phase < GRIPPER_APPROACH or self.grasp_flap is None:  # wait, ready above the sheet
             centre = np.array(ctx["center"])
-            ready = np.r_[centre + np.array([0.0, 0.17]), surface + 0.20]  # clear of the chisel arm
+            ready = _xyz(centre + np.array([0.0, 0.17]), surface + 0.20)  # clear of the chisel arm
             return ctl.velocities(q, ready, _down_rotation(np.array([0.0, 1.0])), max_lin=0.15)
         f = ctx["flaps"][self.grasp_flap]
         edge, normal = np.array(f["edge_point"]), np.array(f["normal"])
@@ -366,15 +376,15 @@ class ScriptedExpert(Policy):
             self.grip_width = 0.04
             if self.t_clear < CLEAR_WAIT:  # the chisel arm is still on its way out: wait above the sheet
                 centre = np.array(ctx["center"])
-                ready = np.r_[centre + np.array([0.0, 0.17]), surface + 0.20]
+                ready = _xyz(centre + np.array([0.0, 0.17]), surface + 0.20)
                 return ctl.velocities(q, ready, _down_rotation(np.array([0.0, 1.0])), max_lin=0.15)
             self.t_grip += self.dt
             if self.t_grip < 1.8:
-                target = np.r_[edge, surface + 0.06]
+                target = _xyz(edge, surface + 0.06)
             elif self.t_grip < 3.3:  # straddle the curled-up edge: one finger outside, one over the flap
-                target = np.r_[edge - normal * 0.004, surface + GRASP_HEIGHT]
+                target = _xyz(edge - normal * 0.004, surface + GRASP_HEIGHT)
             else:
-                target = np.r_[edge - normal * 0.004, surface + GRASP_HEIGHT]
+                target = _xyz(edge - normal * 0.004, surface + GRASP_HEIGHT)
                 self.grip_width = 0.0
                 if grasped:
                     self._set_phase(CHISEL_AND_PEEL)
@@ -406,7 +416,7 @@ class ScriptedExpert(Policy):
         pose = ctl.pose(q)
         if self.t_phase < 0.6:
             return ctl.velocities(q, pose[:3, 3], rot, max_lin=0.05)
-        target = np.r_[pose[:3, 3][:2], min(pose[2, 3] + 0.05, surface + 0.14)]
+        target = _xyz(pose[:3, 3][:2], min(pose[2, 3] + 0.05, surface + 0.14))
         return ctl.velocities(q, target, rot, max_lin=0.08)
 
 
@@ -421,7 +431,7 @@ def _down_rotation(normal: np.ndarray, tilt: float = 0.0, near: np.ndarray | Non
     z = np.array([0.0, 0.0, -1.0])
     y = n
     x = np.array([-y[1], y[0], 0.0])  # y x z
-    rot = np.stack([x, y, z], axis=1)
+    rot = np.array(((x[0], y[0], z[0]), (x[1], y[1], z[1]), (x[2], y[2], z[2])))  # columns x, y, z
     if tilt:
         c, s = math.cos(tilt), math.sin(tilt)
         rot = rot @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
