@@ -148,7 +148,8 @@ class PybulletForceSensor(_WorldDevice, ForceSensor):
             noise = self.rng.normal(0.0, self._noise_scale)
         else:
             noise = np.zeros(6)
-        return Wrench.from_vector(stamp, wrench_sensor + self.bias + noise - self.offset, "ft_sensor", stamp)
+        v = wrench_sensor + self.bias + noise - self.offset
+        return Wrench(stamp, v[:3], v[3:], "ft_sensor", stamp)  # Wrench checks and copies both halves
 
     def _read(self) -> Wrench | None:
         if self._sample_step() <= self._open_step:

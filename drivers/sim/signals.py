@@ -70,7 +70,7 @@ class TaskSignals:
         limits = []
         for name, arm in world.arms.items():
             low, high = self._limit_bands(arm)
-            if (arm.q <= low).any() or (arm.q >= high).any():
+            if np.count_nonzero(arm.q <= low) or np.count_nonzero(arm.q >= high):
                 limits.append(name)
         self.at_joint_limit = limits
         if limits and not self._limit_active:

@@ -102,7 +102,8 @@ class ArmSim:
     gravity_tau: np.ndarray = field(default_factory=lambda: np.zeros(7))
     implicit_damping: np.ndarray = field(default_factory=lambda: np.zeros((7, 7)))  # D (M + h D)^-1 M
     payload_up: tuple[float, np.ndarray] | None = None  # (payload mass, its weight in the base axes)
-    step_damping: tuple[float, np.ndarray] | None = None  # (h, diag(h D))
+    step_damping: tuple[float, np.ndarray, np.ndarray] | None = None  # (h, diag(h D), D as a column)
+    gravity_set: bool = False  # the model's gravity vector is set (by RobotModel.gravity)
     q_cmd_next: np.ndarray = field(default_factory=lambda: np.zeros(7))  # the command at the tick's end
     qd_cmd_next: np.ndarray = field(default_factory=lambda: np.zeros(7))
     stop_decel: float = 4.0  # rad/s^2 while stopping
@@ -184,8 +185,6 @@ _SKEW_COLS = np.array([4, 5, 3, 5, 3, 4])
 _SKEW_FROM = np.array([2, 1, 2, 0, 1, 0])
 _SKEW_SIGN = np.array([1.0, -1.0, -1.0, 1.0, 1.0, -1.0])
 _BOND_GAINS = np.array([[-BOND_STIFFNESS], [-BOND_DAMPING]])  # on positions, on rates
-_EMPTY = np.zeros(0)
-_EMPTY.flags.writeable = False
 
 
 @functools.cache
@@ -433,7 +432,7 @@ class PybulletWorld:
         ring = np.eye(n)
         self.hinge_matrix = self.hinge_k * ring + self.hinge_kc * (2 * ring - np.roll(ring, 1, axis=1)
                                                                    - np.roll(ring, -1, axis=1))
-        self._held_tension = self._held_load = np.zeros(0)
+        self._held: tuple[np.ndarray, np.ndarray] | None = None  # (map output, load) of the newest substep
         self._raise_plate_inertia(body, magnets)
 
     def _raise_plate_inertia(self, body: int, magnets: np.ndarray) -> None:
@@ -605,23 +604,25 @@ class PybulletWorld:
         arrays are kept from tick to tick (per substep count and arm set): only the damping blocks and offsets
         change."""
         key = (n, tuple(id(arm) for arm in arms))
-        bufs = self._arm_buffers.get(key)
-        if bufs is None:
+        entry = self._arm_buffers.get(key)
+        if entry is None:
             dof = sum(len(arm.joints) for arm in arms)
             limits = (np.concatenate([arm.tau_min for arm in arms]) if arms else np.zeros(0),
                       np.concatenate([arm.tau_max for arm in arms]) if arms else np.zeros(0))
-            bufs = (np.zeros((dof, 2 * dof)), np.zeros((n, dof)), limits, np.zeros(dof))
-            self._arm_buffers[key] = bufs
-        law, offsets = bufs[0], bufs[1]
-        i0 = 0
-        for arm in arms:
-            d = len(arm.joints)
-            block = law[i0:i0 + d, 2 * i0:2 * (i0 + d)]
-            block[:, :d] = -np.diag(arm.stiffness)
-            np.negative(arm.implicit_damping, out=block[:, d:])
-            self._prepare_tick(arm, n, offsets[:, i0:i0 + d])
-            i0 += d
-        return bufs
+            law, offsets = np.zeros((dof, 2 * dof)), np.zeros((n, dof))
+            views, i0 = [], 0
+            for arm in arms:
+                d = len(arm.joints)
+                block = law[i0:i0 + d, 2 * i0:2 * (i0 + d)]
+                block[:, :d] = -np.diag(arm.stiffness)  # the stiffness is the cell's, fixed when the arm is loaded
+                views.append((arm, block[:, d:], offsets[:, i0:i0 + d]))
+                i0 += d
+            entry = ((law, offsets, limits, np.zeros(dof)), views)
+            self._arm_buffers[key] = entry
+        for arm, damping_block, arm_offsets in entry[1]:
+            np.negative(arm.implicit_damping, out=damping_block)
+            self._prepare_tick(arm, n, arm_offsets)
+        return entry[0]
 
     def _prepare_tick(self, arm: ArmSim, n: int, offsets: np.ndarray) -> None:
         """The joint impedance law for the next ``n`` substeps: tau = K (q_cmd - q) + D (qd_cmd - qd') + g, its
@@ -651,7 +652,8 @@ class PybulletWorld:
         # the command moves monotonically per joint within a tick: clipping the sum = clipping every step
         lim = arm.model.limits
         q = np.minimum(np.maximum(arm.q_cmd + travel, lim.q_min), lim.q_max)
-        offsets[:] = q[:n] * kk + qd[:n] @ damp.T + arm.gravity_tau
+        np.add(q[:n] * kk, qd[:n] @ damp.T, out=offsets)
+        offsets += arm.gravity_tau
         arm.q_cmd_next, arm.qd_cmd_next = q[n].copy(), qd[n].copy()
 
     def _steps(self, n: int) -> np.ndarray:
@@ -672,7 +674,11 @@ class PybulletWorld:
         """Gravity compensation and the implicit impedance matrices, once per control period."""
         pin = _pinocchio()
         model = arm.model
-        g = model.gravity(arm.q)
+        if arm.gravity_set:  # RobotModel.gravity less re-setting the (constant) gravity vector of the model
+            g = np.array(pin.computeGeneralizedGravity(model.model, model.data, arm.q))
+        else:
+            g = model.gravity(arm.q)
+            arm.gravity_set = True
         mass = pin.crba(model.model, model.data, arm.q)
         mass = np.where(arm.upper, mass, mass.T)  # crba fills the upper triangle
         if arm.payload_mass > 0:
@@ -687,8 +693,8 @@ class PybulletWorld:
             mass = mass + arm.payload_mass * (jac.T @ jac)
         arm.gravity_tau = g
         if arm.step_damping is None or arm.step_damping[0] != self.h:
-            arm.step_damping = (self.h, np.diag(self.h * arm.damping))
-        arm.implicit_damping = arm.damping[:, None] * np.linalg.solve(mass + arm.step_damping[1], mass)
+            arm.step_damping = (self.h, np.diag(self.h * arm.damping), arm.damping[:, None])
+        arm.implicit_damping = arm.step_damping[2] * np.linalg.solve(mass + arm.step_damping[1], mass)
 
     def _sheet_state(self) -> tuple[tuple[float, ...], tuple[float, ...], tuple, tuple, tuple, tuple]:
         """(hinge angles, hinge rates, plate position, orientation, linear and angular velocity), read once."""
@@ -784,10 +790,10 @@ class PybulletWorld:
         out = gain @ xi
         out += y_lin
         if m:
-            tension = -out[dof + 2 * m:]
-            load = np.maximum(tension, 0.0)
-            load += shear * np.hypot(out[dof:dof + m], out[dof + m:dof + 2 * m])
-            self._held_tension, self._held_load = tension, load
+            # load = max(tension, 0) + shear * |F_xy|, tension = -F_z: the same bits as shear * |F_xy| - min(F_z, 0)
+            load = shear * np.hypot(out[dof:dof + m], out[dof + m:dof + 2 * m])
+            load -= np.minimum(out[dof + 2 * m:], 0.0)
+            self._held = (out, load)
             if self._settle > 0:
                 self._settle -= 1
             else:
@@ -798,7 +804,7 @@ class PybulletWorld:
                     self._linearize_sheet(k, n, state)
                     return self._sheet_forces(k, n, state)
         else:
-            self._held_tension = self._held_load = _EMPTY
+            self._held = None
         torques = out[6:dof]
         torques += hinge[k - k0]
         f = out[:dof].tolist()
@@ -810,9 +816,14 @@ class PybulletWorld:
         return None
 
     def _store_bond_loads(self) -> None:
+        """The held bonds' tension and load of the newest substep into the bond set."""
+        if self._held is None:
+            return
+        out, load = self._held
         b = self.bonds
-        b.tension[self._lin_idx] = self._held_tension
-        b.load[self._lin_idx] = self._held_load
+        m = len(load)
+        b.tension[self._lin_idx] = -out[len(out) - m:]
+        b.load[self._lin_idx] = load
 
     def _release_bonds(self, which: np.ndarray) -> None:
         c = self.c
@@ -867,7 +878,7 @@ class PybulletWorld:
         b = self.bonds
         if bc.fatigue_rate > 0:
             wear = b.held & (b.load > bc.fatigue_threshold * b.effective)
-            if wear.any():
+            if np.count_nonzero(wear):
                 worn = b.effective - bc.fatigue_rate * np.abs(b.load - b.last_load)
                 b.effective = np.where(wear, np.maximum(worn, bc.fatigue_floor * b.strength), b.effective)
         b.last_load = b.load.copy()
