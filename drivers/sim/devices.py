@@ -117,7 +117,6 @@ class PybulletForceSensor(_WorldDevice, ForceSensor):
         self.bias = np.array(config.bias, dtype=np.float64)
         self.offset = np.zeros(6)
         self.decimation = max(1, round(self.world.sim.physics_hz / config.rate_hz))
-        self._noise_scale = np.array([config.noise_std] * 3 + [config.noise_std * 0.02] * 3)
         self._rng_epoch = -1
         self.rng = self._episode_rng()
         self.errors.inc("dropped", 0)
@@ -143,11 +142,10 @@ class PybulletForceSensor(_WorldDevice, ForceSensor):
     def _make(self, wrench_sensor: np.ndarray, stamp: float) -> Wrench:
         if self._rng_epoch != self.world.sample_epoch:
             self.rng = self._episode_rng()
+        noise = np.zeros(6)
         if self.config.noise_std > 0:
-            # one draw of six: the same stream and values as three force then three torque draws
-            noise = self.rng.normal(0.0, self._noise_scale)
-        else:
-            noise = np.zeros(6)
+            noise[:3] = self.rng.normal(0.0, self.config.noise_std, 3)
+            noise[3:] = self.rng.normal(0.0, self.config.noise_std * 0.02, 3)
         v = wrench_sensor + self.bias + noise - self.offset
         return Wrench(stamp, v[:3], v[3:], "ft_sensor", stamp)  # Wrench checks and copies both halves
 
