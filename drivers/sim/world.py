@@ -433,6 +433,7 @@ class PybulletWorld:
         self.hinge_matrix = self.hinge_k * ring + self.hinge_kc * (2 * ring - np.roll(ring, 1, axis=1)
                                                                    - np.roll(ring, -1, axis=1))
         self._held: tuple[np.ndarray, np.ndarray] | None = None  # (map output, load) of the newest substep
+        self._sheet_step: Callable[[int, int, tuple | None], None] | None = None  # made by _linearize_sheet
         self._raise_plate_inertia(body, magnets)
 
     def _raise_plate_inertia(self, body: int, magnets: np.ndarray) -> None:
@@ -515,7 +516,6 @@ class PybulletWorld:
         get_joints, control, torque = c.getJointStates, c.setJointMotorControlArray, p.TORQUE_CONTROL
         matmul, add, maximum, minimum, array = np.matmul, np.add, np.maximum, np.minimum, np.array
         tau_lo, tau_hi = limits
-        sheet_forces = self._sheet_forces
         tick_peak2, peak = 0.0, (0.0, 0.0, 0.0)
         ft = None
         sheet = self.sheet is not None
@@ -536,7 +536,7 @@ class PybulletWorld:
                 for body, joints, i0, i1 in bodies:
                     control(body, joints, torque, forces=forces[i0:i1])
             if sheet:
-                sheet_forces(k, n, state)  # substep 0 reuses the state the map was made at
+                self._sheet_step(k, n, state)  # substep 0 reuses the state the map was made at
                 state = None
             step_sim()
             self.step_count += 1
@@ -764,56 +764,76 @@ class PybulletWorld:
             rest[:] = self.flap_q0 - q
         hinge = rest @ self.hinge_matrix.T  # row k - k0: substep k
         self._lin_idx = idx
-        # what every substep needs, in one tuple (see _sheet_forces)
-        self._lin = ((-orn[0], -orn[1], -orn[2], orn[3]), pos, q, bk.held, bk.gain, y0, dof, m,
-                     self.bonds.effective[idx], self.workpiece.bonds.shear_factor, hinge, k0)
+        self._sheet_step = self._sheet_step_fn(orn_inv=(-orn[0], -orn[1], -orn[2], orn[3]), p0=pos, q_lin=q,
+                                               held=bk.held, gain=bk.gain, y_lin=y0, hinge=hinge, k0=k0,
+                                               strength=self.bonds.effective[idx])
 
-    def _sheet_forces(self, k: int, n: int, state: tuple | None = None) -> None:
-        """Apply the sheet's hinge torques and bond forces for substep ``k`` of ``n`` (see _linearize_sheet);
-        ``state``: the sheet's state now, if already read."""
-        if state is None:
-            state = self._sheet_state()
-        q, qd, pos, orn, lin, ang = state
-        (x0, y0, z0, w0), p0, q_lin, held, gain, y_lin, dof, m, strength, shear, hinge, k0 = self._lin
-        x, y, z, w = orn  # the plate's small rotation since the linearization: 2 vec(orn * orn0^-1)
-        rw = w * w0 - x * x0 - y * y0 - z * z0
-        sign = 2.0 if rw >= 0 else -2.0
-        th0 = sign * (w * x0 + x * w0 + y * z0 - z * y0)
-        th1 = sign * (w * y0 - x * z0 + y * w0 + z * x0)
-        th2 = sign * (w * z0 + x * y0 - y * x0 + z * w0)
-        xi = np.array((pos[0] - p0[0], pos[1] - p0[1], pos[2] - p0[2], th0, th1, th2, *q, *lin, *ang, *qd))
-        dq = xi[6:dof]
-        dq -= q_lin
-        if m and (th0 * th0 + th1 * th1 + th2 * th2 > 1e-4 or (dq * dq) @ held > 4e-4):
-            self._linearize_sheet(k, n, state)
-            return self._sheet_forces(k, n, state)
-        out = gain @ xi
-        out += y_lin
-        if m:
-            # load = max(tension, 0) + shear * |F_xy|, tension = -F_z: the same bits as shear * |F_xy| - min(F_z, 0)
-            load = shear * np.hypot(out[dof:dof + m], out[dof + m:dof + 2 * m])
-            load -= np.minimum(out[dof + 2 * m:], 0.0)
-            self._held = (out, load)
-            if self._settle > 0:
-                self._settle -= 1
-            else:
-                over = load > strength
-                if np.count_nonzero(over):
-                    self._store_bond_loads()
-                    self._release_bonds(self._lin_idx[over])
-                    self._linearize_sheet(k, n, state)
-                    return self._sheet_forces(k, n, state)
-        else:
-            self._held = None
-        torques = out[6:dof]
-        torques += hinge[k - k0]
-        f = out[:dof].tolist()
+    def _sheet_step_fn(self, *, orn_inv: tuple[float, ...], p0: tuple[float, ...], q_lin: np.ndarray,
+                       held: np.ndarray, gain: np.ndarray, y_lin: np.ndarray, strength: np.ndarray,
+                       hinge: np.ndarray, k0: int) -> Callable[[int, int, tuple | None], None]:
+        """The substep function of one linearization (the map's constants bound in a closure, the physics
+        step's hot path): ``step(k, n, state)`` applies the sheet's hinge torques and bond forces for substep
+        ``k`` of ``n``; ``state``: the sheet's state (see _sheet_state) if already read, else None."""
         c = self.c
-        body = self.sheet.body
-        c.setJointMotorControlArray(body, self.flap_joints, p.TORQUE_CONTROL, forces=f[6:])
-        c.applyExternalForce(body, -1, (f[0], f[1], f[2] + self.plate_lift), pos, p.WORLD_FRAME)
-        c.applyExternalTorque(body, -1, (f[3], f[4], f[5]), p.WORLD_FRAME)
-        return None
+        body, joints, lift = self.sheet.body, self.flap_joints, self.plate_lift
+        get_joints, get_pose, get_velocity = c.getJointStates, c.getBasePositionAndOrientation, c.getBaseVelocity
+        control, push, twist = c.setJointMotorControlArray, c.applyExternalForce, c.applyExternalTorque
+        torque_mode, world_frame = p.TORQUE_CONTROL, p.WORLD_FRAME
+        hypot, minimum, count_nonzero, array = np.hypot, np.minimum, np.count_nonzero, np.array
+        x0, y0, z0, w0 = orn_inv
+        px, py, pz = p0
+        dof = len(q_lin) + 6
+        m = len(strength)
+        fx, fy, fz = slice(dof, dof + m), slice(dof + m, dof + 2 * m), slice(dof + 2 * m, None)
+        shear = self.workpiece.bonds.shear_factor
+
+        def step(k: int, n: int, state: tuple | None) -> None:
+            if state is None:
+                q, qd, _, _ = zip(*get_joints(body, joints), strict=False)
+                pos, orn = get_pose(body)
+                lin, ang = get_velocity(body)
+            else:
+                q, qd, pos, orn, lin, ang = state
+            x, y, z, w = orn  # the plate's small rotation since the linearization: 2 vec(orn * orn0^-1)
+            sign = 2.0 if w * w0 - x * x0 - y * y0 - z * z0 >= 0 else -2.0
+            th0 = sign * (w * x0 + x * w0 + y * z0 - z * y0)
+            th1 = sign * (w * y0 - x * z0 + y * w0 + z * x0)
+            th2 = sign * (w * z0 + x * y0 - y * x0 + z * w0)
+            xi = array((pos[0] - px, pos[1] - py, pos[2] - pz, th0, th1, th2, *q, *lin, *ang, *qd))
+            dq = xi[6:dof]
+            dq -= q_lin
+            if m and (th0 * th0 + th1 * th1 + th2 * th2 > 1e-4 or (dq * dq) @ held > 4e-4):
+                state = (q, qd, pos, orn, lin, ang)
+                self._linearize_sheet(k, n, state)
+                return self._sheet_step(k, n, state)
+            out = gain @ xi
+            out += y_lin
+            if m:
+                # load = max(tension, 0) + shear |F_xy|, tension = -F_z: the same bits as shear |F_xy| - min(F_z, 0)
+                load = shear * hypot(out[fx], out[fy])
+                load -= minimum(out[fz], 0.0)
+                self._held = (out, load)
+                if self._settle > 0:
+                    self._settle -= 1
+                else:
+                    over = load > strength
+                    if count_nonzero(over):
+                        state = (q, qd, pos, orn, lin, ang)
+                        self._store_bond_loads()
+                        self._release_bonds(self._lin_idx[over])
+                        self._linearize_sheet(k, n, state)
+                        return self._sheet_step(k, n, state)
+            else:
+                self._held = None
+            torques = out[6:dof]
+            torques += hinge[k - k0]
+            f = out[:dof].tolist()
+            control(body, joints, torque_mode, forces=f[6:])
+            push(body, -1, (f[0], f[1], f[2] + lift), pos, world_frame)
+            twist(body, -1, (f[3], f[4], f[5]), world_frame)
+            return None
+
+        return step
 
     def _store_bond_loads(self) -> None:
         """The held bonds' tension and load of the newest substep into the bond set."""
