@@ -15,6 +15,8 @@ import argparse
 import json
 import subprocess
 import sys
+import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -60,17 +62,32 @@ def _print(mode: str, r: dict[str, Any]) -> None:
         p = r["physics_ms"]
         print(f"         simulated physics in the loop thread (not tick cost): p50 {p['p50']:.2f} p99 {p['p99']:.2f} "
               f"max {p['max']:.2f} ms", flush=True)
+    _print_overruns(r)
+
+
+def _print_overruns(r: dict[str, Any]) -> None:
     causes, steal = r.get("overrun_causes"), r.get("steal_ms")
     if causes or steal is not None:
         line = "         "
         if causes:
             worst = causes["worst"][0]
-            line += (f"overruns: {causes['stalled']} stalled (the loop thread had the CPU < half the tick), "
-                     f"{causes['computing']} computing; worst {worst['late_ms']:.1f} ms late "
-                     f"(tick {worst['wall_ms']:.1f} ms wall, {worst['cpu_ms']:.1f} ms on the CPU, "
-                     f"physics {worst['physics_ms']:.1f} ms); ")
+            line += (f"overruns: {causes['woke_late']} woke late, {causes['stalled']} stalled (the loop thread "
+                     f"had the CPU < half the tick), {causes['computing']} computing; worst {worst['late_ms']:.1f} "
+                     f"ms late (woke {worst['woke_late_ms']:.1f} ms late, tick {worst['wall_ms']:.1f} ms wall, "
+                     f"{worst['cpu_ms']:.1f} ms on the CPU of which {worst['system_ms']:.1f} in the kernel, "
+                     f"{worst['page_faults']} page faults, physics {worst['physics_ms']:.1f} ms); ")
         if steal is not None:
             line += f"host steal time during the run: {steal:.0f} ms"
+        print(line, flush=True)
+    stalls = r.get("machine_stalls")
+    if stalls is not None:
+        fifo = stalls["priority"] if stalls["fifo"] else "off"
+        line = (f"         machine-stall probe (SCHED_FIFO {fifo}, above the loop): {stalls['count']} wake-ups > "
+                f"{stalls['threshold_ms']:.0f} ms late, longest "
+                f"{stalls['longest_ms']:.1f} ms")
+        if causes and "machine" in causes:
+            m = causes["machine"]
+            line += f"; overruns during a machine stall {m['with_machine_stall']}, without one {m['without']}"
         print(line, flush=True)
 
 
@@ -183,15 +200,54 @@ def run_soak(cell_path: str, policy_spec: str, duration: float, mode: str) -> di
             "memory": {"control": _growth(samples, duration)}}
 
 
+def _probed(run: Callable[[], dict[str, Any]], duration: float, priority: int | None,
+            enabled: bool) -> dict[str, Any]:
+    """``run()`` with the machine-stall probe beside it; each logged overrun is then said to coincide with a
+    stall of the machine or not (``overrun_causes.machine``)."""
+    if not enabled:
+        return run()
+    from dpaftg_ctrl.bench.stall_probe import attribute_overruns, start_probe
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "stalls.json"
+        proc = start_probe(duration + 300.0, out, priority)
+        try:
+            result = run()
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        probe = json.loads(out.read_text()) if out.exists() else None
+    if probe is None:
+        return result
+    stalls = probe.pop("stalls")
+    result["machine_stalls"] = probe | {"count": len(stalls), "longest_ms": max((d for _, d in stalls), default=0.0)
+                                        * 1e3}
+    causes = result.get("overrun_causes")
+    if causes:
+        causes["machine"] = attribute_overruns(causes["log"], stalls)
+    return result
+
+
 def _cmd(args: argparse.Namespace) -> int:
+    from dpaftg_ctrl.cli.run import _load_cell
+
+    prio = _load_cell(args.cell).runtime.realtime_priority
+    probe_prio = None if prio is None else min(98, prio + 20)
     report: dict[str, Any] = {}
     if args.soak:
-        report["soak"] = run_soak(args.cell, args.policy, args.soak, args.soak_mode)
-        print(json.dumps(report["soak"], indent=1), flush=True)
+        report["soak"] = _probed(lambda: run_soak(args.cell, args.policy, args.soak, args.soak_mode), args.soak,
+                                 probe_prio, args.stall_probe and args.soak_mode == "process")
+        print(json.dumps({k: v for k, v in report["soak"].items() if k != "overrun_causes"}, indent=1), flush=True)
+        if "overrun_causes" in report["soak"]:
+            _print_overruns(report["soak"])
     else:
         for mode in args.modes:
             fn = run_thread if mode == "thread" else run_process
-            report[mode] = fn(args.cell, args.policy, args.duration)
+            report[mode] = _probed(lambda fn=fn: fn(args.cell, args.policy, args.duration), args.duration,
+                                   probe_prio, args.stall_probe)
             _print(mode, report[mode])
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1))
@@ -208,5 +264,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="instead: one S-second run, memory growth of every process and overruns (acceptance: 1800)")
     p.add_argument("--soak-mode", choices=("process", "lockstep"), default="process",
                    help="soak in real time with the planner node (default) or in lockstep (memory only)")
+    p.add_argument("--no-stall-probe", dest="stall_probe", action="store_false",
+                   help="do not run the machine-stall probe beside the loop (dpaftg_ctrl/bench/stall_probe.py)")
     p.add_argument("--json", help="write the figures as JSON")
     p.set_defaults(func=_cmd)

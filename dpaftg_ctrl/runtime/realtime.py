@@ -18,6 +18,7 @@ import logging
 import math
 import os
 import queue
+import resource
 import sys
 import threading
 import time
@@ -82,6 +83,11 @@ class _RealtimePriority:
             except OSError as err:
                 log.warning("could not restore the control thread's scheduling policy: %s", err)
         self.active = False
+
+
+def _thread_usage() -> Any:
+    """The calling thread's resource usage (CPU user/system time, page faults, context switches; ~0.5 us)."""
+    return resource.getrusage(resource.RUSAGE_THREAD)
 
 
 class PlannerThread(threading.Thread):
@@ -283,12 +289,12 @@ class RealtimeRunner:
     def _ticks(self, n_ticks: int, stepper: Any, planner: PlannerThread | None,
                on_tick: Callable[[TickInfo], bool] | None) -> bool:
         core, stats, wall, clock = self.core, self.stats, self.wall, self.cell.clock
-        cpu = time.thread_time
+        usage = _thread_usage
         t_due = wall.now()
         for k in range(n_ticks):
             wall.sleep_until(t_due)
             start = wall.now()
-            c_start = cpu()
+            u_start = usage()
             stats.add("jitter", start - t_due)
             physics = 0.0
             if stepper is not None:
@@ -330,7 +336,14 @@ class RealtimeRunner:
             t_due += self.dt
             end = wall.now()
             if end > t_due:
-                stats.add_overrun(k, end - start, cpu() - c_start, physics, end - t_due)
+                u_end = usage()
+                stats.add_overrun(k, end - start, physics, end - t_due, start - (t_due - self.dt),
+                                  at_s=_perf() - (end - start),
+                                  user_s=u_end.ru_utime - u_start.ru_utime,
+                                  system_s=u_end.ru_stime - u_start.ru_stime,
+                                  page_faults=u_end.ru_minflt + u_end.ru_majflt - u_start.ru_minflt - u_start.ru_majflt,
+                                  major_faults=u_end.ru_majflt - u_start.ru_majflt,
+                                  preempted=u_end.ru_nivcsw - u_start.ru_nivcsw)
                 t_due = end  # start again from now rather than firing a burst of late ticks
         return False
 

@@ -15,6 +15,15 @@ __all__ = ["Channel", "TimingStats", "read_steal_s"]
 
 OVERRUN_LOG = 256
 STALLED_CPU_SHARE = 0.5  # an overrun whose tick had the CPU for less than this share of its wall time stalled
+OVERRUN_CAUSES = ("woke_late", "stalled", "computing")
+
+
+def _cause(wall_s: float, cpu_s: float, woke_late_s: float) -> str:
+    """woke_late: the tick started so late that even its own cost fitting the period could not save it;
+    stalled: the thread was off the CPU for over half the tick; computing: the tick's work ran too long."""
+    if woke_late_s > wall_s:
+        return "woke_late"
+    return "stalled" if cpu_s < STALLED_CPU_SHARE * wall_s else "computing"
 
 
 class Channel:
@@ -61,14 +70,20 @@ class TimingStats:
         self.overrun_log: list[dict[str, float]] = []
         self.steal_s: float | None = None  # the host's steal time over the run (all CPUs), where it is known
 
-    def add_overrun(self, tick: int, wall_s: float, cpu_s: float, physics_s: float, late_s: float) -> None:
-        """One tick that ended after the next was due: its wall time, the loop thread's CPU time within it,
-        the simulated world's share (0 on hardware) and how late it ended."""
+    def add_overrun(self, tick: int, wall_s: float, physics_s: float, late_s: float, woke_late_s: float = 0.0,
+                    *, at_s: float = float("nan"), user_s: float = 0.0, system_s: float = 0.0,
+                    page_faults: int = 0, major_faults: int = 0, preempted: int = 0) -> None:
+        """One tick that ended after the next was due: when it started (``at_s``, the monotonic clock), its
+        wall time, the simulated world's share (0 on hardware), how late it ended and had started, and the
+        loop thread's CPU time (user, kernel), page faults and involuntary context switches within it."""
         self.overruns += 1
         if len(self.overrun_log) >= OVERRUN_LOG:
             del self.overrun_log[0]
-        self.overrun_log.append({"tick": tick, "wall_ms": wall_s * 1e3, "cpu_ms": cpu_s * 1e3,
-                                 "physics_ms": physics_s * 1e3, "late_ms": late_s * 1e3})
+        self.overrun_log.append({
+            "tick": tick, "at_s": at_s, "wall_ms": wall_s * 1e3, "cpu_ms": (user_s + system_s) * 1e3,
+            "system_ms": system_s * 1e3, "physics_ms": physics_s * 1e3, "late_ms": late_s * 1e3,
+            "woke_late_ms": woke_late_s * 1e3, "page_faults": page_faults, "major_faults": major_faults,
+            "preempted": preempted, "cause": _cause(wall_s, user_s + system_s, woke_late_s)})
 
     def add(self, name: str, seconds: float) -> None:
         ch = self.channels.get(name)
@@ -80,10 +95,9 @@ class TimingStats:
         """Figures in the units people read them in: costs in microseconds, jitter and latencies in ms."""
         out: dict[str, object] = {"ticks": self.ticks, "overruns": self.overruns}
         if self.overruns:
-            stalled = sum(o["cpu_ms"] < STALLED_CPU_SHARE * o["wall_ms"] for o in self.overrun_log)
-            out["overrun_causes"] = {"stalled": stalled, "computing": len(self.overrun_log) - stalled,
-                                     "logged": len(self.overrun_log), "worst": sorted(
-                                         self.overrun_log, key=lambda o: -o["late_ms"])[:5]}
+            causes = {c: sum(o["cause"] == c for o in self.overrun_log) for c in OVERRUN_CAUSES}
+            out["overrun_causes"] = causes | {"logged": len(self.overrun_log), "worst": sorted(
+                self.overrun_log, key=lambda o: -o["late_ms"])[:5], "log": list(self.overrun_log)}
         if self.steal_s is not None:
             out["steal_ms"] = self.steal_s * 1e3
         out["tick_cost_us"] = self.channels["control"].summary(1e6)
