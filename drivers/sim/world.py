@@ -647,14 +647,17 @@ class PybulletWorld:
             qd = np.sign(qd0) * np.maximum(np.abs(qd0) - arm.stop_decel * h * steps, 0.0)
             travel = np.vstack([np.zeros(len(qd0)), np.cumsum(qd[1:], axis=0) * h])
         else:
-            qd = np.broadcast_to(qd0, (n + 1, len(qd0)))
+            qd0 = np.ascontiguousarray(qd0, dtype=np.float64)
+            # qd0 on every row (np.broadcast_to's view, made without its 2 us of argument handling)
+            qd = np.ndarray((n + 1, len(qd0)), np.float64, qd0, 0, (0, qd0.itemsize))
             travel = steps * (h * qd0)
         # the command moves monotonically per joint within a tick: clipping the sum = clipping every step
         lim = arm.model.limits
         q = np.minimum(np.maximum(arm.q_cmd + travel, lim.q_min), lim.q_max)
         np.add(q[:n] * kk, qd[:n] @ damp.T, out=offsets)
         offsets += arm.gravity_tau
-        arm.q_cmd_next, arm.qd_cmd_next = q[n].copy(), qd[n].copy()
+        arm.q_cmd_next = q[n].copy()
+        arm.qd_cmd_next = qd[n].copy() if arm.stopping else qd0  # not stopping: the command holds
 
     def _steps(self, n: int) -> np.ndarray:
         """The column [0, 1, .. n] (float), made once per substep count."""
@@ -751,7 +754,9 @@ class PybulletWorld:
         bk.gain_hinges -= bk.hinge_block
         np.multiply(jac.reshape(m, 3, dof).transpose(1, 0, 2)[:, :, None, :], _BOND_GAINS, out=bk.gain_bonds)
         f0 = -BOND_STIFFNESS * (np.asarray(pos) + r - bk.anchor)
-        y0 = np.concatenate([jac.T @ f0.reshape(-1), f0.T.reshape(-1)])
+        y0 = np.empty(dof + 3 * m)  # [J^T F0; F0 by axis]
+        np.matmul(jac.T, f0.reshape(-1), out=y0[:dof])
+        y0[dof:].reshape(3, m)[:] = f0.T
         # the hinges' rest angles over the remaining substeps (a freed flap's rest angle rises to its curl)
         if self._curling:
             steps = self._steps(n)[k0 + 1:]  # counted from the tick's start
@@ -759,7 +764,7 @@ class PybulletWorld:
             self._lin_q0_end = q0[-1].copy()
             rest = q0 - q
         else:
-            self._lin_q0_end = self.flap_q0.copy()
+            self._lin_q0_end = self.flap_q0  # never changed in place: a new array whenever it changes
             rest = np.empty((n - k0, nf))
             rest[:] = self.flap_q0 - q
         hinge = rest @ self.hinge_matrix.T  # row k - k0: substep k
