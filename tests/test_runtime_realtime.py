@@ -155,7 +155,8 @@ def test_overrun_log_is_bounded_and_classifies_by_cpu_share() -> None:
     s.add_overrun(2, 0.030, 0.0, 0.013, 0.0001, user_s=0.001)  # stalled
     s.add_overrun(3, 0.002, 0.0, 0.010, 0.025, user_s=0.002)  # started 25 ms late, then took 2 ms
     causes = s.summary()["overrun_causes"]
-    assert causes | {"worst": None} == {"woke_late": 1, "stalled": 1, "computing": 1, "logged": 3, "worst": None}
+    assert causes | {"worst": None, "log": None} == {"woke_late": 1, "stalled": 1, "computing": 1, "logged": 3,
+                                                   "worst": None, "log": None}
     assert causes["worst"][0]["tick"] in (1, 2) and causes["worst"][0]["late_ms"] == pytest.approx(13.0)
     assert s.overrun_log[0]["cpu_ms"] == pytest.approx(28.0) and s.overrun_log[0]["system_ms"] == pytest.approx(8.0)
     for k in range(OVERRUN_LOG + 10):
