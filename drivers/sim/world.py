@@ -244,6 +244,7 @@ class PybulletWorld:
         self.settle_steps = max(1, round(SETTLE_TIME / self.h))
         self._arm_buffers: dict[tuple, tuple[Any, ...]] = {}
         self._steps_cache: dict[int, np.ndarray] = {}
+        self._solve_cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self._bond_consts: _BondConstants | None = None
         self._tool_weight: np.ndarray | None = None  # the chisel's weight on the F/T, world axes
         self.reset_episode(sim.seed)
@@ -353,7 +354,7 @@ class PybulletWorld:
             arm.qd_cmd = np.zeros(arm.model.dof)
             arm.stopping = False
             arm.q, arm.qd = arm.q_home.copy(), np.zeros(arm.model.dof)
-            self._update_gravity(arm)
+        self._update_gravity(list(self.arms.values()))
         for name, body in ((self.chisel_arm, self.chisel), (self.gripper_arm, self.gripper)):
             if body is not None and name is not None:
                 arm = self.arms[name]
@@ -388,7 +389,7 @@ class PybulletWorld:
             self.c.stepSimulation()
         for arm in arms:
             self._read_arm(arm)
-            self._update_gravity(arm)
+        self._update_gravity(arms)
         self._read_ft()
 
     def _build_sheet(self, draw: EpisodeDraw) -> None:
@@ -561,7 +562,7 @@ class PybulletWorld:
             arm.q_cmd, arm.qd_cmd = arm.q_cmd_next, arm.qd_cmd_next
             arm.tau = tau[i0:i1].copy()
             self._read_arm(arm)
-            self._update_gravity(arm)
+        self._update_gravity(arms)
         self._update_grasp()
         self._update_fatigue()
         self.signals.update(self, math.sqrt(tick_peak2), np.array(peak))
@@ -673,31 +674,48 @@ class PybulletWorld:
         arm.q = np.array(q)
         arm.qd = np.array(qd)
 
-    def _update_gravity(self, arm: ArmSim) -> None:
-        """Gravity compensation and the implicit impedance matrices, once per control period."""
+    def _update_gravity(self, arms: list[ArmSim]) -> None:
+        """Gravity compensation and the implicit impedance matrices of ``arms``, once per control period (one
+        stacked solve for all of them: np.linalg.solve's argument and error-state handling cost more than the
+        7 x 7 solve itself)."""
+        if not arms:
+            return
         pin = _pinocchio()
-        model = arm.model
-        if arm.gravity_set:  # RobotModel.gravity less re-setting the (constant) gravity vector of the model
-            g = np.array(pin.computeGeneralizedGravity(model.model, model.data, arm.q))
-        else:
-            g = model.gravity(arm.q)
-            arm.gravity_set = True
-        mass = pin.crba(model.model, model.data, arm.q)
-        mass = np.where(arm.upper, mass, mass.T)  # crba fills the upper triangle
-        if arm.payload_mass > 0:
-            if arm.payload_id < 0 or arm.payload_up is None or arm.payload_up[0] != arm.payload_mass:
-                arm.payload_id = model.frame_id(arm.payload_frame)
-                # the payload's weight in the arm's base axes (constant while the payload is)
-                arm.payload_up = (arm.payload_mass,
-                                  model.base[:3, :3].T @ np.array([0.0, 0.0, arm.payload_mass * GRAVITY]))
-            jac = pin.computeFrameJacobian(model.model, model.data, arm.q, arm.payload_id,
-                                           pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]  # in the arm's base axes
-            g = g + jac.T @ arm.payload_up[1]
-            mass = mass + arm.payload_mass * (jac.T @ jac)
-        arm.gravity_tau = g
-        if arm.step_damping is None or arm.step_damping[0] != self.h:
-            arm.step_damping = (self.h, np.diag(self.h * arm.damping), arm.damping[:, None])
-        arm.implicit_damping = arm.step_damping[2] * np.linalg.solve(mass + arm.step_damping[1], mass)
+        lhs, rhs = self._solve_buffers(len(arms), len(arms[0].joints))
+        for i, arm in enumerate(arms):
+            model = arm.model
+            if arm.gravity_set:  # RobotModel.gravity less re-setting the (constant) gravity vector of the model
+                g = np.array(pin.computeGeneralizedGravity(model.model, model.data, arm.q))
+            else:
+                g = model.gravity(arm.q)
+                arm.gravity_set = True
+            mass = pin.crba(model.model, model.data, arm.q)
+            mass = np.where(arm.upper, mass, mass.T)  # crba fills the upper triangle
+            if arm.payload_mass > 0:
+                if arm.payload_id < 0 or arm.payload_up is None or arm.payload_up[0] != arm.payload_mass:
+                    arm.payload_id = model.frame_id(arm.payload_frame)
+                    # the payload's weight in the arm's base axes (constant while the payload is)
+                    arm.payload_up = (arm.payload_mass,
+                                      model.base[:3, :3].T @ np.array([0.0, 0.0, arm.payload_mass * GRAVITY]))
+                jac = pin.computeFrameJacobian(model.model, model.data, arm.q, arm.payload_id,
+                                               pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]  # in the base axes
+                g = g + jac.T @ arm.payload_up[1]
+                mass = mass + arm.payload_mass * (jac.T @ jac)
+            arm.gravity_tau = g
+            if arm.step_damping is None or arm.step_damping[0] != self.h:
+                arm.step_damping = (self.h, np.diag(self.h * arm.damping), arm.damping[:, None])
+            np.add(mass, arm.step_damping[1], out=lhs[i])  # M + h D
+            rhs[i] = mass
+        solved = np.linalg.solve(lhs, rhs)  # (M + h D)^-1 M, per arm
+        for i, arm in enumerate(arms):
+            arm.implicit_damping = arm.step_damping[2] * solved[i]
+
+    def _solve_buffers(self, count: int, dof: int) -> tuple[np.ndarray, np.ndarray]:
+        key = (count, dof)
+        bufs = self._solve_cache.get(key)
+        if bufs is None:
+            bufs = self._solve_cache[key] = (np.zeros((count, dof, dof)), np.zeros((count, dof, dof)))
+        return bufs
 
     def _sheet_state(self) -> tuple[tuple[float, ...], tuple[float, ...], tuple, tuple, tuple, tuple]:
         """(hinge angles, hinge rates, plate position, orientation, linear and angular velocity), read once."""
