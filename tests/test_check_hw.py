@@ -59,3 +59,26 @@ def test_a_bad_config_exits_2(tmp_path, capsys):
 
 def test_unknown_device_name_exits_2(capsys):
     assert main(["check-hw", "--cell", str(LAB), "--only", "nope"]) == 2
+
+
+class _Flaky:
+    """A device whose health reads ``states`` in turn, then the last one for good."""
+
+    def __init__(self, *states: str) -> None:
+        self.states = list(states)
+
+    def health(self):
+        from dpaftg_ctrl.devices import DeviceHealth
+
+        state = self.states.pop(0) if len(self.states) > 1 else self.states[0]
+        return DeviceHealth(True, 0.001, {}, state)
+
+
+def test_a_stream_stale_for_an_instant_is_noted_not_failed():
+    from dpaftg_ctrl.cli.hw import DeviceReport, _settled_health
+
+    rep = DeviceReport("ft", "force_sensor", "ati_netft")
+    assert _settled_health(_Flaky("stale", "stale", "streaming"), rep).state == "streaming"
+    assert rep.notes and "'stale'" in rep.notes[0] and not rep.faults
+    dead = DeviceReport("ft", "force_sensor", "ati_netft")
+    assert _settled_health(_Flaky("stale"), dead).state == "stale" and not dead.notes

@@ -39,6 +39,7 @@ FRI_EMULATOR = "dpaftg_ctrl.drivers.fri.emulator:FriControllerEmulator"
 BAD_STATES = ("closed", "connection_lost", "waiting", "waiting_for_controller", "stale", "reconnecting", "IDLE",
               "bus error")
 MAX_AGE_S = 0.5  # a sample older than this at the end of the check is a fault whatever the driver says
+RECOVERY_S = 0.3  # a device that reads bad at the end gets this long to show it recovers
 POLL_HZ = 500.0
 
 
@@ -84,6 +85,7 @@ class DeviceReport:
     errors: dict[str, int] = field(default_factory=dict)
     sample: str = ""
     faults: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -147,6 +149,29 @@ def _percentiles(values: list[float]) -> tuple[float | None, float | None]:
     return float(np.percentile(arr, 50)), float(np.percentile(arr, 99))
 
 
+def _bad(health: Any) -> bool:
+    return health.state in BAD_STATES or health.state.startswith("fault") or (
+        health.age_s is not None and health.age_s > MAX_AGE_S)
+
+
+def _settled_health(dev: Any, rep: DeviceReport) -> Any:
+    """The device's health, looked at again for up to RECOVERY_S when it reads bad: a stream that was stale
+    for one instant (a stall of the whole machine delays the device's emulator and its receiver alike)
+    recovers at once and is noted, not failed; a dead one stays bad and is a fault."""
+    health = dev.health()
+    if not _bad(health):
+        return health
+    first, t0 = health.state, time.monotonic()
+    while time.monotonic() - t0 < RECOVERY_S:
+        time.sleep(0.01)
+        health = dev.health()
+        if not _bad(health):
+            rep.notes.append(f"state {first!r} at the end of sampling, {health.state!r} "
+                             f"{(time.monotonic() - t0) * 1e3:.0f} ms later")
+            return health
+    return health
+
+
 def check_devices(cell: Any, duration: float = 2.0, registry: Any = None) -> list[DeviceReport]:
     """Connect to every device of ``cell`` (a CellConfig), sample for ``duration`` s, close; one report each."""
     from dpaftg_ctrl.clock import WallClock
@@ -172,7 +197,7 @@ def check_devices(cell: Any, duration: float = 2.0, registry: Any = None) -> lis
         poller.run(duration)
         for name, dev in devices.items():
             rep = reports[name]
-            health = dev.health()
+            health = _settled_health(dev, rep)
             rep.state, rep.age_s, rep.errors = health.state, health.age_s, dict(health.errors)
             rep.samples = poller.distinct[name]
             detail = dict(health.detail)
@@ -236,6 +261,8 @@ def print_report(reports: list[DeviceReport], out: Any = None) -> None:
             print(f"      sample   {r.sample}", file=out)
         if r.error:
             print(f"      error    {r.error}", file=out)
+        if r.notes:
+            print(f"      note     {'; '.join(r.notes)}", file=out)
         if r.faults:
             print(f"      faults   {'; '.join(r.faults)}", file=out)
     bad = [r.name for r in reports if not r.ok]
