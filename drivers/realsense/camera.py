@@ -11,6 +11,7 @@ connect time; a ``playback_file`` (a recording made by librealsense's recorder) 
 from __future__ import annotations
 
 import contextlib
+import logging
 import threading
 import time
 from typing import Any
@@ -27,6 +28,9 @@ __all__ = ["RealsenseCamera", "import_pyrealsense2"]
 
 COUNTERS = ("frames", "timeouts", "incomplete", "bad_frames", "reconnects", "reconnect_failures")
 WAIT_MS = 100
+CLOSE_TIMEOUT_S = 10.0  # how long close() waits for the capture thread to stop its pipeline
+
+log = logging.getLogger(__name__)
 
 
 def import_pyrealsense2() -> Any:
@@ -61,20 +65,28 @@ class RealsenseCamera(Camera):
         self._rs = import_pyrealsense2()
         self._latest.clear()
         self._meter.reset()
-        self._stop_event.clear()
-        self._start_pipeline()
+        self._stop_event = threading.Event()  # a capture thread left behind by the last close keeps its own
+        self._pipeline = self._start_pipeline()
         self._policy.started(self.clock.now())
-        self._thread = threading.Thread(target=self._capture_loop, name=f"realsense-{self.name}", daemon=True)
+        self._thread = threading.Thread(target=self._capture_loop, args=(self._stop_event,),
+                                        name=f"realsense-{self.name}", daemon=True)
         self._thread.start()
 
     def _close(self) -> None:
+        """The capture thread owns the pipeline once it runs: it stops it on its way out. Stopping it from
+        here while that thread is inside the SDK (a restart under way, say) aborted the process in
+        librealsense; a thread still in the SDK after CLOSE_TIMEOUT_S is left to stop it when it returns."""
         self._stop_event.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
-        self._stop_pipeline()
+        thread, self._thread = self._thread, None
+        if thread is None:
+            self._stop_pipeline()
+            return
+        thread.join(timeout=CLOSE_TIMEOUT_S)
+        if thread.is_alive():
+            log.warning("camera '%s': the capture thread is still inside pyrealsense2 after %.0f s; it stops the "
+                        "pipeline when it returns", self.name, CLOSE_TIMEOUT_S)
 
-    def _start_pipeline(self) -> None:
+    def _start_pipeline(self) -> Any:
         rs, cfg = self._rs, self.config
         pipeline, rs_config = rs.pipeline(), rs.config()
         if cfg.playback_file:
@@ -106,7 +118,7 @@ class RealsenseCamera(Camera):
                 pipeline.stop()
             raise DeviceError(f"camera '{self.name}': {source}: {exc}") from exc
         self._align = rs.align(rs.stream.color) if cfg.depth else None
-        self._pipeline = pipeline
+        return pipeline
 
     def _require_connected_serial(self) -> None:
         """Fail at once, listing what is there, rather than in the SDK's long wait for a missing device."""
@@ -141,22 +153,26 @@ class RealsenseCamera(Camera):
                 pipeline.stop()
 
     # -- capture thread -------------------------------------------------------------------------------
-    def _capture_loop(self) -> None:
+    def _capture_loop(self, stop: threading.Event) -> None:
         rs = self._rs
-        while not self._stop_event.is_set():
-            pipeline = self._pipeline
-            now = self.clock.now()
-            if pipeline is None or self._policy.due(now):
-                self._reconnect(now)
-                continue
-            try:
-                ok, frames = pipeline.try_wait_for_frames(WAIT_MS)
-            except RuntimeError:
-                ok, frames = False, None
-            if not ok:
-                self.errors.inc("timeouts")
-                continue
-            self._handle(rs, frames)
+        try:
+            while not stop.is_set():
+                pipeline = self._pipeline
+                now = self.clock.now()
+                if pipeline is None or self._policy.due(now):
+                    self._reconnect(now, stop)
+                    continue
+                try:
+                    ok, frames = pipeline.try_wait_for_frames(WAIT_MS)
+                except RuntimeError:
+                    ok, frames = False, None
+                if not ok:
+                    self.errors.inc("timeouts")
+                    continue
+                self._handle(rs, frames)
+        finally:
+            if stop is self._stop_event:  # not a thread left behind by an earlier close: the pipeline is ours
+                self._stop_pipeline()
 
     def _handle(self, rs: Any, frames: Any) -> None:
         host_unix = time.time()
@@ -185,16 +201,21 @@ class RealsenseCamera(Camera):
         self._meter.record(now, latency)
         self._policy.frame(now)
 
-    def _reconnect(self, now: float) -> None:
+    def _reconnect(self, now: float, stop: threading.Event) -> None:
         self._reconnecting = True
         self._stop_pipeline()
         try:
-            self._start_pipeline()
+            pipeline = self._start_pipeline()
         except DeviceError:
             self.errors.inc("reconnect_failures")
             wait = self._policy.failed(now)
-            self._stop_event.wait(wait)
+            stop.wait(wait)
             return
+        if stop.is_set():  # closed while starting: this pipeline was never handed out
+            with contextlib.suppress(RuntimeError):
+                pipeline.stop()
+            return
+        self._pipeline = pipeline
         self.errors.inc("reconnects")
         self._policy.started(self.clock.now())
         self._reconnecting = False
