@@ -71,3 +71,40 @@ def test_a_missing_camera_fails_clearly():
     with pytest.raises(DeviceError, match="serial 999999999999"):
         cam.connect()
     assert not cam.connected
+
+
+def test_close_during_a_restart_leaves_the_pipeline_to_the_capture_thread(recording, monkeypatch):
+    """close() while the capture thread is inside the SDK restarting the stream must not stop a pipeline
+    from the closing thread (librealsense aborted the process so); the capture thread stops what it made."""
+    import threading
+
+    from dpaftg_ctrl.drivers.realsense import camera as camera_module
+
+    monkeypatch.setattr(camera_module, "CLOSE_TIMEOUT_S", 0.2)
+    cam = make_camera(recording, playback_repeat=False, frame_timeout=0.2)
+    main = threading.current_thread()
+    entered, release = threading.Event(), threading.Event()
+    stops: list[str] = []
+
+    class SlowPipeline:  # what the SDK hands back once the restart returns
+        def stop(self) -> None:
+            stops.append(threading.current_thread().name)
+
+    real_start = cam._start_pipeline
+
+    def start():
+        if threading.current_thread() is main:
+            return real_start()
+        entered.set()  # the recording ended: the capture thread restarts the stream ...
+        release.wait(10)  # ... and stays in the "SDK" past close()'s wait
+        return SlowPipeline()
+
+    cam._start_pipeline = start
+    with cam:
+        assert entered.wait(10)
+    assert not cam.connected and stops == []  # close() returned without touching the restart's pipeline
+    release.set()
+    deadline = time.monotonic() + 10
+    while not stops and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert stops == ["realsense-global_left"]  # the capture thread stopped what it had just made
