@@ -66,6 +66,7 @@ class RealsenseCamera(Camera):
         self._latest.clear()
         self._meter.reset()
         self._stop_event = threading.Event()  # a capture thread left behind by the last close keeps its own
+        self._reconnecting = False
         self._pipeline = self._start_pipeline()
         self._policy.started(self.clock.now())
         self._thread = threading.Thread(target=self._capture_loop, args=(self._stop_event,),
@@ -155,6 +156,7 @@ class RealsenseCamera(Camera):
     # -- capture thread -------------------------------------------------------------------------------
     def _capture_loop(self, stop: threading.Event) -> None:
         rs = self._rs
+        pipeline = None
         try:
             while not stop.is_set():
                 pipeline = self._pipeline
@@ -173,6 +175,9 @@ class RealsenseCamera(Camera):
         finally:
             if stop is self._stop_event:  # not a thread left behind by an earlier close: the pipeline is ours
                 self._stop_pipeline()
+            elif pipeline is not None and pipeline is not self._pipeline:  # left behind: stop only our own
+                with contextlib.suppress(RuntimeError):
+                    pipeline.stop()
 
     def _handle(self, rs: Any, frames: Any) -> None:
         host_unix = time.time()
@@ -202,6 +207,8 @@ class RealsenseCamera(Camera):
         self._policy.frame(now)
 
     def _reconnect(self, now: float, stop: threading.Event) -> None:
+        if stop.is_set():  # closed meanwhile: the pipeline may already be a later connection's
+            return
         self._reconnecting = True
         self._stop_pipeline()
         try:
