@@ -149,9 +149,14 @@ def _percentiles(values: list[float]) -> tuple[float | None, float | None]:
     return float(np.percentile(arr, 50)), float(np.percentile(arr, 99))
 
 
-def _bad(health: Any) -> bool:
-    return health.state in BAD_STATES or health.state.startswith("fault") or (
-        health.age_s is not None and health.age_s > MAX_AGE_S)
+def _health_faults(health: Any) -> list[str]:
+    """What is wrong with a device's health at the end of the check (empty: nothing)."""
+    faults = []
+    if health.age_s is not None and health.age_s > MAX_AGE_S:
+        faults.append(f"newest sample {health.age_s:.3f} s old")
+    if health.state in BAD_STATES or health.state.startswith("fault"):
+        faults.append(f"state {health.state}")
+    return faults
 
 
 def _settled_health(dev: Any, rep: DeviceReport) -> Any:
@@ -159,13 +164,13 @@ def _settled_health(dev: Any, rep: DeviceReport) -> Any:
     for one instant (a stall of the whole machine delays the device's emulator and its receiver alike)
     recovers at once and is noted, not failed; a dead one stays bad and is a fault."""
     health = dev.health()
-    if not _bad(health):
+    if not _health_faults(health):
         return health
     first, t0 = health.state, time.monotonic()
     while time.monotonic() - t0 < RECOVERY_S:
         time.sleep(0.01)
         health = dev.health()
-        if not _bad(health):
+        if not _health_faults(health):
             rep.notes.append(f"state {first!r} at the end of sampling, {health.state!r} "
                              f"{(time.monotonic() - t0) * 1e3:.0f} ms later")
             return health
@@ -215,10 +220,7 @@ def check_devices(cell: Any, duration: float = 2.0, registry: Any = None) -> lis
             rep.sample = "" if sample is None else describe_sample(sample)
             if sample is None:
                 rep.faults.append("no sample")
-            if health.age_s is not None and health.age_s > MAX_AGE_S:
-                rep.faults.append(f"newest sample {health.age_s:.3f} s old")
-            if health.state in BAD_STATES or health.state.startswith("fault"):
-                rep.faults.append(f"state {health.state}")
+            rep.faults += _health_faults(health)
     finally:
         for dev in devices.values():
             with contextlib.suppress(Exception):
