@@ -382,10 +382,10 @@ class PybulletWorld:
         n = max(1, round(duration / self.h))
         arms = list(self.arms.values())
         law, offsets, limits, tau = self._prepare_arms(arms, n)
-        bodies = self._arm_blocks(arms)
+        arm_step = self._arm_stepper(self._arm_blocks(arms), law, limits, tau)
         for k in range(n):
             if arms:
-                self._arm_step(bodies, law, offsets[k], limits, tau)
+                arm_step(offsets[k])
             self.c.stepSimulation()
         for arm in arms:
             self._read_arm(arm)
@@ -514,9 +514,7 @@ class PybulletWorld:
         weight = self.chisel.mass * GRAVITY if self.chisel is not None else 0.0
         history = self.ft_history
         step_sim, constraint_state = c.stepSimulation, c.getConstraintState
-        get_joints, control, torque = c.getJointStates, c.setJointMotorControlArray, p.TORQUE_CONTROL
-        matmul, add, maximum, minimum, array = np.matmul, np.add, np.maximum, np.minimum, np.array
-        tau_lo, tau_hi = limits
+        arm_step = self._arm_stepper(bodies, law, limits, tau)
         tick_peak2, peak = 0.0, (0.0, 0.0, 0.0)
         ft = None
         sheet = self.sheet is not None
@@ -525,17 +523,8 @@ class PybulletWorld:
             state = self._sheet_state()
             self._linearize_sheet(0, n, state)
         for k in range(n):
-            if arms:  # _arm_step, inlined (this loop is the hot path)
-                x: tuple[float, ...] = ()
-                for body, joints, _, _ in bodies:
-                    q, qd, _, _ = zip(*get_joints(body, joints), strict=False)
-                    x += q + qd
-                matmul(law, array(x), out=tau)
-                add(tau, offsets[k], out=tau)
-                minimum(maximum(tau, tau_lo, out=tau), tau_hi, out=tau)
-                forces = tau.tolist()
-                for body, joints, i0, i1 in bodies:
-                    control(body, joints, torque, forces=forces[i0:i1])
+            if arms:
+                arm_step(offsets[k])
             if sheet:
                 self._sheet_step(k, n, state)  # substep 0 reuses the state the map was made at
                 state = None
@@ -572,23 +561,28 @@ class PybulletWorld:
             except Exception as exc:  # the device's next read makes the sample again and reports the error
                 log.debug("sample hook %r failed: %s", hook, exc)
 
-    def _arm_step(self, bodies: list[tuple[int, list[int], int, int]], law: np.ndarray, offset: np.ndarray,
-                  limits: tuple[np.ndarray, np.ndarray], tau: np.ndarray) -> None:
-        """Read every arm, apply its impedance torque (clipped to ``limits``, low and high) for one physics
-        step; the torque is written into ``tau``."""
-        c = self.c
-        get = c.getJointStates
-        x: tuple[float, ...] = ()
-        for body, joints, _, _ in bodies:
-            q, qd, _, _ = zip(*get(body, joints), strict=True)
-            x += q + qd
-        np.matmul(law, np.array(x), out=tau)
-        tau += offset
-        np.minimum(np.maximum(tau, limits[0], out=tau), limits[1], out=tau)
-        forces = tau.tolist()
-        control = c.setJointMotorControlArray
-        for body, joints, i0, i1 in bodies:
-            control(body, joints, p.TORQUE_CONTROL, forces=forces[i0:i1])
+    def _arm_stepper(self, bodies: list[tuple[int, list[int], int, int]], law: np.ndarray,
+                     limits: tuple[np.ndarray, np.ndarray], tau: np.ndarray) -> Callable[[np.ndarray], None]:
+        """``step(offset)``: read every arm, apply its impedance torque ``law @ [q; qd] + offset`` (clipped to
+        ``limits``, low and high, written into ``tau``) for one physics step. A closure with its names bound:
+        it runs every substep, the hot path of the physics loop."""
+        get_joints, control, torque = self.c.getJointStates, self.c.setJointMotorControlArray, p.TORQUE_CONTROL
+        matmul, add, maximum, minimum, array = np.matmul, np.add, np.maximum, np.minimum, np.array
+        tau_lo, tau_hi = limits
+
+        def step(offset: np.ndarray) -> None:
+            x: tuple[float, ...] = ()
+            for body, joints, _, _ in bodies:
+                q, qd, _, _ = zip(*get_joints(body, joints), strict=True)
+                x += q + qd
+            matmul(law, array(x), out=tau)
+            add(tau, offset, out=tau)
+            minimum(maximum(tau, tau_lo, out=tau), tau_hi, out=tau)
+            forces = tau.tolist()
+            for body, joints, i0, i1 in bodies:
+                control(body, joints, torque, forces=forces[i0:i1])
+
+        return step
 
     @staticmethod
     def _arm_blocks(arms: list[ArmSim]) -> list[tuple[int, list[int], int, int]]:
