@@ -22,7 +22,7 @@ __all__ = ["AblationConfig", "DataConfig", "DpaftgConfig", "MotionConfig", "Plan
 class DataConfig(StrictModel):
     horizon: int = Field(12, ge=2, description="H: control steps per skill window (one planner period at 60/5 Hz)")
     history_steps: int = Field(12, ge=1, description="T_h: control steps of joint and force history")
-    image_size: tuple[int, int] = Field((96, 96), description="(height, width) the planner's images are resized to")
+    image_size: tuple[int, int] = Field((64, 64), description="(height, width) the planner's images are resized to")
     cameras: tuple[str, ...] | None = Field(None, description="cameras the planner sees; None: all of the dataset")
     window_stride: int = Field(2, ge=1, description="control steps between VQ-VAE / motion training windows")
     val_fraction: float = Field(0.1, ge=0.0, lt=1.0, description="episodes held out for validation")
@@ -53,29 +53,37 @@ class VqvaeConfig(StrictModel):
     kmeans_iters: int = Field(20, ge=1)
     dead_code_threshold: float = Field(1.0, ge=0.0, description="EMA assignments below which a code is restarted")
     restart_every: int = Field(50, ge=1, description="optimiser steps between dead-code checks")
-    train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=40, batch_size=256, lr=2e-3,
-                                                                   max_minutes=8))
+    train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=30, batch_size=256, lr=2e-3))
 
 
 class PlannerConfig(StrictModel):
     latent_horizon: int = Field(1, ge=1, description="future latents denoised jointly (the first is published)")
+    lead_steps: int = Field(6, ge=0, description="control steps between a plan's observation and the skill "
+                            "window it targets: the planner latency it is trained for (6 = 0.1 s at 60 Hz)")
     unet_channels: tuple[int, ...] = Field((64, 128), min_length=1)
     kernel_size: int = Field(3, ge=1)
     step_embed_dim: int = Field(64, ge=4)
-    image_feature_dim: int = Field(64, ge=1, description="per-camera feature after the ResNet-18")
+    image_backbone: Literal["keypoints", "resnet18_gn"] = Field(
+        "keypoints", description="compact spatial-softmax CNN trained end to end (CPU), or the paper's ResNet-18-GN")
+    keypoints: int = Field(32, ge=1, description="spatial-softmax keypoints per camera (keypoints backbone)")
+    keypoint_channels: int = Field(16, ge=4, description="width of the keypoint CNN's first layer")
+    image_shift: int = Field(4, ge=0, description="random-shift augmentation in training, pixels (0: off)")
+    image_feature_dim: int = Field(64, ge=1, description="per-camera feature after the image backbone")
     image_encoder_weights: Path | None = Field(None, description="local safetensors file: ResNet-18 weights, frozen")
     image_groups: int = Field(8, ge=1, description="GroupNorm groups of the ResNet-18")
     image_encoder: Literal["shared", "per_camera"] = Field(
         "shared", description="one ResNet-18 over the batch of all cameras (faster) or one per camera")
+    joint_history: bool = Field(True, description="the history 1D-CNN reads the T_h joint history beside the "
+                                "force history (the paper's o_slow); False: only the current q")
     force_feature_dim: int = Field(32, ge=1)
     force_channels: int = Field(32, ge=1)
-    train_steps: int = Field(100, ge=2, description="diffusion steps of the DDPM forward process")
+    train_steps: int = Field(20, ge=2, description="diffusion steps of the DDPM forward process")
     beta_schedule: Literal["squaredcos_cap_v2", "linear"] = "squaredcos_cap_v2"
-    sampler: Literal["ddim", "ddpm"] = "ddim"
+    sampler: Literal["ddim", "ddpm"] = "ddpm"
     ddim_steps: int = Field(8, ge=1)
     ddim_eta: float = Field(0.0, ge=0.0)
     clip_sample: float | None = Field(3.0, gt=0, description="clip the predicted clean latent (normalised units)")
-    train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=60, batch_size=64, lr=3e-4,
+    train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=100, batch_size=128, lr=1e-3,
                                                                    weight_decay=1e-6))
 
     @model_validator(mode="after")
@@ -88,12 +96,12 @@ class PlannerConfig(StrictModel):
 class MotionConfig(StrictModel):
     noise_force: float = Field(0.1, ge=0.0, description="std of the Gaussian noise on F_t (normalised units)")
     noise_q: float = Field(0.05, ge=0.0, description="std of the noise on q_t (normalised units)")
-    noise_qd: float = Field(0.1, ge=0.0, description="std of the noise on qdot_t (normalised units)")
+    noise_qd: float = Field(1.0, ge=0.0, description="std of the noise on qdot_t (normalised units); as large as "
+                            "qdot's own spread, so that pi_motion cannot copy qdot_t into a_t")
     hidden_reset: Literal["plan", "episode"] = Field(
         "plan", description="start each new plan from the decoder's initial state, or carry h across plans")
     sequence_windows: int = Field(2, ge=1, description="windows per training sequence (hidden_reset: episode)")
-    train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=20, batch_size=256, lr=5e-4,
-                                                                   max_minutes=5))
+    train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=20, batch_size=256, lr=5e-4))
 
 
 class AblationConfig(StrictModel):

@@ -58,7 +58,8 @@ class DpaftgModel(nn.Module):
         if cfg.ablation.fixed_skill is None:
             pcfg = cfg.planner if load_image_weights else cfg.planner.model_copy(update={"image_encoder_weights": None})
             self.planner = TaskPlanner(pcfg, latent_dim=v.latent_dim, cameras=dims.cameras,
-                                       force_dim=dims.force_dim, q_dim=dims.joint_dim)
+                                       force_dim=dims.force_dim, q_dim=dims.joint_dim,
+                                       image_size=tuple(cfg.data.image_size))
             if not load_image_weights and cfg.planner.image_encoder_weights is not None:
                 self.planner.encoder.frozen = True
                 self.planner.encoder.backbones.requires_grad_(False)

@@ -22,14 +22,18 @@ __all__ = ["TaskPlanner"]
 
 
 class TaskPlanner(nn.Module):
-    def __init__(self, cfg: PlannerConfig, *, latent_dim: int, cameras: int, force_dim: int, q_dim: int) -> None:
+    def __init__(self, cfg: PlannerConfig, *, latent_dim: int, cameras: int, force_dim: int, q_dim: int,
+                 image_size: tuple[int, int] = (96, 96)) -> None:
         super().__init__()
         self.cfg = cfg
         self.latent_dim = latent_dim
         self.encoder = SlowObsEncoder(cameras, force_dim, q_dim, image_feature_dim=cfg.image_feature_dim,
                                       force_feature_dim=cfg.force_feature_dim, force_channels=cfg.force_channels,
                                       groups=cfg.image_groups, shared=cfg.image_encoder == "shared",
-                                      weights=cfg.image_encoder_weights)
+                                      weights=cfg.image_encoder_weights, backbone=cfg.image_backbone,
+                                      image_size=image_size, keypoints=cfg.keypoints,
+                                      keypoint_channels=cfg.keypoint_channels, image_shift=cfg.image_shift,
+                                      joint_history=cfg.joint_history)
         self.unet = ConditionalUnet1D(latent_dim, self.encoder.out_dim, cfg.unet_channels, cfg.kernel_size,
                                       cfg.step_embed_dim)
         self.schedule = NoiseSchedule(cfg.train_steps, cfg.beta_schedule)
@@ -37,7 +41,7 @@ class TaskPlanner(nn.Module):
     def condition(self, images: torch.Tensor | None, force_hist: torch.Tensor, q_hist: torch.Tensor,
                   image_feats: torch.Tensor | None = None) -> torch.Tensor:
         """The FiLM condition: the slow context encoded (the current q is the history's last row)."""
-        return self.encoder(images, force_hist, q_hist[:, -1], image_feats)
+        return self.encoder(images, force_hist, q_hist[:, -1], image_feats, q_hist=q_hist)
 
     def loss(self, cond: torch.Tensor, target: torch.Tensor, generator: torch.Generator | None = None
              ) -> torch.Tensor:

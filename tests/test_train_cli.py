@@ -21,9 +21,10 @@ motion: {train: {epochs: 2, batch_size: 32}}
 
 
 def test_default_config_file_is_the_built_in_default():
-    assert load_policy_config("configs/policies/dpaftg.yaml").model_dump() == DpaftgConfig(
-        planner={"train": {"epochs": 60, "batch_size": 64, "lr": 3e-4, "weight_decay": 1e-6, "max_minutes": 15}}
-    ).model_dump()
+    cfg = load_policy_config("configs/policies/dpaftg.yaml")
+    assert cfg.model_dump() == DpaftgConfig().model_dump()
+    # budgets are counted in epochs, so the same config trains the same model on any machine
+    assert all(t.max_minutes is None for t in (cfg.vqvae.train, cfg.planner.train, cfg.motion.train))
 
 
 def test_train_command_runs_all_stages_writes_plots_and_resumes(tmp_path, capsys):

@@ -9,12 +9,13 @@ device: cpu
 data:
   horizon: 24                   # chunk length in control steps (0.4 s at 60 Hz; one plan period is 12)
   history_steps: 12             # T_h of the joint (and force) history
-  image_size: [96, 96]
+  image_size: [64, 64]
   cameras: null                 # null: every camera of the dataset
   window_stride: 2              # unused by DP (one sample per planner step)
   val_fraction: 0.1
 diffusion:                      # the slow-context encoder, the FiLM 1D U-Net and the noise schedule
   latent_horizon: 1             # unused (the chunk length is data.horizon); leave at 1
+  lead_steps: 0                 # unused by the chunk baselines (DPA-FTG trains its planner for its latency)
   unet_channels: [64, 128, 256]
   kernel_size: 3
   step_embed_dim: 64
@@ -30,4 +31,4 @@ diffusion:                      # the slow-context encoder, the FiLM 1D U-Net an
   ddim_steps: 8
   ddim_eta: 0.0
   clip_sample: 3.0
-  train: {epochs: 60, batch_size: 64, lr: 0.0003, weight_decay: 1.0e-6, max_minutes: 15}
+  train: {epochs: 60, batch_size: 64, lr: 0.0003, weight_decay: 1.0e-6}

@@ -7,7 +7,7 @@ device: cpu                     # or cuda / cuda:1; several GPUs: torchrun --npr
 data:
   horizon: 12                   # H: one planner period (60 Hz / 5 Hz)
   history_steps: 12             # T_h of the planner's joint and force history
-  image_size: [96, 96]
+  image_size: [64, 64]          # what the planner sees (the cameras record 96x96)
   cameras: null                 # null: every camera of the dataset
   window_stride: 2
   val_fraction: 0.1
@@ -25,9 +25,10 @@ vqvae:
   kmeans_iters: 20
   dead_code_threshold: 1.0
   restart_every: 50
-  train: {epochs: 40, batch_size: 256, lr: 0.002, max_minutes: 8}
+  train: {epochs: 30, batch_size: 256, lr: 0.002}
 planner:
   latent_horizon: 1             # one latent per plan (see docs/learning.md)
+  lead_steps: 6                 # the plan targets the skill window due when it arrives: 0.1 s latency at 60 Hz
   unet_channels: [64, 128]
   kernel_size: 3
   step_embed_dim: 64
@@ -35,22 +36,23 @@ planner:
   image_feature_dim: 64
   image_encoder_weights: null   # a local safetensors file: frozen ResNet-18 weights; null: trained
   image_groups: 8
+  joint_history: true           # the history CNN reads q_{t-T_h:t} beside F_{t-T_h:t} (the paper's o_slow)
   force_feature_dim: 32
   force_channels: 32
-  train_steps: 100
+  train_steps: 20               # diffusion steps; DDPM samples all of them at 5 Hz (~30 ms on this CPU)
   beta_schedule: squaredcos_cap_v2
-  sampler: ddim
+  sampler: ddpm
   ddim_steps: 8
   ddim_eta: 0.0
   clip_sample: 3.0
-  train: {epochs: 60, batch_size: 64, lr: 0.0003, weight_decay: 1.0e-6, max_minutes: 15}
+  train: {epochs: 100, batch_size: 128, lr: 0.001, weight_decay: 1.0e-6}
 motion:
   noise_force: 0.1
   noise_q: 0.05
-  noise_qd: 0.1
+  noise_qd: 1.0                 # as large as qdot's own spread: else pi_motion copies qdot_t (a_t ~ qdot_t, R^2 0.86-0.99)
   hidden_reset: plan
   sequence_windows: 2
-  train: {epochs: 20, batch_size: 256, lr: 0.0005, max_minutes: 5}
+  train: {epochs: 20, batch_size: 256, lr: 0.0005}
 ablation:
   fixed_skill: null             # an int or most_used: no task selection
   no_force: false               # no F_t in pi_motion

@@ -8,7 +8,7 @@ fast_hz: 20.0                   # the fast reactive policy's rate (must divide t
 data:
   horizon: 24                   # action chunk encoded by the tokenizer, in control steps
   history_steps: 12
-  image_size: [96, 96]
+  image_size: [64, 64]
   cameras: null
   window_stride: 2              # tokenizer training windows
   val_fraction: 0.1
@@ -22,6 +22,7 @@ tokenizer:
   train: {epochs: 40, batch_size: 256, lr: 0.001}
 diffusion:
   latent_horizon: 1             # unused (the latent chunk length follows from the tokenizer); leave at 1
+  lead_steps: 0                 # unused by the chunk baselines (DPA-FTG trains its planner for its latency)
   unet_channels: [64, 128, 256]
   kernel_size: 3
   step_embed_dim: 64
@@ -37,4 +38,4 @@ diffusion:
   ddim_steps: 8
   ddim_eta: 0.0
   clip_sample: 3.0
-  train: {epochs: 60, batch_size: 64, lr: 0.0003, weight_decay: 1.0e-6, max_minutes: 15}
+  train: {epochs: 60, batch_size: 64, lr: 0.0003, weight_decay: 1.0e-6}

@@ -42,7 +42,9 @@ class BcNet(nn.Module):
         weights = cfg.image_encoder_weights if load_image_weights else None
         self.encoder = SlowObsEncoder(len(spec.camera_order), 0, 0, image_feature_dim=cfg.image_feature_dim,
                                       groups=cfg.image_groups, shared=cfg.image_encoder == "shared",
-                                      weights=weights)
+                                      weights=weights, backbone=cfg.image_backbone,
+                                      image_size=tuple(cfg.data.image_size), keypoints=cfg.keypoints,
+                                      keypoint_channels=cfg.keypoint_channels, image_shift=cfg.image_shift)
         if not load_image_weights and cfg.image_encoder_weights is not None:
             self.encoder.frozen = True
             self.encoder.backbones.requires_grad_(False)

@@ -29,8 +29,10 @@ def _chunk_data() -> DataConfig:
 
 
 def _diffusion() -> PlannerConfig:
-    return PlannerConfig(unet_channels=(64, 128, 256), train=TrainConfig(epochs=60, batch_size=64, lr=3e-4,
-                                                                          weight_decay=1e-6, max_minutes=15))
+    # Diffusion Policy's own settings: 100 DDPM training steps, DDIM at inference, no latent lead
+    return PlannerConfig(unet_channels=(64, 128, 256), train_steps=100, sampler="ddim", lead_steps=0,
+                         train=TrainConfig(epochs=60, batch_size=64, lr=3e-4,
+                                                                          weight_decay=1e-6))
 
 
 def _check_latent_horizon(diffusion: PlannerConfig, policy: str) -> None:
@@ -107,20 +109,24 @@ class RdpConfig(StrictModel):
 class BcDataConfig(StrictModel):
     """BC's samples: every ``window_stride``-th control row with the newest frame of each camera."""
 
-    image_size: tuple[int, int] = Field((96, 96), description="(height, width) the images are resized to")
+    image_size: tuple[int, int] = Field((64, 64), description="(height, width) the images are resized to")
     cameras: tuple[str, ...] | None = Field(None, description="cameras BC sees; None: all of the dataset")
     window_stride: int = Field(1, ge=1, description="control rows between training samples")
     val_fraction: float = Field(0.1, ge=0.0, lt=1.0, description="episodes held out for validation")
 
 
 class BcConfig(StrictModel):
-    """Behaviour cloning at the control rate: newest frame of each camera (ResNet-18-GN) + [F_t, q_t, qdot_t]
-    -> [joint velocities, gripper widths], trained by regression."""
+    """Behaviour cloning at the control rate: newest frame of each camera (the same image backbone as
+    DPA-FTG's planner) + [F_t, q_t, qdot_t] -> [joint velocities, gripper widths], trained by regression."""
 
     policy: Literal["bc"] = "bc"
     seed: int = 0
     device: str = "cpu"
     data: BcDataConfig = Field(default_factory=BcDataConfig)
+    image_backbone: Literal["keypoints", "resnet18_gn"] = "keypoints"
+    keypoints: int = Field(32, ge=1)
+    keypoint_channels: int = Field(16, ge=4)
+    image_shift: int = Field(4, ge=0, description="random-shift augmentation in training, pixels")
     image_feature_dim: int = Field(64, ge=1)
     image_encoder_weights: Path | None = Field(None, description="local safetensors ResNet-18 weights, frozen")
     image_groups: int = Field(8, ge=1)
@@ -129,9 +135,8 @@ class BcConfig(StrictModel):
     layers: int = Field(3, ge=2)
     noise_force: float = Field(0.1, ge=0.0)
     noise_q: float = Field(0.05, ge=0.0)
-    noise_qd: float = Field(0.1, ge=0.0)
-    train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=30, batch_size=256, lr=1e-3,
-                                                                   max_minutes=15))
+    noise_qd: float = Field(1.0, ge=0.0, description="as DPA-FTG's pi_motion: qdot's own spread")
+    train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=30, batch_size=256, lr=1e-3))
 
 
 BaselineConfig = DiffusionPolicyConfig | RdpConfig | BcConfig

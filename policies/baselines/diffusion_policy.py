@@ -47,7 +47,8 @@ def chunk_planner(cfg: Any, spec: DatasetSpec, *, length: int, out_dim: int, use
     if not load_image_weights:
         pcfg = pcfg.model_copy(update={"image_encoder_weights": None})
     planner = TaskPlanner(pcfg, latent_dim=out_dim, cameras=len(spec.camera_order),
-                          force_dim=spec.wrench_dim if uses_force else 0, q_dim=spec.action_dim)
+                          force_dim=spec.wrench_dim if uses_force else 0, q_dim=spec.action_dim,
+                          image_size=tuple(cfg.data.image_size))
     if not load_image_weights and cfg.diffusion.image_encoder_weights is not None:
         planner.encoder.frozen = True  # same graph as in training: the backbone stays frozen
         planner.encoder.backbones.requires_grad_(False)

@@ -102,7 +102,13 @@ def slow_rows(ep: EpisodeArrays, spec: DatasetSpec, horizon: int) -> list[int]:
 
 
 def build_slow_contexts(episodes: Sequence[EpisodeArrays], spec: DatasetSpec, norms: NormalizerSet, *,
-                        horizon: int, history_steps: int, latent_horizon: int) -> SlowContexts:
+                        horizon: int, history_steps: int, latent_horizon: int, lead_steps: int = 0
+                        ) -> SlowContexts:
+    """One sample per planner step; its targets are the skill windows from ``lead_steps`` rows after it on.
+
+    ``lead_steps`` is the planner's latency in control steps: a plan made from the observation at row i
+    reaches the motion policy at i + lead, so it should carry the skill of the window starting there.
+    """
     imgs: list[np.ndarray] = []
     fh: list[np.ndarray] = []
     qh: list[np.ndarray] = []
@@ -124,7 +130,7 @@ def build_slow_contexts(episodes: Sequence[EpisodeArrays], spec: DatasetSpec, no
                 imgs.append(np.stack(frames))
             ep_idx.append(e)
             rows_out.append(i)
-            targets.append(np.minimum(i + horizon * np.arange(latent_horizon), n - horizon))
+            targets.append(np.minimum(i + lead_steps + horizon * np.arange(latent_horizon), n - horizon))
     if not rows_out:
         raise ValueError("no planner step with a full skill window (episodes too short?)")
     n_s = len(rows_out)
