@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import math
+import types
+import typing
 from typing import Annotated, Any, TypeVar
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import PydanticCustomError
 
 from dpaftg_ctrl.config.errors import ConfigError, ConfigFault
 from dpaftg_ctrl.config.yaml_source import YamlSource
@@ -17,6 +20,39 @@ class StrictModel(BaseModel):
     """Base of every config model: unknown keys refused, NaN and inf refused, immutable."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True, validate_default=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_booleans_as_numbers(cls, data: Any) -> Any:
+        """pydantic reads ``true`` as 1 for an int or float field: a boolean where no boolean belongs is refused
+        (YAML 1.1's ``yes``/``on`` never get this far: the loader refuses them)."""
+        if isinstance(data, dict):
+            for name, value in data.items():
+                field = cls.model_fields.get(name) if isinstance(name, str) else None
+                if field is not None and _has_bool(value) and not _admits_bool(field.annotation):
+                    raise PydanticCustomError("bool_as_number", "a boolean where a number or text belongs "
+                                              "(write the value itself)", {"key": name})
+        return data
+
+
+def _has_bool(value: Any) -> bool:
+    if isinstance(value, bool):
+        return True
+    return isinstance(value, list | tuple) and any(isinstance(v, bool) for v in value)
+
+
+def _admits_bool(annotation: Any) -> bool:
+    """Whether a field's type accepts a bool as such (bool itself, Any, object, a union or tuple holding it)."""
+    if annotation is bool or annotation is Any or annotation is object:
+        return True
+    origin = typing.get_origin(annotation)
+    if origin is Annotated:
+        return _admits_bool(typing.get_args(annotation)[0])
+    if origin is typing.Literal:
+        return any(isinstance(a, bool) for a in typing.get_args(annotation))
+    if origin in (typing.Union, types.UnionType, tuple, list, dict):
+        return any(_admits_bool(a) for a in typing.get_args(annotation) if a is not Ellipsis)
+    return False
 
 
 def _positive(v: float) -> float:
@@ -90,6 +126,9 @@ def validate_source(model: type[M], source: YamlSource, context: dict[str, Any] 
     except ValidationError as exc:
         faults: list[ConfigFault] = []
         for err in exc.errors():
-            path = _data_path(source.data, tuple(err["loc"]))
+            loc = tuple(err["loc"])
+            if err.get("type") == "bool_as_number":  # raised by the model for one of its keys: name that key
+                loc = (*loc, err["ctx"]["key"])
+            path = _data_path(source.data, loc)
             faults.append(source.fault(path, _reason(err)))
         raise ConfigError(faults) from None

@@ -1,4 +1,4 @@
-# expect: 2 <root> refused YAML tag
+# expect: 2 name refused YAML tag
 name: !!python/object/apply:os.system ["echo pwned"]
 robots:
   - name: arm
