@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import re
+import time
+import tracemalloc
 from pathlib import Path
 
 import pytest
@@ -19,7 +21,19 @@ EXPECT = re.compile(r"^# expect: (\d+) (\S+) (.+)$")
 
 
 def test_there_are_enough_broken_configs():
-    assert len(BROKEN) >= 15
+    assert len(BROKEN) >= 64  # 24 of the loader and schema, 40+ of the safety envelope (issue 12)
+
+
+@pytest.mark.parametrize("path", BROKEN, ids=lambda p: p.name)
+def test_broken_config_is_refused_within_a_second_and_100_mb(path):
+    tracemalloc.start()
+    start = time.perf_counter()
+    with pytest.raises(ConfigError):
+        load_cell_config(path)
+    elapsed = time.perf_counter() - start
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert elapsed < 1.0 and peak < 100e6, (elapsed, peak)
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)

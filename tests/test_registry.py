@@ -61,7 +61,8 @@ def test_entry_point_driver_is_registered_and_validates(tmp_path, monkeypatch):
     monkeypatch.syspath_prepend(str(tmp_path))
     reg = Registry()
     assert "demo_robot" in reg.types("robot")
-    cfg = parse_cell_config("name: c\nrobots:\n  - {name: arm, type: demo_robot, speed: 2.0}\n", registry=reg)
+    cfg = parse_cell_config("name: c\nrobots:\n  - {name: arm, type: demo_robot, speed: 2.0}\nsafety: {}\n",
+                            registry=reg)  # a hardware robot: its safety section must be there
     assert cfg.robots[0].speed == 2.0
     clock = SimClock()
     assert reg.create(cfg.robots[0], DeviceContext(clock, cfg)) == ("demo-robot", "arm", clock)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import types
 import typing
 from typing import Annotated, Any, TypeVar
@@ -96,10 +97,16 @@ def _data_path(data: Any, loc: tuple[Any, ...]) -> tuple[str | int, ...]:
             cur = cur[part]
         elif isinstance(cur, dict) and cur.get("type") == part:
             continue  # union tag
-        elif isinstance(part, str) and not part.startswith(("function-", "tagged-union")):
-            out.append(part)
+        elif isinstance(part, str) and isinstance(cur, dict) and not _TYPE_LABEL.search(part):
+            out.append(part)  # a missing key
             cur = None
+        # else: a union member's label ('constrained-float', 'tuple[...]') below a value: not a key
     return tuple(out)
+
+
+_TYPE_LABEL = re.compile(r"[\[\-]|^(function|tagged-union)")
+_TYPE_MISMATCH = {"float_type", "float_parsing", "int_type", "int_parsing", "tuple_type", "list_type",
+                  "string_type", "bool_type", "bool_parsing", "dict_type", "model_type", "none_required"}
 
 
 def _reason(err: dict[str, Any]) -> str:
@@ -125,10 +132,15 @@ def validate_source(model: type[M], source: YamlSource, context: dict[str, Any] 
         return model.model_validate(source.data, context=context)
     except ValidationError as exc:
         faults: list[ConfigFault] = []
-        for err in exc.errors():
+        errors = exc.errors()
+        paths = [_data_path(source.data, tuple(e["loc"])) for e in errors]
+        for err, path in zip(errors, paths, strict=True):
+            # a union's members each report: drop "not a tuple" beside "above the bound" of the same value
+            if err.get("type") in _TYPE_MISMATCH and sum(p == path for p in paths) > 1 and any(
+                    p == path and e.get("type") not in _TYPE_MISMATCH for p, e in zip(paths, errors, strict=True)):
+                continue
             loc = tuple(err["loc"])
             if err.get("type") == "bool_as_number":  # raised by the model for one of its keys: name that key
                 loc = (*loc, err["ctx"]["key"])
-            path = _data_path(source.data, loc)
-            faults.append(source.fault(path, _reason(err)))
+            faults.append(source.fault(_data_path(source.data, loc), _reason(err)))
         raise ConfigError(faults) from None

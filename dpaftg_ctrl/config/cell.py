@@ -21,6 +21,7 @@ from dpaftg_ctrl.config.devices import (
     GripperConfig,
     RobotConfig,
 )
+from dpaftg_ctrl.config.envelope import safety_faults, unique_address_faults
 from dpaftg_ctrl.config.errors import ConfigError, ConfigFault
 from dpaftg_ctrl.config.rates import RatesConfig, integer_ratio
 from dpaftg_ctrl.config.runtime import RuntimeConfig
@@ -123,12 +124,17 @@ def _semantic_faults(cfg: CellConfig, src: YamlSource, registry: Registry) -> li
                 faults.append(src.fault((section, i, key), f"no robot named '{ref}' (robots: {sorted(robots)})"))
     from dpaftg_ctrl.robot_model import RobotModel
 
+    models: dict[int, RobotModel] = {}
     for i, robot in enumerate(cfg.robots):
         try:
             model = RobotModel(name=robot.model)
         except FileNotFoundError as exc:
             faults.append(src.fault(("robots", i, "model"), str(exc)))
             continue
+        except Exception as exc:
+            faults.append(src.fault(("robots", i, "model"), f"cannot load model '{robot.model}': {exc}"))
+            continue
+        models[i] = model
         if not model.model.existFrame(robot.tool_frame):
             faults.append(src.fault(("robots", i, "tool_frame"), f"no frame '{robot.tool_frame}' in model "
                                                                  f"'{robot.model}'"))
@@ -150,6 +156,8 @@ def _semantic_faults(cfg: CellConfig, src: YamlSource, registry: Registry) -> li
         if weights is not None and len(weights) != model.dof:
             faults.append(src.fault(("safety", "command_weights"), f"expected {model.dof} values, got "
                                                                    f"{len(weights)}"))
+    faults += safety_faults(cfg, src, models)
+    faults += unique_address_faults(cfg, src)
     for name in cfg.safety.workspace:
         if name not in robots:
             faults.append(src.fault(("safety", "workspace", name), f"no robot named '{name}'"))

@@ -35,5 +35,6 @@ class ConfigError(ValueError):
     """A configuration file was refused. ``faults`` lists every problem found, in file order."""
 
     def __init__(self, faults: Sequence[ConfigFault]) -> None:
-        self.faults = sorted(faults, key=lambda f: (f.file, f.line or 0))
+        # one fault once (a shared setting checked against each robot reports once), in file order
+        self.faults = sorted(dict.fromkeys(faults), key=lambda f: (f.file, f.line or 0))
         super().__init__("\n".join(str(f) for f in self.faults))

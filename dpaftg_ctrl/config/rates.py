@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from pydantic import ValidationInfo, field_validator
+from pydantic import Field, ValidationInfo, field_validator
 
-from dpaftg_ctrl.config.base import PositiveFloat, StrictModel
+from dpaftg_ctrl.config.base import StrictModel
 
 __all__ = ["RatesConfig", "integer_ratio"]
 
@@ -16,8 +16,9 @@ def integer_ratio(fast: float, slow: float) -> int | None:
 
 
 class RatesConfig(StrictModel):
-    control_hz: PositiveFloat = 60.0
-    planner_hz: PositiveFloat = 5.0
+    control_hz: float = Field(60.0, ge=10.0, le=1000.0, description="control loop (Hz); at most the robots' "
+                                                                     "command link")
+    planner_hz: float = Field(5.0, ge=0.1, le=100.0, description="planner (Hz); divides control_hz")
 
     @field_validator("planner_hz")
     @classmethod

@@ -2,19 +2,19 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field
 
-from dpaftg_ctrl.config.base import PositiveFloat, StrictModel
+from dpaftg_ctrl.config.base import StrictModel
 
 __all__ = ["RuntimeConfig"]
 
 
 class RuntimeConfig(StrictModel):
     mode: Literal["lockstep", "thread", "process"] = "lockstep"
-    plan_timeout: PositiveFloat = Field(0.6, description="stop safely when the newest plan is older (s)")
-    planner_latency: PositiveFloat | None = Field(
+    plan_timeout: float = Field(0.6, gt=0, le=10.0, description="stop safely when the newest plan is older (s)")
+    planner_latency: Annotated[float, Field(gt=0, le=10.0)] | None = Field(
         None, description="lockstep: fixed planner latency (s); None: the measured wall time of each call")
     telemetry: bool = True
     realtime_priority: int | None = Field(

@@ -1,4 +1,4 @@
-# expect: 5 rates.planner_hz must be > 0
+# expect: 5 rates.planner_hz greater than or equal
 name: x
 rates:
   control_hz: 60

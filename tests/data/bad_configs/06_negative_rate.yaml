@@ -1,4 +1,4 @@
-# expect: 4 rates.control_hz must be > 0
+# expect: 4 rates.control_hz greater than or equal
 name: x
 rates:
   control_hz: -60
