@@ -59,12 +59,19 @@ class HardLimits:
         for name, (lower, upper, vmax, accel) in self.per_robot.items():
             v, q, prev = command[name], state.q[name], state.qd_prev[name]
             dt = self.dt
-            hi = np.sqrt(np.maximum(8 * accel * (upper - q), 0)) / 2 - accel * dt / 2
-            lo = -(np.sqrt(np.maximum(8 * accel * (q - lower), 0)) / 2 - accel * dt / 2)
+            hi, lo = _position_bound(upper - q, accel, dt), -_position_bound(q - lower, accel, dt)
             excess = [np.abs(v) - vmax, v - hi, lo - v]
             worst = max(worst, float(np.max(np.concatenate(excess))))
             worst_accel = max(worst_accel, float(np.max(np.abs(v - prev) - accel * dt)))
         return worst, worst_accel
+
+
+def _position_bound(d: np.ndarray, accel: np.ndarray, dt: float) -> np.ndarray:
+    """The position row toward a limit ``d`` away, written out independently of the limit class: the discrete
+    braking bound, at least 0 inside the limit; beyond it a return of min(a dt / 2, -d / dt)."""
+    inside = np.maximum(np.sqrt(np.maximum(8 * accel * d, 0)) / 2 - accel * dt / 2, 0.0)
+    beyond = -np.minimum(accel * dt / 2, -d / dt)
+    return np.where(d >= 0, inside, beyond)
 
 
 def _models(cell: CellConfig) -> dict[str, RobotModel]:

@@ -23,6 +23,7 @@ def braking_velocity(distance: np.ndarray, accel: np.ndarray, dt: float) -> np.n
     that at ``distance``: ``(-a dt + sqrt(a^2 dt^2 + 8 a (d - a dt^2 / 8))) / 2 = sqrt(2 a d) - a dt / 2``,
     with the square-root argument clamped at zero. It is negative (-a dt / 2) at and beyond the limit, and
     ``braking_velocity(d - v dt) >= v - a dt``: whatever it allowed, the next step can brake within ``accel``.
+    :meth:`JointPositionLimit.bounds` raises it to 0 inside the limits (standing still is always allowed).
     """
     return np.sqrt(np.maximum(8.0 * accel * distance, 0.0)) * 0.5 - 0.5 * accel * dt
 
@@ -49,17 +50,30 @@ class JointPositionLimit(Limit):
         self._dt, self._half_a_dt = 0.0, np.zeros(2 * self.count)
 
     def bounds(self, q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """Velocity interval the position limit allows at ``q`` (also used by the braking command)."""
+        """Velocity interval the position limit allows at ``q`` (also used by the braking command).
+
+        Toward a limit ``d >= 0`` away: ``max(braking_velocity(d), 0)``. Standing still is always allowed
+        inside the limits (the raw bound is negative within ``a dt^2 / 8`` of a limit: with a large ``a dt``
+        that band covers the whole range and a zero command would become motion). Beyond a limit (``d < 0``) the
+        bound demands a return of ``min(a dt / 2, -d / dt)``: back to the limit in one step at most, never
+        faster than half a step of acceleration. Both are >= the raw bound, which only ever tightens when the
+        velocity is positive: braking stays feasible (``braking_velocity(d - v dt) >= v - a dt``) and a
+        positive command never carries the joint past the limit. So the interval always holds 0 inside the
+        limits, and is empty only when the joint is beyond one limit and too close to the other.
+        """
         # braking_velocity for both sides at once, in place: sqrt(max(2 a d, 0)) - a dt / 2
         n, d = self.count, self._d
         if dt != self._dt:
             self._dt, self._half_a_dt = dt, self._half_a * dt
         np.subtract(self.upper, q, out=d[:n])
         np.subtract(q, self.lower, out=d[n:])
+        back = np.minimum(d, 0.0)
+        back /= dt  # 0 inside; -(violation per step) beyond
         np.multiply(d, self._2a, out=d)
         np.maximum(d, 0.0, out=d)
         v = np.sqrt(d)
         v -= self._half_a_dt
+        np.maximum(v, back, out=v)
         return -v[n:], v[:n]
 
     def rows(self, ctx: TickContext) -> Rows:
