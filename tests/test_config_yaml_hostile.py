@@ -89,3 +89,11 @@ def test_a_boolean_where_a_number_belongs_is_refused_with_its_key() -> None:
         parse_cell_config(text, "cell.yaml")
     fault = info.value.faults[0]
     assert fault.path == ("rates", "control_hz") and fault.line == 6 and "boolean" in fault.reason
+
+
+def test_insecure_listening_is_named_and_loopback_or_tls_is_not() -> None:
+    from dpaftg_ctrl.config.bus import insecure_endpoints
+
+    assert insecure_endpoints(("tcp/127.0.0.1:0", "tcp/[::1]:7447", "tls/0.0.0.0:7447", "tcp/localhost:1")) == []
+    assert insecure_endpoints(("tcp/0.0.0.0:7447", "udp/192.168.1.2:7447")) == ["tcp/0.0.0.0:7447",
+                                                                                "udp/192.168.1.2:7447"]

@@ -6,11 +6,12 @@ Endpoints, TLS/mTLS and access control come from YAML (``bus:``); nothing else i
 from __future__ import annotations
 
 import json
+import logging
 import socket
 import time
 from typing import Any
 
-from dpaftg_ctrl.config.bus import BusConfig
+from dpaftg_ctrl.config.bus import BusConfig, insecure_endpoints
 
 __all__ = ["free_tcp_endpoint", "next_sequence_base", "open_session", "zenoh_config"]
 
@@ -36,6 +37,10 @@ def open_session(bus: BusConfig, **overrides: Any) -> Any:
     """Open a zenoh session for ``bus`` (imports zenoh here: the CLI stays light)."""
     import zenoh
 
+    insecure = insecure_endpoints(overrides.get("listen") or bus.listen)
+    if insecure:  # only reachable with allow_insecure: true (the config refuses it otherwise)
+        logging.getLogger(__name__).warning("bus listens beyond loopback without TLS on %s (allow_insecure: "
+                                            "true)", ", ".join(insecure))
     return zenoh.open(zenoh.Config.from_json5(json.dumps(zenoh_config(bus, **overrides))))
 
 

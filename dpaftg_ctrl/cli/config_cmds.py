@@ -31,6 +31,13 @@ def _check_config(args: argparse.Namespace) -> int:
                                                                         "grippers"))
             print(f"{path}: ok: cell '{cfg.name}', {kinds}, control {cfg.rates.control_hz:g} Hz, "
                   f"planner {cfg.rates.planner_hz:g} Hz")
+            from dpaftg_ctrl.robot_model import urdf_path
+
+            for model in dict.fromkeys(r.model for r in cfg.robots):
+                print(f"{path}: model '{model}': {urdf_path(model)}")
+            if cfg.bus.allow_insecure:
+                print(f"{path}: warning: bus.allow_insecure is set: listening beyond loopback without TLS",
+                      file=sys.stderr)
     return status
 
 

@@ -110,6 +110,15 @@ CASES = [
      "grippers[1].node_id", "CAN node id"),
     ("control_faster_than_fri", L, [("send_period_ms: 5", "send_period_ms: 50")], "rates.control_hz",
      "faster than robot 'chisel_arm'"),
+    ("bus_listens_beyond_loopback", S, [("listen: [tcp/127.0.0.1:0]", "listen: [tcp/0.0.0.0:7447]")], "bus",
+     "beyond loopback without TLS"),
+    ("bus_tls_file_missing", S, [("listen: [tcp/127.0.0.1:0]", "listen: [tls/127.0.0.1:7447]\n  tls: "
+                                  "{root_ca_certificate: /nonexistent/ca.pem}")], "bus.tls", "TLS files not found"),
+    ("bus_tls_on_plain_tcp", S, [("listen: [tcp/127.0.0.1:0]", "listen: [tcp/127.0.0.1:0]\n  tls: "
+                                  "{root_ca_certificate: configs/cells/sim_pair.yaml}")], "bus",
+     "only plain endpoints"),
+    ("bus_tls_endpoint_without_certificates", S, [("listen: [tcp/127.0.0.1:0]", "listen: [tls/192.168.1.5:7447]")],
+     "bus", "need a tls block"),
     ("fri_port_octal", L, [("port: 30200", "port: 030200")], "robots[0].port", "octal"),
 ]
 
