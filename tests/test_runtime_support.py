@@ -215,6 +215,7 @@ cameras:
 grippers:
   - {{name: gripper, type: memory, robot: gripper_arm}}
 runtime: {{mode: {mode}, plan_timeout: {timeout}}}
+safety: {{}}  # memory robots are not pybullet: a non-simulated cell states its safety section
 """
 
 
