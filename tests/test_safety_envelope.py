@@ -136,7 +136,9 @@ def test_a_zero_nominal_from_rest_inside_the_limits_stays_zero(hz: float, safety
         res = pair.filter(FilterState(float(k), q, z), z)
         assert res.event is None
         if not all(np.array_equal(v, np.zeros(7)) for v in res.command.values()):
-            assert res.soft_violation == 0.0 and any(a.startswith("arm_distance") for a in res.active), res
+            assert any(a.startswith("arm_distance") for a in res.active), res
+            for n, v in res.command.items():  # leaving the violated band at the acceleration limit, no faster
+                assert np.all(np.abs(v) <= pair.brakes[n].acceleration.accel * pair.dt + EPS)
 
 
 @settings(max_examples=3000, deadline=None)
