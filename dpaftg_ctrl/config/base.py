@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import math
+import re
+import types
+import typing
 from typing import Annotated, Any, TypeVar
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import PydanticCustomError
 
 from dpaftg_ctrl.config.errors import ConfigError, ConfigFault
 from dpaftg_ctrl.config.yaml_source import YamlSource
@@ -17,6 +21,39 @@ class StrictModel(BaseModel):
     """Base of every config model: unknown keys refused, NaN and inf refused, immutable."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True, validate_default=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_booleans_as_numbers(cls, data: Any) -> Any:
+        """pydantic reads ``true`` as 1 for an int or float field: a boolean where no boolean belongs is refused
+        (YAML 1.1's ``yes``/``on`` never get this far: the loader refuses them)."""
+        if isinstance(data, dict):
+            for name, value in data.items():
+                field = cls.model_fields.get(name) if isinstance(name, str) else None
+                if field is not None and _has_bool(value) and not _admits_bool(field.annotation):
+                    raise PydanticCustomError("bool_as_number", "a boolean where a number or text belongs "
+                                              "(write the value itself)", {"key": name})
+        return data
+
+
+def _has_bool(value: Any) -> bool:
+    if isinstance(value, bool):
+        return True
+    return isinstance(value, list | tuple) and any(isinstance(v, bool) for v in value)
+
+
+def _admits_bool(annotation: Any) -> bool:
+    """Whether a field's type accepts a bool as such (bool itself, Any, object, a union or tuple holding it)."""
+    if annotation is bool or annotation is Any or annotation is object:
+        return True
+    origin = typing.get_origin(annotation)
+    if origin is Annotated:
+        return _admits_bool(typing.get_args(annotation)[0])
+    if origin is typing.Literal:
+        return any(isinstance(a, bool) for a in typing.get_args(annotation))
+    if origin in (typing.Union, types.UnionType, tuple, list, dict):
+        return any(_admits_bool(a) for a in typing.get_args(annotation) if a is not Ellipsis)
+    return False
 
 
 def _positive(v: float) -> float:
@@ -60,10 +97,16 @@ def _data_path(data: Any, loc: tuple[Any, ...]) -> tuple[str | int, ...]:
             cur = cur[part]
         elif isinstance(cur, dict) and cur.get("type") == part:
             continue  # union tag
-        elif isinstance(part, str) and not part.startswith(("function-", "tagged-union")):
-            out.append(part)
+        elif isinstance(part, str) and isinstance(cur, dict) and not _TYPE_LABEL.search(part):
+            out.append(part)  # a missing key
             cur = None
+        # else: a union member's label ('constrained-float', 'tuple[...]') below a value: not a key
     return tuple(out)
+
+
+_TYPE_LABEL = re.compile(r"[\[\-]|^(function|tagged-union)")
+_TYPE_MISMATCH = {"float_type", "float_parsing", "int_type", "int_parsing", "tuple_type", "list_type",
+                  "string_type", "bool_type", "bool_parsing", "dict_type", "model_type", "none_required"}
 
 
 def _reason(err: dict[str, Any]) -> str:
@@ -89,7 +132,15 @@ def validate_source(model: type[M], source: YamlSource, context: dict[str, Any] 
         return model.model_validate(source.data, context=context)
     except ValidationError as exc:
         faults: list[ConfigFault] = []
-        for err in exc.errors():
-            path = _data_path(source.data, tuple(err["loc"]))
-            faults.append(source.fault(path, _reason(err)))
+        errors = exc.errors()
+        paths = [_data_path(source.data, tuple(e["loc"])) for e in errors]
+        for err, path in zip(errors, paths, strict=True):
+            # a union's members each report: drop "not a tuple" beside "above the bound" of the same value
+            if err.get("type") in _TYPE_MISMATCH and sum(p == path for p in paths) > 1 and any(
+                    p == path and e.get("type") not in _TYPE_MISMATCH for p, e in zip(paths, errors, strict=True)):
+                continue
+            loc = tuple(err["loc"])
+            if err.get("type") == "bool_as_number":  # raised by the model for one of its keys: name that key
+                loc = (*loc, err["ctx"]["key"])
+            faults.append(source.fault(_data_path(source.data, loc), _reason(err)))
         raise ConfigError(faults) from None
