@@ -156,6 +156,8 @@ def test_python_floor_covers_the_zarr_api_used():
 
 def test_license_is_an_spdx_string():
     assert isinstance(PROJECT["license"], str), "setuptools deprecates license = {text = ...}; use an SPDX string"
+    setuptools_req = next(r for r in PYPROJECT["build-system"]["requires"] if _name(r) == "setuptools")
+    assert (_floor(setuptools_req) or (0,)) >= (77,), "an SPDX license string needs setuptools >= 77 (PEP 639)"
 
 
 def test_every_imported_package_is_declared_where_it_is_needed():
