@@ -209,7 +209,7 @@ EXTRA_MODULES = ["torch", "safetensors", "tqdm", "pybullet", "matplotlib", "PIL"
                  "daqp", "quadprog", "can", "pyarrow", "av", "pyrealsense2", "gymnasium", "rerun"]
 CORE_MODULES = ["dpaftg_ctrl", "dpaftg_ctrl.config", "dpaftg_ctrl.registry", "dpaftg_ctrl.recording",
                 "dpaftg_ctrl.robot_model", "dpaftg_ctrl.cell", "dpaftg_ctrl.runtime.lockstep",
-                "dpaftg_ctrl.bus.session"]
+                "dpaftg_ctrl.bus.session", "dpaftg_ctrl.interop.lerobot"]
 
 
 CONTROL_MODULES = ["osqp", "scipy", "qpsolvers", "daqp", "quadprog", "can"]
