@@ -208,7 +208,9 @@ def import_take(cell: Any, cal: MocapCalibration, take: MotiveTake, wrenches: Ma
         clean[arm] = track
         report.faults += [f.to_dict() for f in track.faults]
         if track.refused is not None:
-            report.refuse(track.refused.t_start, f"track '{spec.rigid_body}': {track.refused}", arm)
+            f = track.refused
+            report.refuse(f.t_start, f"track '{spec.rigid_body}': {f.kind} at t={f.t_start:.3f}-{f.t_end:.3f} s "
+                                     f"({f.frames} frames): {f.detail}", arm)
     if report.refusals:
         return report
     # 2. clock

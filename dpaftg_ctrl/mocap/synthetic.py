@@ -62,17 +62,20 @@ class SyntheticTake:
 
 
 def truth_q(t: np.ndarray, arm: int, speed: float = 1.0) -> np.ndarray:
-    """A smooth joint trajectory around POSTURE (amplitudes 0.05-0.2 rad, 0.15-0.4 Hz)."""
+    """A smooth joint trajectory around POSTURE (amplitudes 0.12-0.2 rad, 0.15-0.4 Hz), starting at rest in
+    POSTURE (the motion fades in over the first second, as a demonstration starts from a still tool)."""
     amp = np.array([0.2, 0.12, 0.15, 0.15, 0.2, 0.15, 0.2])
     freq = np.array([0.15, 0.25, 0.2, 0.3, 0.35, 0.4, 0.22]) * speed
     phase = np.arange(7) * 0.7 + arm
-    return np.asarray(POSTURE) + amp * np.sin(2 * np.pi * freq * t[:, None] + phase)
+    u = np.clip(t / 1.0, 0.0, 1.0)[:, None]
+    ramp = u * u * (3 - 2 * u)
+    return np.asarray(POSTURE) + ramp * amp * np.sin(2 * np.pi * freq * t[:, None] + phase)
 
 
 def make_take(out: str | Path, cell_path: str | Path = "configs/cells/lab_iiwa_pair.yaml", *, duration: float = 6.0,
               rate_hz: float = 120.0, seed: int = 0, noise_m: float = 2e-4, offset_s: float = 1000.0,
               gap: bool = True, swap: bool = True, outlier: bool = True, long_gap: bool = False,
-              speed: float = 1.0) -> SyntheticTake:
+              speed: float = 1.0, markers: bool = True, mocap_to_world: tuple | None = None) -> SyntheticTake:
     from dpaftg_ctrl.config import load_cell_config
     from dpaftg_ctrl.robot_model import RobotModel, pose_matrix
 
@@ -80,6 +83,7 @@ def make_take(out: str | Path, cell_path: str | Path = "configs/cells/lab_iiwa_p
     out.mkdir(parents=True, exist_ok=True)
     cell = load_cell_config(cell_path)
     rng = np.random.default_rng(seed)
+    with_markers = markers
     n = round(duration * rate_hz) + 1
     t = np.arange(n) / rate_hz
     world_mocap = pose_matrix(*MOCAP_TO_WORLD)
@@ -125,8 +129,8 @@ def make_take(out: str | Path, cell_path: str | Path = "configs/cells/lab_iiwa_p
                 a = n // 4
                 frames["outlier"] = (a, a)
                 pos[a] += np.array([0.03, -0.02, 0.01])
-        bodies.append(RigidBodyTrack(BODIES[arm], pos, quat, err,
-                                     {f"Marker{j + 1}": markers[:, j] for j in range(len(LAYOUT))}))
+        labelled = {f"Marker{j + 1}": markers[:, j] for j in range(len(LAYOUT))} if with_markers else {}
+        bodies.append(RigidBodyTrack(BODIES[arm], pos, quat, err, labelled))
     tracks = out / "take.csv"
     write_motive_csv(tracks, t, bodies, rate_hz=rate_hz, take_name="synthetic")
     # F/T log: 1 kHz on the host clock, a slow force profile plus noise
@@ -147,7 +151,11 @@ def make_take(out: str | Path, cell_path: str | Path = "configs/cells/lab_iiwa_p
     color = rng.integers(0, 255, (len(t_c), 24, 32, 3), dtype=np.uint8)
     np.savez(cams / "global_left.npz", t=t_c, color=color)
     cal = out / "calibration.yaml"
-    cal.write_text(CALIBRATION.replace("OFFSET", repr(float(offset_s))))
+    text = CALIBRATION.replace("OFFSET", repr(float(offset_s)))
+    if mocap_to_world is not None:  # a wrong calibration (tests)
+        text = text.replace(f"mocap_to_world: {{xyz: {list(MOCAP_TO_WORLD[0])}",
+                            f"mocap_to_world: {{xyz: {list(mocap_to_world)}")
+    cal.write_text(text)
     return SyntheticTake(tracks, wrench, gripper, cams, cal, t + offset_s, q_truth, tools, offset_s, frames)
 
 
