@@ -99,3 +99,38 @@ def test_a_checkpoint_trained_for_another_cell_is_refused_before_any_trial(tmp_p
     err = capsys.readouterr().err
     assert "entry 'BC'" in err and "does not match the policy's data" in err
     assert not (tmp_path / "out" / "results.json").exists()
+
+
+WALL = ("wall_s", "real_time_factor")
+
+
+def test_jobs_spread_trials_over_processes_with_the_results_of_one_job(quick_run):
+    root, args = quick_run
+    one = json.loads((root / "out" / "results.json").read_text())
+    out2 = root / "out_jobs2"
+    args2 = [a if a != str(root / "out") else str(out2) for a in args]
+    assert main([*args2, "--jobs", "2"]) == 0
+    two = json.loads((out2 / "results.json").read_text())
+    strip = [{k: v for k, v in r.items() if k not in WALL} for r in one]
+    assert [{k: v for k, v in r.items() if k not in WALL} for r in two] == strip
+
+
+def test_a_trial_does_not_depend_on_the_trials_before_it(quick_run, tmp_path):
+    """The hexagon trial run alone gives the row it gave after the square trial (a fresh session per trial)."""
+    from dpaftg_ctrl.evaluation.protocol import load_protocol
+    from dpaftg_ctrl.evaluation.runner import EvalRunner
+
+    root, _ = quick_run
+    one = json.loads((root / "out" / "results.json").read_text())
+    runner = EvalRunner(load_protocol(root / "p.yaml"), "configs/cells/sim_pair.yaml", tmp_path, quick=True,
+                        progress=False)
+    hexagon = next(t for t in runner.trials if t.shape == "hexagon")
+    alone = runner.run_trial(hexagon, None)
+    assert {k: v for k, v in alone.items() if k not in WALL} == \
+        next({k: v for k, v in r.items() if k not in WALL} for r in one if r["shape"] == "hexagon")
+
+
+def test_jobs_must_be_positive(capsys):
+    with pytest.raises(SystemExit):
+        main(["eval", "--protocol", "configs/eval/paper.yaml", "--out", "x", "--jobs", "0"])
+    assert "at least 1" in capsys.readouterr().err

@@ -13,7 +13,17 @@ import pkgutil
 import sys
 from collections.abc import Sequence
 
-__all__ = ["build_parser", "discover", "main"]
+__all__ = ["build_parser", "command_group", "discover", "main"]
+
+
+def command_group(sub: argparse._SubParsersAction, name: str, help: str) -> argparse._SubParsersAction:
+    """The sub-commands of ``dpaftg NAME`` (``import``, ``export``, ...), shared by every module that adds
+    one (``import lerobot`` and ``import mocap`` live in different modules)."""
+    parser = sub.choices.get(name)
+    if parser is None:
+        parser = sub.add_parser(name, help=help)
+        parser.set_defaults(_group=parser.add_subparsers(dest="kind", metavar="KIND", required=True))
+    return parser.get_default("_group")
 
 
 def discover(package: str, parser_group: argparse._SubParsersAction) -> None:

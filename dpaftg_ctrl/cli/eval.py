@@ -32,7 +32,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         rows = json.loads(path.read_text())
     else:
         runner = EvalRunner(protocol, cell, out, quick=args.quick, max_duration=args.max_duration,
-                            resume=args.resume, progress=not args.quiet)
+                            resume=args.resume, progress=not args.quiet, jobs=args.jobs)
         try:
             rows = runner.run()
         except ValueError as exc:  # a policy that cannot be loaded: refused before any trial ran
@@ -45,6 +45,16 @@ def cmd_eval(args: argparse.Namespace) -> int:
               f"{_num(r['mean_peak_force_n'], 1)} N")
     print(f"-> {out / 'tables.md'}")
     return 0
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
 
 
 def _pct(v: float | None) -> str:
@@ -71,6 +81,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="keep the trials already in OUT/results.json")
     p.add_argument("--tables-only", action="store_true", help="recompute the tables from OUT/results.json")
     p.add_argument("--max-duration", type=float, default=None, help="override the simulated seconds per trial")
+    p.add_argument("--jobs", type=_positive_int, default=1,
+                   help="worker processes running trials side by side (the same results as --jobs 1)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_eval)
     r = sub.add_parser("reproduce", help="collect demos, train DPA-FTG + ablations + baselines, evaluate")

@@ -33,8 +33,9 @@ def _import_lerobot(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("export", help="write recorded episodes in another tool's format")
-    fmt = p.add_subparsers(dest="format", metavar="FORMAT", required=True)
+    from dpaftg_ctrl.cli import command_group
+
+    fmt = command_group(sub, "export", "write recorded episodes in another tool's format")
     q = fmt.add_parser("lerobot", help="a LeRobot v3.0 dataset (parquet frames, mp4 videos, meta/)")
     q.add_argument("store", metavar="STORE", help="episode store (zarr directory)")
     q.add_argument("--out", required=True, metavar="DIR", help="dataset directory to write")
@@ -43,8 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--crf", type=int, default=18, help="encoder quality: lower is better (default: 18)")
     q.add_argument("--overwrite", action="store_true", help="write into a non-empty DIR")
     q.set_defaults(func=_export_lerobot)
-    p = sub.add_parser("import", help="read another tool's dataset into an episode store")
-    fmt = p.add_subparsers(dest="format", metavar="FORMAT", required=True)
+    fmt = command_group(sub, "import", "read demonstrations from elsewhere into an episode store")
     q = fmt.add_parser("lerobot", help="a LeRobot v3.x dataset directory")
     q.add_argument("dataset", metavar="DIR")
     q.add_argument("--out", required=True, metavar="STORE", help="episode store to append to (created if missing)")

@@ -135,8 +135,9 @@ def cmd_calibrate_mocap(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    imp = sub.add_parser("import", help="import demonstrations recorded outside the cell (mocap)")
-    isub = imp.add_subparsers(dest="source", metavar="SOURCE", required=True)
+    from dpaftg_ctrl.cli import command_group
+
+    isub = command_group(sub, "import", "read demonstrations from elsewhere into an episode store")
     m = isub.add_parser("mocap", help="MoCap tool tracks + F/T log -> an episode of the collect format")
     m.add_argument("--cell", required=True)
     m.add_argument("--calibration", required=True, help="MoCap calibration YAML (docs/mocap.md)")
@@ -151,8 +152,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--notes", default="")
     m.add_argument("--report", help="write the import report (faults, alignment, IK residuals) as JSON")
     m.set_defaults(func=cmd_import_mocap)
-    cal = sub.add_parser("calibrate", help="calibrations from short recordings (mocap)")
-    csub = cal.add_subparsers(dest="target", metavar="TARGET", required=True)
+    csub = command_group(sub, "calibrate", "calibrations from short recordings")
     c = csub.add_parser("mocap", help="pivot calibration of a tool tip; MoCap-to-world from touched points")
     c.add_argument("--pivot", help="Motive CSV of the pivot recording")
     c.add_argument("--rigid-body", help="the pivoted rigid body's name")

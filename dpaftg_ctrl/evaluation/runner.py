@@ -4,13 +4,18 @@
 Before any trial, every entry's policy is loaded once (a missing or mismatched checkpoint fails here, with
 nothing run). ``results.json`` is rewritten after every trial, so an interrupted run keeps what it finished;
 ``resume=True`` skips the trials already in it.
+
+Every trial runs in a session of its own (a fresh cell, its clock from zero, the policy reset with the trial's
+seed), so its result depends on nothing but the trial: that is what lets ``jobs=N`` spread the trials over N
+worker processes and still give the rows of ``jobs=1``, in the same order.
 """
 
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -38,9 +43,12 @@ def load_entry_policy(spec: str, cell_cfg: Any, options: dict[str, Any]) -> Any:
 
 class EvalRunner:
     def __init__(self, protocol: EvalProtocol, cell_path: str | Path, out: str | Path, *, quick: bool = False,
-                 max_duration: float | None = None, resume: bool = False, progress: bool = True) -> None:
+                 max_duration: float | None = None, resume: bool = False, progress: bool = True,
+                 jobs: int = 1) -> None:
+        if jobs < 1:
+            raise ValueError(f"jobs must be at least 1, got {jobs}")
         self.protocol, self.cell_path, self.out = protocol, str(cell_path), Path(out)
-        self.quick, self.resume, self.progress = quick, resume, progress
+        self.quick, self.resume, self.progress, self.jobs = quick, resume, progress, jobs
         duration = protocol.quick.max_duration if quick else protocol.max_duration
         self.max_duration = float(max_duration) if max_duration is not None else float(duration)
         self.trials = protocol.trials(quick)
@@ -96,30 +104,58 @@ class EvalRunner:
                     if (r.get("entry"), r.get("set"), r.get("shape"), r.get("seed")) in keys]
         done = {(r["entry"], r["set"], r["shape"], r["seed"]) for r in rows}
         todo = [t for t in self.trials if t.key not in done]
-        policies = self.preflight() if todo else {}
         bar = tqdm(total=len(self.trials), initial=len(self.trials) - len(todo), desc="eval", unit="trial",
                    disable=not self.progress, dynamic_ncols=True)
-        session, current = None, None
         try:
-            for trial in todo:
-                if (trial.entry, trial.shape) != current:
-                    if session is not None:
-                        session.close()
-                    session, current = self._session(trial.entry, trial.shape, policies[trial.entry]), (
-                        trial.entry, trial.shape)
-                outcome = session.run(trial.seed, self.max_duration)
-                row = self._row(trial, outcome)
+            for trial, row in self._rows(todo):
                 rows.append(row)
-                write_json(results_path, rows)
+                write_json(results_path, order_rows(rows, self.trials))
                 bar.update(1)
                 bar.set_postfix(entry=trial.entry, trial=f"{trial.set}/{trial.label}", outcome=row["outcome"])
                 if on_trial is not None:
                     on_trial(trial, row)
         finally:
             bar.close()
-            if session is not None:
-                session.close()
         return order_rows(rows, self.trials)
+
+    def run_trial(self, trial: Trial, policy: Any) -> dict[str, Any]:
+        """One trial in a fresh session: its row of results.json."""
+        session = self._session(trial.entry, trial.shape, policy)
+        try:
+            return self._row(trial, session.run(trial.seed, self.max_duration))
+        finally:
+            session.close()
+
+    def _rows(self, todo: list[Trial]) -> Iterator[tuple[Trial, dict[str, Any]]]:
+        if not todo:
+            return
+        if self.jobs == 1 or len(todo) == 1:
+            policies = self.preflight()
+            for trial in todo:
+                yield trial, self.run_trial(trial, policies[trial.entry])
+            return
+        self.preflight()  # a bad entry is refused here, before any worker starts
+        # spawn, not fork: each worker builds its own PyBullet client and torch state from scratch
+        ctx = multiprocessing.get_context("spawn")
+        with ctx.Pool(min(self.jobs, len(todo)), initializer=_worker_init, initargs=(self,)) as pool:
+            for trial, row in pool.imap_unordered(_worker_trial, todo):
+                yield trial, row
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(runner: EvalRunner) -> None:
+    import torch
+
+    torch.set_num_threads(1)  # N workers on N cores: one thread each, no oversubscription
+    _WORKER["runner"] = runner
+    _WORKER["policies"] = runner.preflight()
+
+
+def _worker_trial(trial: Trial) -> tuple[Trial, dict[str, Any]]:
+    runner: EvalRunner = _WORKER["runner"]
+    return trial, runner.run_trial(trial, _WORKER["policies"][trial.entry])
 
 
 def order_rows(rows: Sequence[dict[str, Any]], trials: Sequence[Trial]) -> list[dict[str, Any]]:
