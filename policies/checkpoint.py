@@ -65,7 +65,11 @@ def read_checkpoint(path: str | Path, policy: str | None = None, device: str | t
         raise CheckpointError(f"{path}: checkpoint format {meta.get('format_version')} is not {FORMAT_VERSION}")
     if policy is not None and meta.get("policy") != policy:
         raise CheckpointError(f"{path}: a checkpoint of policy '{meta.get('policy')}', not '{policy}'")
-    return meta, load_file(str(path / WEIGHTS), device=str(device))
+    try:
+        tensors = load_file(str(path / WEIGHTS), device=str(device))
+    except Exception as exc:  # safetensors raises its own error type for a truncated or garbled file
+        raise CheckpointError(f"{path / WEIGHTS}: not a readable safetensors file ({exc})") from None
+    return meta, tensors
 
 
 def check_state(module: nn.Module, tensors: Mapping[str, torch.Tensor], source: str) -> None:

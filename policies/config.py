@@ -21,7 +21,9 @@ __all__ = ["AblationConfig", "DataConfig", "DpaftgConfig", "MotionConfig", "Plan
 
 class DataConfig(StrictModel):
     horizon: int = Field(12, ge=2, description="H: control steps per skill window (one planner period at 60/5 Hz)")
-    history_steps: int = Field(12, ge=1, description="T_h: control steps of joint and force history")
+    history_steps: int = Field(24, ge=1, description="T_h: samples of the planner's joint and force history")
+    history_stride: int = Field(10, ge=1, description="control steps between those samples: 24 x 10 = 4 s, long "
+                                "enough to tell a first bond from the last (a 0.2 s history ended chiseling early)")
     image_size: tuple[int, int] = Field((64, 64), description="(height, width) the planner's images are resized to")
     cameras: tuple[str, ...] | None = Field(None, description="cameras the planner sees; None: all of the dataset")
     window_stride: int = Field(2, ge=1, description="control steps between VQ-VAE / motion training windows")
@@ -81,6 +83,8 @@ class PlannerConfig(StrictModel):
     beta_schedule: Literal["squaredcos_cap_v2", "linear"] = "squaredcos_cap_v2"
     sampler: Literal["ddim", "ddpm"] = "ddpm"
     ddim_steps: int = Field(8, ge=1)
+    plan_samples: int = Field(8, ge=1, description="latents drawn per plan (one batch); the code most of them "
+                              "snap to is published (held-out code accuracy 68% with 1, 79% with 8)")
     ddim_eta: float = Field(0.0, ge=0.0)
     clip_sample: float | None = Field(3.0, gt=0, description="clip the predicted clean latent (normalised units)")
     train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=100, batch_size=128, lr=1e-3,

@@ -1,7 +1,8 @@
 """DPA-FTG under the two-rate protocol (DESIGN.md): ``plan`` = pi_task's snapped latent, ``act`` = pi_motion.
 
 ``load_policy(cell, checkpoint, **options)`` is the factory registered as BUILTIN_POLICIES["dpaftg"].
-Options: ``sampler`` ("ddim" | "ddpm"), ``ddim_steps``, ``seed``, ``device`` (planner), ``planner_threads``.
+Options: ``sampler`` ("ddim" | "ddpm"), ``ddim_steps``, ``seed``, ``device`` (planner), ``planner_threads``,
+``plan_samples`` (latents drawn per plan, one batch; the code most of them snap to is published).
 pi_motion always runs on the CPU in numpy (``MotionStepper``), one tick per ``act`` call.
 """
 
@@ -51,8 +52,13 @@ class DpaftgPolicy(Policy):
 
     def __init__(self, model: DpaftgModel, norms: NormalizerSet, meta: dict[str, Any], *, cell: Any = None,
                  sampler: str | None = None, ddim_steps: int | None = None, seed: int = 0,
-                 planner_threads: int | None = None) -> None:
+                 planner_threads: int | None = None, plan_samples: int | None = None) -> None:
         self.model, self.cfg, self.spec = model.eval(), model.cfg, model.spec
+        if plan_samples is None:
+            plan_samples = self.cfg.planner.plan_samples
+        if int(plan_samples) < 1:
+            raise ValueError(f"plan_samples must be at least 1, got {plan_samples}")
+        self.plan_samples = int(plan_samples)
         self.meta = meta
         stages = set(meta.get("stages_done", []))
         needed = {"vqvae", "motion"} | ({"planner"} if model.planner is not None else set())
@@ -91,7 +97,8 @@ class DpaftgPolicy(Policy):
     def requirements(self) -> PolicyRequirements:
         cams = self.spec.camera_order if self.model.planner is not None else ()
         return PolicyRequirements(cameras=tuple(cams), image_size=tuple(self.cfg.data.image_size) if cams else None,
-                                  image_history=1, history_steps=self.cfg.data.history_steps)
+                                  image_history=1, history_steps=self.cfg.data.history_steps,
+                                  history_stride=self.cfg.data.history_stride)
 
     def reset(self, seed: int | None = None) -> None:
         self._gen = torch.Generator(device=self.device).manual_seed(self.seed if seed is None else seed)
@@ -121,6 +128,19 @@ class DpaftgPolicy(Policy):
             return latent, -1
         k = int(np.argmin(((self._codebook - latent[None, :]) ** 2).sum(1)))
         return self._codebook[k].copy(), k
+
+    def _vote(self, latents: np.ndarray) -> np.ndarray:
+        """Of several sampled latents (S, D_z), one that snaps to the code most of them snap to.
+
+        With one sample this is that sample. A single draw from p(z | o) lands in a rare mode now and then
+        (e.g. the gripper's descent code during chiseling), and the motion policy then executes it for a whole
+        planner period; the majority of a few draws is the distribution's most probable skill.
+        """
+        if len(latents) == 1 or self.cfg.ablation.no_vq:
+            return latents[0]
+        codes = ((latents[:, None, :] - self._codebook[None]) ** 2).sum(-1).argmin(1)
+        counts = np.bincount(codes, minlength=len(self._codebook))
+        return latents[int(np.flatnonzero(codes == counts.argmax())[0])]
 
     def plan(self, slow_obs: SlowObservation) -> Plan:
         if self._fixed is not None:
@@ -154,14 +174,15 @@ class DpaftgPolicy(Policy):
             with torch.inference_mode():
                 cond = planner.condition(images, torch.from_numpy(fn).float()[None].to(self.device),
                                          torch.from_numpy(qn).float()[None].to(self.device))
+                cond = cond.expand(self.plan_samples, -1)
                 z = planner.sample(cond, sampler=self.sampler, steps=self.ddim_steps, generator=self._gen)
         finally:
             torch.set_num_threads(threads)
         assert self._latent_norm is not None
-        latent = self._latent_norm.denormalize(z[0, 0].double().cpu().numpy())
-        if not np.all(np.isfinite(latent)):
+        latents = self._latent_norm.denormalize(z[:, 0].double().cpu().numpy())
+        if not np.all(np.isfinite(latents)):
             raise ValueError("dpaftg.plan: the planner produced a non-finite latent")
-        snapped, k = self.snap(latent)
+        snapped, k = self.snap(self._vote(latents))
         steps = self.cfg.planner.train_steps if self.sampler == "ddpm" else self.ddim_steps
         return Plan(slow_obs.stamp, snapped, {"skill": k, "sampler": self.sampler, "steps": steps})
 
@@ -211,8 +232,14 @@ class DpaftgPolicy(Policy):
 
 
 def load_policy(cell: Any, checkpoint: str | Path | None, **options: Any) -> DpaftgPolicy:
+    """``checkpoint`` None: the checkpoint shipped with the package (``policies/shipped/dpaftg``)."""
     if checkpoint is None:
-        raise ValueError("the dpaftg policy needs a trained checkpoint directory (dpaftg train ... --out DIR)")
+        from dpaftg_ctrl.policies.shipped import shipped_checkpoint
+
+        try:
+            checkpoint = shipped_checkpoint("dpaftg")
+        except FileNotFoundError as exc:
+            raise ValueError(str(exc)) from None
     device = options.pop("device", "cpu")
     model, norms, meta = load_trained(checkpoint, device)
     if cell is not None:

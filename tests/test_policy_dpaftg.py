@@ -155,3 +155,32 @@ def test_each_ablation_trains_and_acts(tmp_path, ablation):
         assert plan.info["skill"] == -1
     if ablation.get("no_transfer"):
         assert meta["stage_info"]["motion"]["transferred"] is False
+
+
+def test_plan_samples_publish_the_code_most_samples_snap_to(trained):
+    policy = load_policy(None, trained / "ckpt", plan_samples=5)
+    cb = policy._codebook
+    near = lambda k, eps: cb[k] + eps  # noqa: E731
+    latents = np.stack([near(2, 0.01), near(5, 0.0), near(2, -0.01), near(2, 0.02), near(5, 0.01)])
+    assert policy.snap(policy._vote(latents))[1] == 2
+    slow, _ = _obs()
+    plan = policy.plan(slow)
+    assert 0 <= plan.info["skill"] < len(cb)
+    with pytest.raises(ValueError, match="plan_samples"):
+        load_policy(None, trained / "ckpt", plan_samples=0)
+
+
+def test_no_path_means_the_shipped_checkpoint_and_a_missing_or_corrupt_one_is_refused(trained, tmp_path,
+                                                                                     monkeypatch):
+    from dpaftg_ctrl.policies import shipped
+
+    monkeypatch.setattr(shipped, "SHIPPED_DIR", tmp_path)
+    with pytest.raises(ValueError, match="no shipped 'dpaftg' checkpoint"):
+        load_policy(None, None)
+    shutil.copytree(trained / "ckpt", tmp_path / "dpaftg")
+    _, out = _rollout(load_policy(None, None))
+    assert np.all(np.isfinite(out))
+    blob = (tmp_path / "dpaftg" / "model.safetensors").read_bytes()
+    (tmp_path / "dpaftg" / "model.safetensors").write_bytes(blob[: len(blob) // 2])
+    with pytest.raises(CheckpointError, match=r"model\.safetensors"):
+        load_policy(None, None)

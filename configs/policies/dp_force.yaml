@@ -9,6 +9,7 @@ device: cpu
 data:
   horizon: 24                   # chunk length in control steps (0.4 s at 60 Hz; one plan period is 12)
   history_steps: 12             # T_h of the joint (and force) history
+  history_stride: 1
   image_size: [64, 64]
   cameras: null                 # null: every camera of the dataset
   window_stride: 2              # unused by DP (one sample per planner step)
@@ -29,6 +30,7 @@ diffusion:                      # the slow-context encoder, the FiLM 1D U-Net an
   beta_schedule: squaredcos_cap_v2
   sampler: ddim
   ddim_steps: 8
+  plan_samples: 1               # unused by the chunk baselines (one draw per plan)
   ddim_eta: 0.0
   clip_sample: 3.0
   train: {epochs: 60, batch_size: 64, lr: 0.0003, weight_decay: 1.0e-6}

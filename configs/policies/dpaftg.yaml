@@ -6,7 +6,8 @@ seed: 0
 device: cpu                     # or cuda / cuda:1; several GPUs: torchrun --nproc-per-node N -m dpaftg_ctrl train ...
 data:
   horizon: 12                   # H: one planner period (60 Hz / 5 Hz)
-  history_steps: 12             # T_h of the planner's joint and force history
+  history_steps: 24             # T_h: samples of the planner's joint and force history ...
+  history_stride: 10            # ... every 10 control steps: the last 4 s
   image_size: [64, 64]          # what the planner sees (the cameras record 96x96)
   cameras: null                 # null: every camera of the dataset
   window_stride: 2
@@ -43,6 +44,7 @@ planner:
   beta_schedule: squaredcos_cap_v2
   sampler: ddpm
   ddim_steps: 8
+  plan_samples: 8               # latents drawn per plan; the code most of them snap to is published
   ddim_eta: 0.0
   clip_sample: 3.0
   train: {epochs: 100, batch_size: 128, lr: 0.001, weight_decay: 1.0e-6}

@@ -8,6 +8,7 @@ fast_hz: 20.0                   # the fast reactive policy's rate (must divide t
 data:
   horizon: 24                   # action chunk encoded by the tokenizer, in control steps
   history_steps: 12
+  history_stride: 1
   image_size: [64, 64]
   cameras: null
   window_stride: 2              # tokenizer training windows
@@ -36,6 +37,7 @@ diffusion:
   beta_schedule: squaredcos_cap_v2
   sampler: ddim
   ddim_steps: 8
+  plan_samples: 1               # unused by the chunk baselines (one draw per plan)
   ddim_eta: 0.0
   clip_sample: 3.0
   train: {epochs: 60, batch_size: 64, lr: 0.0003, weight_decay: 1.0e-6}

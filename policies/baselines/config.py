@@ -25,12 +25,12 @@ BASELINE_POLICIES = ("dp", "dp_force", "rdp", "bc")
 
 
 def _chunk_data() -> DataConfig:
-    return DataConfig(horizon=24, window_stride=2)
+    return DataConfig(horizon=24, window_stride=2, history_steps=12, history_stride=1)
 
 
 def _diffusion() -> PlannerConfig:
     # Diffusion Policy's own settings: 100 DDPM training steps, DDIM at inference, no latent lead
-    return PlannerConfig(unet_channels=(64, 128, 256), train_steps=100, sampler="ddim", lead_steps=0,
+    return PlannerConfig(unet_channels=(64, 128, 256), train_steps=100, sampler="ddim", lead_steps=0, plan_samples=1,
                          train=TrainConfig(epochs=60, batch_size=64, lr=3e-4,
                                                                           weight_decay=1e-6))
 

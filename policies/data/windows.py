@@ -68,9 +68,10 @@ def build_windows(episodes: Sequence[EpisodeArrays], norms: NormalizerSet, lengt
                      torch.from_numpy(np.concatenate(ep_idx)), torch.from_numpy(np.concatenate(starts)))
 
 
-def history_rows(i: int, steps: int) -> np.ndarray:
-    """Rows i-steps+1 .. i, the ones before the episode start repeated from row 0."""
-    return np.clip(np.arange(i - steps + 1, i + 1), 0, None)
+def history_rows(i: int, steps: int, stride: int = 1) -> np.ndarray:
+    """``steps`` rows ending at i, every ``stride``-th, oldest first; those before the episode start are row 0
+    (the runtime's ``SensorHistory.window`` pads the same way)."""
+    return np.clip(i - stride * np.arange(steps - 1, -1, -1), 0, None)
 
 
 @dataclass
@@ -102,8 +103,8 @@ def slow_rows(ep: EpisodeArrays, spec: DatasetSpec, horizon: int) -> list[int]:
 
 
 def build_slow_contexts(episodes: Sequence[EpisodeArrays], spec: DatasetSpec, norms: NormalizerSet, *,
-                        horizon: int, history_steps: int, latent_horizon: int, lead_steps: int = 0
-                        ) -> SlowContexts:
+                        horizon: int, history_steps: int, latent_horizon: int, lead_steps: int = 0,
+                        history_stride: int = 1) -> SlowContexts:
     """One sample per planner step; its targets are the skill windows from ``lead_steps`` rows after it on.
 
     ``lead_steps`` is the planner's latency in control steps: a plan made from the observation at row i
@@ -119,7 +120,7 @@ def build_slow_contexts(episodes: Sequence[EpisodeArrays], spec: DatasetSpec, no
         rows = normalised_rows(ep, norms)
         n = len(ep)
         for i in slow_rows(ep, spec, horizon):
-            hist = history_rows(i, history_steps)
+            hist = history_rows(i, history_steps, history_stride)
             fh.append(rows["force"][hist])
             qh.append(rows["q"][hist])
             if spec.camera_order:

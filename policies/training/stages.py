@@ -108,7 +108,7 @@ def window_latents(model: DpaftgModel, episodes: list[EpisodeArrays], norms: Nor
 def _contexts(data: StageData, cfg: DpaftgConfig, episodes: list[EpisodeArrays]) -> SlowContexts:
     return build_slow_contexts(episodes, data.spec, data.norms, horizon=cfg.data.horizon,
                                history_steps=cfg.data.history_steps, latent_horizon=cfg.planner.latent_horizon,
-                               lead_steps=cfg.planner.lead_steps)
+                               lead_steps=cfg.planner.lead_steps, history_stride=cfg.data.history_stride)
 
 
 def train_planner(model: DpaftgModel, data: StageData, cfg: DpaftgConfig, device: torch.device,
