@@ -1,9 +1,10 @@
-"""``dpaftg bench sim``: real-time factor of the simulated cell, physics alone and full expert episodes.
+"""``dpaftg bench sim``: real-time factor of the simulated cell, physics alone and full episodes of a policy.
 
 Physics alone: the world stepped at the control period with the arms holding still (substeps, impedance
-torques, sheet springs, bonds, F/T). Episodes: the scripted expert through the LockstepRunner and the cell's
-safety shield, timed on the wall clock and on the process's CPU clock (on a machine shared with other jobs
-the CPU figure is what the wall figure would be on an idle core); prints per-episode figures and, with
+torques, sheet springs, bonds, F/T). Episodes: a policy (``--policy``: the scripted expert by default, or a
+learned one, whose planner runs inline in the lockstep loop, so its cost counts) through the LockstepRunner
+and the cell's safety shield, timed on the wall clock and on the process's CPU clock (on a machine shared with
+other jobs the CPU figure is what the wall figure would be on an idle core); prints per-episode figures and, with
 ``--json``, writes them.
 """
 
@@ -52,7 +53,7 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
     from dpaftg_ctrl.cli.sim import SimSession
     from dpaftg_ctrl.metrics import episode_metrics
 
-    report: dict[str, Any] = {"cell": args.cell, "shape": args.shape}
+    report: dict[str, Any] = {"cell": args.cell, "shape": args.shape, "policy": args.policy}
     report["physics_only"] = _physics_rtf(args.cell, args.shape, args.physics_seconds)
     p = report["physics_only"]
     print(f"physics only ({p['physics_hz']:g} Hz, {p['substeps_per_tick']} substeps/tick, "
@@ -62,7 +63,10 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
     episodes = []
     if args.episodes > 0:
         try:
-            session = SimSession(args.cell, "expert", args.shape)
+            from dpaftg_ctrl.cli.sim import _parse_options
+
+            session = SimSession(args.cell, args.policy, args.shape, _parse_options(args.option),
+                                 planner_latency=args.planner_latency)
         except Exception as exc:
             print(f"episodes skipped: {exc}")
             session = None
@@ -96,7 +100,7 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
         total_cpu = sum(e["cpu_s"] for e in episodes)
         report["episode_real_time_factor"] = round(total_sim / total_wall, 3)
         report["episode_cpu_real_time_factor"] = round(total_sim / max(total_cpu, 1e-9), 3)
-        print(f"expert episodes: {report['episode_real_time_factor']:.2f}x real time overall, "
+        print(f"{args.policy} episodes: {report['episode_real_time_factor']:.2f}x real time overall, "
               f"{report['episode_cpu_real_time_factor']:.2f}x per CPU second (the wall figure on an idle core)")
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1, default=str))
@@ -105,8 +109,12 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("sim", help="real-time factor of the simulated cell (physics alone, expert episodes)")
+    p = sub.add_parser("sim", help="real-time factor of the simulated cell (physics alone, a policy's episodes)")
     p.add_argument("--cell", default="configs/cells/sim_pair.yaml")
+    p.add_argument("--policy", default="expert", help="a policy name or a checkpoint directory")
+    p.add_argument("--option", action="append", help="policy option KEY=VALUE")
+    p.add_argument("--planner-latency", type=float, default=None,
+                   help="s from observation to visible plan (default: the measured planner time)")
     p.add_argument("--shape", default="square")
     p.add_argument("--physics-seconds", type=float, default=5.0)
     p.add_argument("--episodes", type=int, default=2)

@@ -33,7 +33,8 @@ class SimSession:
 
     def __init__(self, cell_path: str | Path, policy: str | Policy = "expert", shape: str | None = None,
                  policy_options: dict[str, Any] | None = None, *, gui: bool = False,
-                 planner_latency: float | None = None, shield: tuple[Any, Any] | None = None) -> None:
+                 planner_latency: float | None = None, shield: tuple[Any, Any] | None = None,
+                 simulation: dict[str, Any] | None = None) -> None:
         """``policy``: a registered name, a checkpoint directory, or an already built Policy (loaded once by
         the caller and shared by several sessions). ``shield``: (safety filter, monitor) to use instead of the
         cell's (tests); None: the cell's."""
@@ -46,6 +47,11 @@ class SimSession:
             raise SystemExit(f"{cell_path}: not a simulated cell (no 'simulation' section)")
         sim = cfg.simulation
         updates: dict[str, Any] = {}
+        if simulation:
+            from dpaftg_ctrl.config.simulation import SimulationConfig
+
+            checked = SimulationConfig.model_validate({**sim.model_dump(), **simulation})
+            updates = {k: getattr(checked, k) for k in simulation}
         if shape is not None:
             updates["workpiece"] = str(shape)
         if gui:
@@ -231,7 +237,9 @@ def cmd_collect(args: argparse.Namespace) -> int:
         for shape in shapes:
             try:
                 options = {"cameras": True, **_parse_options(args.option)}
-                session = SimSession(args.cell, "expert", shape, options)
+                disturbance = ({"command_disturbance": {"joint_offset_std": args.disturbance}}
+                               if args.disturbance else None)
+                session = SimSession(args.cell, "expert", shape, options, simulation=disturbance)
             except Exception as exc:
                 print(f"dpaftg collect: {exc}", file=sys.stderr)
                 return 2
@@ -280,5 +288,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--out", required=True)
     c.add_argument("--max-duration", type=float, default=40.0)
     c.add_argument("--option", action="append")
+    c.add_argument("--disturbance", type=float, default=0.0, metavar="RAD",
+                   help="a random joint offset on the arms while demonstrating (DART): its std per joint, rad "
+                        "(simulation.command_disturbance); the recorded actions stay the expert's")
     c.add_argument("--quiet", action="store_true")
     c.set_defaults(func=cmd_collect)

@@ -75,6 +75,20 @@ class WorkpieceFileConfig(StrictModel):
     jitter: JitterConfig | None = None
 
 
+class DisturbanceConfig(StrictModel):
+    """A random joint-position offset on every simulated arm (off by default).
+
+    An Ornstein-Uhlenbeck process per joint, added (as its rate) to the velocity the arm tracks: what DART
+    (Laskey et al. 2017) injects while demonstrating, so that the closed-loop expert shows how it recovers
+    from the small drifts a learned policy will make. The recorded actions stay the expert's own. It is an
+    offset, not a velocity noise: a velocity noise integrates into a random walk that the safety monitor
+    (rightly) aborts as a tracking error; the offset stays within a few std of the command.
+    """
+
+    joint_offset_std: float = Field(0.0, ge=0.0, le=0.05, description="stationary std per joint (rad); 0: off")
+    correlation_s: float = Field(0.5, gt=0.0, le=10.0, description="correlation time of the process (s)")
+
+
 class SimulationConfig(StrictModel):
     physics_hz: PositiveFloat = Field(
         1020.0, description="physics step rate; a whole multiple of control_hz (1020 = 17 steps per 60 Hz tick)")
@@ -91,3 +105,4 @@ class SimulationConfig(StrictModel):
     gouge_depth: PositiveFloat = Field(0.0008, description="chisel tip below the substrate surface = gouge (m)")
     separated_height: PositiveFloat = Field(0.03, description="sheet centre lift that counts as separated (m)")
     render_cameras: bool = Field(True, description="False: cameras return a blank frame (fast conformance)")
+    command_disturbance: DisturbanceConfig = Field(default_factory=DisturbanceConfig)

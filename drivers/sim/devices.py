@@ -73,6 +73,11 @@ class PybulletRobot(_WorldDevice, Robot):
         self.arm = self.world.arms[config.name]
         Robot.__init__(self, config.name, context.clock, self.arm.model.dof, self.arm.qd_max)
         self.config = config
+        self.disturbance = self.world.sim.command_disturbance
+        self._command_dt = 1.0 / context.cell.rates.control_hz if context.cell is not None else 1.0 / 60.0
+        self._dist_key: tuple[int, int] | None = None
+        self._dist = np.zeros(self.dof)
+        self._dist_rng = np.random.default_rng(0)
 
     def _open(self) -> None:
         self._open_step = self.world.step_count
@@ -89,7 +94,23 @@ class PybulletRobot(_WorldDevice, Robot):
                                                device_stamp=self.world.time))
 
     def _command_velocity(self, qd: np.ndarray) -> None:
+        if self.disturbance.joint_offset_std > 0.0:
+            qd = self._disturbed(qd)
         self.world.command_velocity(self.name, qd)
+
+    def _disturbed(self, qd: np.ndarray) -> np.ndarray:
+        """qd plus the rate of this episode's offset (one OU step per command), within the velocity limits."""
+        key = (self.world.episode_seed, self.world.sample_epoch)
+        if key != self._dist_key:  # a new episode: its own stream, from zero
+            arm_index = list(self.world.arms).index(self.name)
+            self._dist_rng = np.random.default_rng([key[0] & 0xFFFFFFFF, arm_index, 0xD15C])
+            self._dist = np.zeros(self.dof)
+            self._dist_key = key
+        a = np.exp(-self._command_dt / self.disturbance.correlation_s)
+        std = self.disturbance.joint_offset_std
+        before = self._dist
+        self._dist = a * before + np.sqrt(1.0 - a * a) * std * self._dist_rng.standard_normal(self.dof)
+        return np.clip(qd + (self._dist - before) / self._command_dt, -self.arm.qd_max, self.arm.qd_max)
 
     def _stop(self) -> None:
         self.world.stop_arm(self.name)
