@@ -87,7 +87,7 @@ class PlannerConfig(StrictModel):
                               "snap to is published (held-out code accuracy 68% with 1, 79% with 8)")
     ddim_eta: float = Field(0.0, ge=0.0)
     clip_sample: float | None = Field(3.0, gt=0, description="clip the predicted clean latent (normalised units)")
-    train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=100, batch_size=128, lr=1e-3,
+    train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=60, batch_size=128, lr=1e-3,
                                                                    weight_decay=1e-6))
 
     @model_validator(mode="after")

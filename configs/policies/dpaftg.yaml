@@ -47,7 +47,7 @@ planner:
   plan_samples: 8               # latents drawn per plan; the code most of them snap to is published
   ddim_eta: 0.0
   clip_sample: 3.0
-  train: {epochs: 100, batch_size: 128, lr: 0.001, weight_decay: 1.0e-6}
+  train: {epochs: 60, batch_size: 128, lr: 0.001, weight_decay: 1.0e-6}
 motion:
   noise_force: 0.1
   noise_q: 0.05

@@ -1,0 +1,52 @@
+"""simulation.command_disturbance: the DART offset on the simulated arms -- off by default, bounded, seeded."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dpaftg_ctrl.cell import Cell
+from dpaftg_ctrl.config import ConfigError, parse_cell_config
+
+CELL = """
+name: disturbance_test
+rates: {control_hz: 60, planner_hz: 5}
+simulation: {physics_hz: 600, workpiece: square, seed: 5, render_cameras: false%s}
+robots:
+  - {name: chisel_arm, type: pybullet, tool_frame: chisel_tip, base_pose: {xyz: [0.0, -0.45, 0.0]},
+     initial_q: [0.0, 0.7, 0.0, -1.3, 0.0, 1.1, 0.0]}
+"""
+
+
+def _hold(extra: str, seed: int, ticks: int = 120) -> np.ndarray:
+    """Joint positions of an arm commanded to hold still, tick by tick."""
+    cell = Cell.from_config(parse_cell_config(CELL % extra))
+    with cell:
+        cell.stepper.reset_episode(seed)
+        robot = cell.robots["chisel_arm"]
+        out = []
+        for _ in range(ticks):
+            robot.command_velocity(np.zeros(7))
+            cell.stepper.advance(1 / 60)
+            out.append(robot.read().q.copy())
+    return np.array(out)
+
+
+def test_off_by_default_the_arm_holds_its_pose():
+    q = _hold("", 0)
+    assert np.abs(q - q[0]).max() < 2e-3
+
+
+def test_the_offset_moves_the_arm_within_a_few_std_and_depends_on_the_seed_only():
+    extra = ", command_disturbance: {joint_offset_std: 0.004, correlation_s: 0.3}"
+    a, b, c = _hold(extra, 0), _hold(extra, 0), _hold(extra, 1)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    drift = np.abs(a - a[0])
+    assert drift.max() > 1e-3  # it does move the arm
+    assert drift.max() < 6 * 0.004 + 2e-3  # an offset about the command, not a random walk
+
+
+def test_an_offset_beyond_its_bound_is_refused():
+    with pytest.raises(ConfigError, match="joint_offset_std"):
+        parse_cell_config(CELL % ", command_disturbance: {joint_offset_std: 0.5}")
