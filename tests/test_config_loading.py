@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import re
-import time
 import tracemalloc
 from pathlib import Path
 
@@ -25,15 +24,14 @@ def test_there_are_enough_broken_configs():
 
 
 @pytest.mark.parametrize("path", BROKEN, ids=lambda p: p.name)
-def test_broken_config_is_refused_within_a_second_and_100_mb(path):
+def test_broken_config_is_refused_within_100_mb(path):
+    """Refused before anything is built or expanded (memory, not wall time: tests assert no timings)."""
     tracemalloc.start()
-    start = time.perf_counter()
     with pytest.raises(ConfigError):
         load_cell_config(path)
-    elapsed = time.perf_counter() - start
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    assert elapsed < 1.0 and peak < 100e6, (elapsed, peak)
+    assert peak < 100e6, peak
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)

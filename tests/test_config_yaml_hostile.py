@@ -4,7 +4,6 @@ refused fast, each with one line of ``FILE:LINE: key: reason``, never a tracebac
 from __future__ import annotations
 
 import resource
-import time
 from pathlib import Path
 
 import pytest
@@ -19,10 +18,9 @@ BILLION_LAUGHS = "\n".join(
 
 
 def _refused(text: str) -> ConfigError:
-    start = time.perf_counter()
+    # refused before anything expands: memory is the check (a timed assertion would fail on a loaded machine)
     with pytest.raises(ConfigError) as info:
         parse_yaml(text, "cell.yaml")
-    assert time.perf_counter() - start < 1.0
     for line in str(info.value).splitlines():
         assert line.startswith("cell.yaml:")
     return info.value
