@@ -35,11 +35,11 @@ def world():
 
 def _pull_edge(w: PybulletWorld, flap: int, force: float, steps: int) -> None:
     """Pull the outer edge of one flap straight up with ``force`` N for ``steps`` physics steps."""
-    f = w.layout.flaps[flap]
-    rot = np.array([[np.cos(w.sheet_yaw), -np.sin(w.sheet_yaw)], [np.sin(w.sheet_yaw), np.cos(w.sheet_yaw)]])
-    xy = w.sheet_origin[:2] + rot @ f.edge_point
+    f = w.sheet.layout.flaps[flap]
+    rot = np.array([[np.cos(w.sheet.yaw), -np.sin(w.sheet.yaw)], [np.sin(w.sheet.yaw), np.cos(w.sheet.yaw)]])
+    xy = w.sheet.origin[:2] + rot @ f.edge_point
     for _ in range(steps):
-        pos = [xy[0], xy[1], w.sheet_origin[2]]
+        pos = [xy[0], xy[1], w.sheet.origin[2]]
         w.c.applyExternalForce(w.sheet.body, flap, [0, 0, force], pos, p.WORLD_FRAME)
         w.advance(w.h)
 
@@ -47,7 +47,7 @@ def _pull_edge(w: PybulletWorld, flap: int, force: float, steps: int) -> None:
 def test_bonds_hold_the_resting_sheet_and_carry_its_weight(world):
     world.advance(0.5)
     assert world.signals.released == 0
-    tension = world.bond_tensions()
+    tension = world.sheet.tensions()
     assert tension.sum() == pytest.approx(-world.sheet.mass * 9.81, rel=0.35)  # compression on the magnets
     assert abs(world.signals.sheet_lift) < 2e-4
 
@@ -55,7 +55,7 @@ def test_bonds_hold_the_resting_sheet_and_carry_its_weight(world):
 def test_lifting_an_edge_loads_nearby_bonds_more_than_far_ones(world):
     world.advance(0.1)
     _pull_edge(world, 1, 3.0, 120)  # below every strength (6 N): nothing releases
-    t = world.bond_tensions()
+    t = world.sheet.tensions()
     assert world.signals.released == 0
     n = len(t)
     ring = [min(abs(i - 1), n - abs(i - 1)) for i in range(n)]
@@ -76,28 +76,28 @@ def test_release_is_progressive_and_permanent(world):
     assert released_over_time[0] == 0  # not all at once: the first pulls release nothing
     first = [e["bond"] for e in world.signals.events if e["kind"] == "bond_release"][:2]
     assert set(first) <= {0, 1, 2}  # it starts where the sheet is pulled
-    released = set(np.flatnonzero(~world.bonds.held))
+    released = set(np.flatnonzero(~world.sheet.bonds.held))
     world.advance(0.5)  # pulling stopped: released bonds stay released
-    assert released <= set(np.flatnonzero(~world.bonds.held))
+    assert released <= set(np.flatnonzero(~world.sheet.bonds.held))
 
 
 def test_force_sensor_reads_the_tool_weight_and_no_contact_at_rest(world):
     world.advance(0.3)
-    assert np.linalg.norm(world.contact_force_world()) < 0.2
-    assert np.linalg.norm(world.ft_sensor_frame()[:3]) == pytest.approx(world.chisel.mass * 9.81, rel=0.05)
+    assert np.linalg.norm(world.chisel.contact_force()) < 0.2
+    assert np.linalg.norm(world.chisel.sensor_frame()[:3]) == pytest.approx(world.chisel.mass * 9.81, rel=0.05)
 
 
 def test_same_seed_same_world_and_episode_reset_redraws():
     cfg = parse_cell_config(CELL.replace("strength_spread: 0.0", "strength_spread: 0.3"))
     a, b = PybulletWorld(cfg, SimClock()), PybulletWorld(cfg, SimClock())
     try:
-        assert np.array_equal(a.bonds.strength, b.bonds.strength)
+        assert np.array_equal(a.sheet.bonds.strength, b.sheet.bonds.strength)
         for w in (a, b):
             _pull_edge(w, 3, 12.0, 60)
-        assert np.array_equal(a.bond_tensions(), b.bond_tensions(), equal_nan=True)
-        before = a.bonds.strength.copy()
+        assert np.array_equal(a.sheet.tensions(), b.sheet.tensions(), equal_nan=True)
+        before = a.sheet.bonds.strength.copy()
         a.reset_episode(11)
-        assert a.signals.released == 0 and not np.array_equal(a.bonds.strength, before)
+        assert a.signals.released == 0 and not np.array_equal(a.sheet.bonds.strength, before)
         assert "bond_strengths" in a.task_hidden() and "bond_strengths" not in str(a.task_context())
     finally:
         a.close()
@@ -141,9 +141,9 @@ def test_wrist_is_stable_with_joints_3_and_5_aligned(hz):
     explicit damping law drove into a growing 2-step oscillation, 130 N on the F/T)."""
     w = _arm_world(hz, "[0.0, 0.5, 0.0, 0.0, 0.0, 1.2, 0.0]")
     try:
-        w.command_velocity("chisel_arm", np.array([0.0, 0.0, 0.3, 0.0, -0.3, 0.0, 0.2]))
+        w.arms.command_velocity("chisel_arm", np.array([0.0, 0.0, 0.3, 0.0, -0.3, 0.0, 0.2]))
         w.advance(0.1)
-        w.command_velocity("chisel_arm", np.zeros(7))
+        w.arms.command_velocity("chisel_arm", np.zeros(7))
         w.advance(0.4)
         peaks = []
         for _ in range(30):
@@ -158,20 +158,20 @@ def test_wrist_is_stable_with_joints_3_and_5_aligned(hz):
 def test_bond_tensions_follow_the_magnet_points(world):
     """The bond map (linear in the sheet's state about each tick's start) against the exact spring law at the
     flaps' magnet points, with an edge lifted and the plate tilted."""
-    from dpaftg_ctrl.drivers.sim.world import BOND_STIFFNESS
+    from dpaftg_ctrl.drivers.sim.sheet import BOND_STIFFNESS
 
     world.advance(0.1)
     _pull_edge(world, 2, 4.0, 200)
-    c, body, b = world.c, world.sheet.body, world.bonds
+    c, body, b = world.c, world.sheet.body, world.sheet.bonds
     exact = []
-    for i, flap in enumerate(world.layout.flaps):
+    for i, flap in enumerate(world.sheet.layout.flaps):
         pos, orn = c.getLinkState(body, i, computeForwardKinematics=True)[4:6]  # the hinge frame
         rot = np.array(c.getMatrixFromQuaternion(orn)).reshape(3, 3)
         point = np.array(pos) + rot @ np.r_[flap.magnet - flap.hinge, 0.0]
         exact.append(BOND_STIFFNESS * (point[2] - b.anchor[i, 2]))
     exact = np.array(exact)
     assert exact.max() > 1.0  # the pulled edge loads its magnet
-    assert np.allclose(world.bond_tensions(), exact, atol=0.05 + 0.02 * np.abs(exact).max())
+    assert np.allclose(world.sheet.tensions(), exact, atol=0.05 + 0.02 * np.abs(exact).max())
 
 
 def test_the_sim_cell_runs_physics_and_its_force_sensor_at_1_khz_or_more():
@@ -193,7 +193,7 @@ def test_samples_after_an_episode_reset_are_of_the_new_episode():
     with cell:
         world, robot, ft = cell.stepper, cell.robots["chisel_arm"], cell.force_sensors["ft"]
         world.reset_episode(0)
-        world.command_velocity("chisel_arm", np.full(7, 0.3))
+        world.arms.command_velocity("chisel_arm", np.full(7, 0.3))
         for _ in range(30):
             world.advance(1 / 60)
         moved = robot.read().q.copy()

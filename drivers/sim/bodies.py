@@ -1,6 +1,6 @@
 """Bodies of the simulated cell: substrate, chisel, gripper, the hinged-flap sheet (pybullet, one client).
 
-Every builder takes a pybullet client (``world.FastClient``, bound to one physics client) and returns
+Every builder takes a pybullet client (``client.PhysicsClient``, bound to one physics client) and returns
 body ids (and the per-body facts the world needs). Geometry follows the robot model's tool frames: the
 chisel body's frame is the ``ft_sensor`` frame and its wedge edge lies at ``chisel_tip``; the gripper
 body's frame is ``iiwa_flange`` and its finger tips straddle ``gripper_tcp``.
@@ -17,8 +17,10 @@ import pybullet as p
 from dpaftg_ctrl.config.simulation import SheetConfig
 from dpaftg_ctrl.drivers.sim.geometry import SheetLayout
 
-__all__ = ["ChiselBody", "GripperBody", "SheetBody", "build_chisel", "build_gripper", "build_sheet",
-           "build_substrate"]
+__all__ = ["GRAVITY", "ChiselBody", "GripperBody", "SheetBody", "build_chisel", "build_gripper", "build_sheet",
+           "build_substrate", "quat_from_matrix"]
+
+GRAVITY = 9.81  # m/s^2, along -z of the world
 
 MESH_MARGIN = 0.001  # pybullet's collision margin around convex meshes on links (measured: 1 mm)
 CHISEL_MASS = 0.2
@@ -37,7 +39,8 @@ FINGER_TIP_Z = 0.18  # the TCP (0.17) sits 10 mm inside the finger tips
 PALM_LENGTH = 0.12
 
 
-def _quat_from_matrix(r: np.ndarray) -> list[float]:
+def quat_from_matrix(r: np.ndarray) -> list[float]:
+    """pybullet's (x, y, z, w) of a rotation matrix."""
     import pinocchio as pin
 
     q = pin.Quaternion(r)
@@ -80,7 +83,7 @@ def build_chisel(c: p) -> ChiselBody:
     wedge = c.createCollisionShape(p.GEOM_MESH, vertices=verts)
     shaft_len = 0.12 - CHISEL_BLADE_LENGTH
     shaft_center = np.array([0, 0, 0.04]) + z_t * (shaft_len / 2)
-    shaft_quat = _quat_from_matrix(r_tip)
+    shaft_quat = quat_from_matrix(r_tip)
     shaft = c.createCollisionShape(p.GEOM_BOX, halfExtents=[0.005, 0.008, shaft_len / 2],
                                    collisionFramePosition=shaft_center.tolist(),
                                    collisionFrameOrientation=shaft_quat)
@@ -97,7 +100,7 @@ def build_chisel(c: p) -> ChiselBody:
         linkJointAxis=[[0, 0, 1]])
     # the cranked tool: mass well off the flange axis (COM kept at the sensor: no torque offset to model)
     c.changeDynamics(body, -1, collisionMargin=0.0, lateralFriction=0.25, localInertiaDiagonal=[2e-3, 2e-3, 1.5e-3])
-    # the whole tool hangs on the F/T: blade body and shaft link (the shaft was left out: a 0.1 N offset)
+    # the whole tool hangs on the F/T: blade body and shaft link
     return ChiselBody(body=body, mass=CHISEL_MASS + CHISEL_SHAFT_MASS, tip_in_body=CHISEL_TIP.copy())
 
 

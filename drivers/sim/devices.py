@@ -76,12 +76,12 @@ class PybulletRobot(_WorldDevice, Robot):
 
     def _open(self) -> None:
         self._open_step = self.world.step_count
-        self.world.command_velocity(self.name, np.zeros(self.dof))
+        self.world.arms.command_velocity(self.name, np.zeros(self.dof))
         self._start_sampling()
 
     def _close(self) -> None:
         self._stop_sampling()
-        self.world.stop_arm(self.name)
+        self.world.arms.stop(self.name)
 
     def _read(self) -> JointState | None:
         arm = self.arm
@@ -89,10 +89,10 @@ class PybulletRobot(_WorldDevice, Robot):
                                                device_stamp=self.world.time))
 
     def _command_velocity(self, qd: np.ndarray) -> None:
-        self.world.command_velocity(self.name, qd)
+        self.world.arms.command_velocity(self.name, qd)
 
     def _stop(self) -> None:
-        self.world.stop_arm(self.name)
+        self.world.arms.stop(self.name)
 
     def _state(self) -> str:
         if not self.connected:
@@ -109,9 +109,11 @@ class PybulletForceSensor(_WorldDevice, ForceSensor):
 
     def __init__(self, config: PybulletForceSensorConfig, context: DeviceContext) -> None:
         self.world = get_world(context)
-        if self.world.chisel_arm != config.robot:
+        chisel = self.world.chisel
+        if chisel is None or chisel.arm != config.robot:
             raise ValueError(f"force sensor '{config.name}': the simulated F/T sits on the chisel arm "
-                             f"'{self.world.chisel_arm}', not on '{config.robot}'")
+                             f"'{chisel.arm if chisel else None}', not on '{config.robot}'")
+        self.chisel = chisel
         ForceSensor.__init__(self, config.name, context.clock)
         self.config = config
         self.bias = np.array(config.bias, dtype=np.float64)
@@ -155,27 +157,27 @@ class PybulletForceSensor(_WorldDevice, ForceSensor):
         step = self._sample_step()
         key = (self.world.sample_epoch, step)
         if self._cache_step != key:
-            stamp = self.world._t0 + step * self.world.h
-            self._cache = self._make(self.world.ft_sensor_frame(), stamp)
+            self._cache = self._make(self.chisel.sensor_frame(), self.world.time_at(step))
             self._cache_step = key
         return self._cache
 
     def _tare(self) -> None:
-        self.offset = self.world.ft_sensor_frame() + self.bias
+        self.offset = self.chisel.sensor_frame() + self.bias
 
     def drain(self) -> list[Wrench]:
         """Every sample since the last call (native rate), from the world's per-step log."""
         self._require_connected()
-        rot = self.world.ft_rotation()
+        rot = self.chisel.rotation()
+        history = self.chisel.history
         out = []
-        for step, sample in self.world.ft_history:
+        for step, sample in history:
             if step <= self._drained_step or step % self.decimation:
                 continue
             w = np.asarray(sample[:6], dtype=np.float64)
             sensor = np.concatenate([rot.T @ w[:3], rot.T @ w[3:]])
-            out.append(self._make(sensor, self.world._t0 + step * self.world.h))
-        if self.world.ft_history:
-            self._drained_step = max(self._drained_step, self.world.ft_history[-1][0])
+            out.append(self._make(sensor, self.world.time_at(step)))
+        if history:
+            self._drained_step = max(self._drained_step, history[-1][0])
         return out
 
 
@@ -238,9 +240,11 @@ class PybulletGripper(_WorldDevice, Gripper):
 
     def __init__(self, config: PybulletGripperConfig, context: DeviceContext) -> None:
         self.world = get_world(context)
-        if self.world.gripper_arm != config.robot:
+        gripper = self.world.gripper
+        if gripper is None or gripper.arm != config.robot:
             raise ValueError(f"gripper '{config.name}': the simulated gripper sits on "
-                             f"'{self.world.gripper_arm}', not on '{config.robot}'")
+                             f"'{gripper.arm if gripper else None}', not on '{config.robot}'")
+        self.gripper = gripper
         Gripper.__init__(self, config.name, context.clock, config.max_width)
         self.config = config
 
@@ -253,16 +257,16 @@ class PybulletGripper(_WorldDevice, Gripper):
 
     def _read(self) -> GripperState | None:
         def make() -> GripperState:
-            width, velocity = self.world.gripper_motion()
+            width, velocity = self.gripper.motion()
             width = min(max(width, 0.0), self.max_width)
-            grasped = self.world.grasp is not None
-            force = self.world.gripper_force_cmd if grasped else 0.0
+            grasped = self.gripper.holding
+            force = self.gripper.force_cmd if grasped else 0.0
             return GripperState(self.world.time, width, velocity, force, grasped, device_stamp=self.world.time)
 
         return self._cached(make)
 
     def _command(self, cmd: GripperCommand) -> None:
-        self.world.command_gripper(cmd.width, cmd.max_force)
+        self.gripper.command(cmd.width, cmd.max_force)
 
     def _stop(self) -> None:
-        self.world.command_gripper(self.world.gripper_width(), self.world.gripper_force_cmd)
+        self.gripper.command(self.gripper.width(), self.gripper.force_cmd)

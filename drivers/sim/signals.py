@@ -55,17 +55,20 @@ class TaskSignals:
 
     def update(self, world: Any, tick_peak: float, peak_vec: np.ndarray | None = None) -> None:
         c = world.c
+        sheet, chisel, gripper = world.sheet, world.chisel, world.gripper
         self.t = world.time
-        self.force_world = world.contact_force_world()
+        self.force_world = chisel.contact_force() if chisel is not None else np.zeros(3)
         self.force_peak_tick = tick_peak
         self.force_peak_vec = self.force_world if peak_vec is None else peak_vec
-        self.bond_count = len(world.bonds)
-        self.released = world.bonds.released
-        self.sheet_lift = float(c.getBasePositionAndOrientation(world.sheet.body)[0][2] - world.sheet.rest_z)
-        self.grasped = world.grasp is not None
+        self.bond_count = len(sheet.bonds)
+        self.released = sheet.bonds.released
+        self.sheet_lift = sheet.lift_now()
+        self.grasped = gripper is not None and gripper.holding
+        if gripper is not None:
+            self.grip_load = gripper.load
         self.separated = (self.released == self.bond_count and self.sheet_lift > world.sim.separated_height
                           and self.grasped)  # held by the gripper: a sheet flung off is no separation
-        if world.chisel is not None:
+        if chisel is not None:
             self._update_chisel(world, c)
         limits = []
         for name, arm in world.arms.items():
@@ -102,7 +105,7 @@ class TaskSignals:
         self._gouge_active = self.gouging
         on_sheet = bool(c.getContactPoints(body, world.sheet.body))
         f = self.force_world
-        force = math.sqrt(f.dot(f))  # np.linalg.norm's own sum, without its overhead
+        force = math.sqrt(f.dot(f))
         if self._prev_tip is not None and self.chisel_on_sheet and not on_sheet:
             speed = float(np.linalg.norm((tip - self._prev_tip)[:2])) / max(world.h, 1e-9)
             speed /= max(1, round((1 / world.cell.rates.control_hz) / world.h))
