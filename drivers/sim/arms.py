@@ -19,7 +19,7 @@ one block-diagonal ``law`` (:meth:`Arms.plan_tick`). :meth:`Arms.substep` applie
 from __future__ import annotations
 
 import functools
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, ValuesView
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -127,7 +127,8 @@ class Arms(Mapping[str, ArmSim]):
     def __len__(self) -> int:
         return len(self._arms)
 
-    def values(self) -> Any:  # the arms in the cell's order (a dict's view: cheaper than Mapping's)
+    def values(self) -> ValuesView[ArmSim]:
+        """The arms in the cell's order."""
         return self._arms.values()
 
     # -- the scene --------------------------------------------------------------------------------

@@ -68,11 +68,11 @@ def physics_loop(world: PybulletWorld, arms: ArmTick, s: SheetState, n: int) -> 
     for k in range(n):
         # the arms: tau = law @ [q; qd] + offsets[k], clipped
         if blocks:
-            x: tuple[float, ...] = ()
+            joint_state: tuple[float, ...] = ()
             for arm_body, arm_joints, _, _ in blocks:
-                q, qd, _, _ = zip(*c.getJointStates(arm_body, arm_joints), strict=True)
-                x += q + qd
-            np.matmul(law, np.array(x), out=tau)
+                arm_q, arm_qd, _, _ = zip(*c.getJointStates(arm_body, arm_joints), strict=True)
+                joint_state += arm_q + arm_qd
+            np.matmul(law, np.array(joint_state), out=tau)
             np.add(tau, offsets[k], out=tau)
             np.minimum(np.maximum(tau, tau_lo, out=tau), tau_hi, out=tau)
             forces = tau.tolist()
