@@ -23,7 +23,8 @@ if TYPE_CHECKING:
     from dpaftg_ctrl.config.devices import DeviceConfig
     from dpaftg_ctrl.devices import Device
 
-__all__ = ["ENTRY_POINT_GROUP", "DeviceContext", "DriverSpec", "Registry", "default_registry"]
+__all__ = ["ENTRY_POINT_GROUP", "LIMIT_ENTRY_POINT_GROUP", "DeviceContext", "DriverSpec", "Registry",
+           "default_registry", "limit_class", "limit_types"]
 
 Kind = Literal["robot", "force_sensor", "camera", "gripper"]
 KINDS: tuple[Kind, ...] = ("robot", "force_sensor", "camera", "gripper")
@@ -205,3 +206,24 @@ def load_policy(spec: str | Path, cell: Any, **options: Any) -> Any:
     except KeyError as exc:
         raise ValueError(f"policy '{spec}': neither a checkpoint directory nor {exc.args[0]}") from None
     return factory(cell, None, **options)
+
+
+# -- user limits of the safety filter --------------------------------------------------------------------
+LIMIT_ENTRY_POINT_GROUP = "dpaftg.limits"
+
+
+def limit_types() -> list[str]:
+    """The limit types a cell file may name under ``safety.limits`` (entry points of ``dpaftg.limits``)."""
+    return sorted({ep.name for ep in entry_points(group=LIMIT_ENTRY_POINT_GROUP)})
+
+
+def limit_class(name: str) -> Any:
+    """The class registered as limit type ``name`` (a ``dpaftg_ctrl.safety.limits.UserLimit`` subclass).
+
+    There are no built-in user limits: the built-in rows are built by the filter from the ``safety`` keys.
+    """
+    for ep in entry_points(group=LIMIT_ENTRY_POINT_GROUP):
+        if ep.name == name:
+            return ep.load()
+    raise KeyError(f"no limit type '{name}'; registered (entry points '{LIMIT_ENTRY_POINT_GROUP}'): "
+                   f"{limit_types()}")

@@ -39,6 +39,7 @@ from dpaftg_ctrl.safety.limits import (
     JointVelocityLimit,
     Limit,
     WorkspaceBox,
+    build_user_limits,
     iiwa_capsules,
 )
 from dpaftg_ctrl.safety.qp import SafetyQP
@@ -89,9 +90,11 @@ class _Fault(Exception):
 class SafetyFilter:
     """The QP safety filter of a cell (see the module docstring and docs/safety.md).
 
-    A new kind of limit is a :class:`~dpaftg_ctrl.safety.limits.Limit` subclass passed in ``extra_limits``:
-    the QP stacks its rows with the others (box rows are hard and checked exactly; general rows are soft
-    unless ``soft = False``, in which case the independent check holds them to 1e-6 too).
+    A new kind of limit is a :class:`~dpaftg_ctrl.safety.limits.UserLimit` subclass registered as an entry
+    point and named in the cell's ``safety.limits`` (docs/safety-testing.md), or any
+    :class:`~dpaftg_ctrl.safety.limits.Limit` passed in ``extra_limits``: the QP stacks its rows with the
+    others (box rows are hard and checked exactly; general rows are soft unless ``soft = False``, in which
+    case the independent check holds them to 1e-6 too).
     """
 
     def __init__(self, config: SafetyConfig, robots: list[tuple[str, RobotModel, str]], control_hz: float,
@@ -132,6 +135,7 @@ class SafetyFilter:
                     arm_a, arm_b, iiwa_capsules(arm_a.tool_frame), iiwa_capsules(arm_b.tool_frame),
                     min_distance=config.min_arm_distance, rate=config.distance_rate, count=config.distance_rows,
                     activation=config.distance_activation))
+        self.limits += build_user_limits(config.limits, self.arms, config)  # the cell's own (safety.limits)
         self.limits += list(extra_limits)
         tol = config.limit_tolerance
         self._lower_tol = np.concatenate([b.position.lower for b in self.brakes.values()]) - tol

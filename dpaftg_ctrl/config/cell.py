@@ -27,6 +27,7 @@ from dpaftg_ctrl.config.rates import RatesConfig, integer_ratio
 from dpaftg_ctrl.config.runtime import RuntimeConfig
 from dpaftg_ctrl.config.safety import SafetyConfig
 from dpaftg_ctrl.config.simulation import SimulationConfig
+from dpaftg_ctrl.config.user_limits import user_limit_faults
 from dpaftg_ctrl.config.yaml_source import YamlSource, load_yaml, parse_yaml
 from dpaftg_ctrl.registry import Registry, default_registry
 
@@ -158,6 +159,7 @@ def _semantic_faults(cfg: CellConfig, src: YamlSource, registry: Registry) -> li
                                                                    f"{len(weights)}"))
     faults += safety_faults(cfg, src, models)
     faults += unique_address_faults(cfg, src)
+    faults += user_limit_faults(cfg.safety.limits, robots, src)
     for name in cfg.safety.workspace:
         if name not in robots:
             faults.append(src.fault(("safety", "workspace", name), f"no robot named '{name}'"))

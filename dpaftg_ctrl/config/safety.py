@@ -7,6 +7,7 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 
 from dpaftg_ctrl.config.base import StrictModel, Vec3
+from dpaftg_ctrl.config.user_limits import LimitEntry
 
 __all__ = ["MAX_FORCE_N", "SafetyConfig", "WorkspaceBox"]
 
@@ -79,6 +80,9 @@ class SafetyConfig(StrictModel):
                                         "cell")
     monitor_workspace_margin: float = Field(
         0.03, ge=0, le=0.2, description="safety monitor: tool point this far outside its workspace box (m) stops")
+    limits: tuple[LimitEntry, ...] = Field(
+        (), max_length=32, description="limits of your own: {type: NAME, ...its keys}, NAME registered in the "
+                                       "'dpaftg.limits' entry points (docs/safety-testing.md)")
 
     @model_validator(mode="after")
     def _forces_ordered(self) -> SafetyConfig:

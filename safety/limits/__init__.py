@@ -9,6 +9,7 @@ from dpaftg_ctrl.safety.limits.joint import (
     JointVelocityLimit,
     braking_velocity,
 )
+from dpaftg_ctrl.safety.limits.user import UserLimit, build_user_limits
 from dpaftg_ctrl.safety.limits.workspace import WorkspaceBox
 
 __all__ = [
@@ -20,9 +21,11 @@ __all__ = [
     "JointVelocityLimit",
     "Limit",
     "LowPassForce",
+    "UserLimit",
     "WorkspaceBox",
     "barrier_rate",
     "braking_velocity",
+    "build_user_limits",
     "iiwa_capsules",
     "segment_distances",
 ]
