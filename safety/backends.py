@@ -67,6 +67,11 @@ class QPBackend(abc.ABC):
     def reset(self) -> None:  # noqa: B027 - stateless backends have nothing to reset
         """Forget the warm start."""
 
+    def forget(self) -> None:
+        """Forget everything earlier problems left behind, so that the next answer depends on its problem
+        alone (the testing kit replays cases one by one); by default the warm start is all there is."""
+        self.reset()
+
 
 class OsqpBackend(QPBackend):
     name = "osqp"
@@ -114,9 +119,15 @@ class OsqpBackend(QPBackend):
         self._solver.setup(self._P, np.zeros(self.n), self._A, np.full(self.n + self.m, -BIG),
                            np.full(self.n + self.m, BIG), **self.SETTINGS, **limit)
         self._solved = self._osqp_module.SolverStatus.OSQP_SOLVED
+        self._used = False
 
     def reset(self) -> None:
         self._solver.warm_start(x=np.zeros(self.n), y=np.zeros(self.n + self.m))
+
+    def forget(self) -> None:
+        """Also the step size ADMM adapted on earlier problems: a fresh solver, where one has solved since."""
+        if self._used:
+            self._build()
 
     def solve(self, data: QPData) -> SolveOutcome:
         c, lb, ub, G, gl, gu = data.c, data.lb, data.ub, data.G, data.gl, data.gu
@@ -132,6 +143,7 @@ class OsqpBackend(QPBackend):
         # The compiled solver directly: the wrapper's update() re-reads constants and keeps a derivative cache
         # on every call (a third of the solve time at this size); bounds are already clipped above.
         inner = self._solver._solver
+        self._used = True
         inner.update_data_vec(q=c, l=lo, u=hi)
         inner.update_data_mat(P_x=None, P_i=None, A_x=ax, A_i=None)
         inner.solve()
