@@ -4,7 +4,8 @@ The hard rows are recomputed here from the config and the model (``ShieldKit.joi
 docs/safety.md), never read from the filter, so a wrong row in the filter is found rather than confirmed.
 General rows of limits that are hard (``soft = False``, e.g. a user's own) are evaluated on the kit's second
 filter instance. A braked result is judged by what the fallback promises instead: per joint it decelerates
-(same sign as the previous command, no faster) or it returns from a violated limit, inward, at most a dt / 2.
+(same sign as the previous command, no faster, by at most a dt) or it returns from a violated limit, inward,
+at most a dt / 2.
 """
 
 from __future__ import annotations
@@ -153,19 +154,22 @@ def _joint_words(kit: ShieldKit, state: FilterState, command: Mapping[str, np.nd
     return out
 
 
-def brake_margins(kit: ShieldKit, robot: str, q: np.ndarray | None, prev: np.ndarray,
-                  cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per joint: (margin of the fallback's promise, whether the joint is returning from a violated limit).
-    Decelerating joints: |prev| - |cmd| (and no sign change); returning ones: a dt / 2 - |cmd|."""
-    env = kit.joints[robot]
+def brake_margins(env: JointEnvelope, dt: float, q: np.ndarray | None, prev: np.ndarray,
+                  cmd: np.ndarray) -> np.ndarray:
+    """Per joint, the margin of the fallback's promise: a step of at most a dt from the previous command (it
+    never brakes harder than the acceleration limit either, unless that command was beyond the velocity
+    limit), and then either decelerating (same sign, no faster:
+    |prev| - |cmd|) or, beyond a limit (less the margin), returning inward at most a dt / 2 (a dt / 2 - |cmd|).
+    Needs no kit: the brake alone can be judged for any numbers."""
     decel = np.where(cmd * prev >= -BRAKE_EPS, np.abs(prev) - np.abs(cmd), -np.abs(cmd - prev))
+    # (a previous command beyond the velocity limit, one the shield could not have sent, is cut to the limit)
+    step = np.maximum(env.accel * dt, np.abs(prev) - env.vmax) - np.abs(cmd - prev)
     if q is None or not np.isfinite(q).all():
-        return decel, np.zeros(env.dof, dtype=bool)
-    half = env.accel * kit.dt / 2.0
+        return np.minimum(decel, step)
+    half = env.accel * dt / 2.0
     ret = np.where(q > env.upper, np.where(cmd <= 0, half - np.abs(cmd), -np.abs(cmd)),
                    np.where(q < env.lower, np.where(cmd >= 0, half - np.abs(cmd), -np.abs(cmd)), -np.inf))
-    returning = ret > decel
-    return np.maximum(decel, ret), returning
+    return np.minimum(np.maximum(decel, ret), step)
 
 
 def brake_violations(kit: ShieldKit, state: FilterState, command: Mapping[str, np.ndarray],
@@ -187,7 +191,7 @@ def brake_violations(kit: ShieldKit, state: FilterState, command: Mapping[str, n
             q = np.asarray(raw_q, dtype=np.float64)
             if q.shape != (env.dof,) or not np.isfinite(q).all():
                 q = None
-        margin, _ = brake_margins(kit, robot, q, prev, v)
+        margin = brake_margins(env, kit.dt, q, prev, v)
         speed = env.vmax - np.abs(v)
         worst = min(worst, float(margin.min()), float(speed.min()))
         for j in np.flatnonzero(margin < -BRAKE_EPS):
@@ -195,8 +199,8 @@ def brake_violations(kit: ShieldKit, state: FilterState, command: Mapping[str, n
                 f"beyond a limit (q = {q[j]:.5f} rad, limits less the margin [{env.lower[j]:.5f}, {env.upper[j]:.5f}])"
             out.append(Violation(f"braking[{robot}]", int(j), float(-margin[j]),
                                  f"fallback for {_joint(kit, robot, j)}: previous command {prev[j]:+.6f} rad/s, "
-                                 f"braking command {v[j]:+.6f} rad/s: it neither decelerates nor returns inward "
-                                 f"at most a dt / 2 = {env.accel[j] * kit.dt / 2:.6f} rad/s ({where})"))
+                                 f"braking command {v[j]:+.6f} rad/s: it neither decelerates within a dt = "
+                                 f"{env.accel[j] * kit.dt:.6f} rad/s nor returns inward at most a dt / 2 ({where})"))
         for j in np.flatnonzero(speed < -BRAKE_EPS):
             out.append(Violation(f"braking[{robot}]", int(j), float(-speed[j]),
                                  f"fallback for {_joint(kit, robot, j)}: |command| {abs(v[j]):.6f} rad/s above the "
