@@ -4,13 +4,12 @@ including states beyond the limits and previous commands the limits would not ha
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dpaftg_ctrl.config import ConfigError, parse_cell_config
@@ -18,42 +17,19 @@ from dpaftg_ctrl.robot_model import RobotModel
 from dpaftg_ctrl.safety import FilterState, SafetyFilter
 from dpaftg_ctrl.safety.braking import ArmBrake
 from dpaftg_ctrl.safety.limits import JointAccelerationLimit, JointPositionLimit, JointVelocityLimit
+from dpaftg_ctrl.safety.testing import ShieldKit, assert_brakes, assert_result_safe
+from dpaftg_ctrl.safety.testing.checks import BRAKE_EPS, brake_margins
+from dpaftg_ctrl.safety.testing.kit import JointEnvelope
+from dpaftg_ctrl.safety.testing.sampling import NumpySource, draw_joint_positions, draw_nominal, draw_previous
+from dpaftg_ctrl.safety.testing.strategies import cell_configurations
 
 SIM = Path("configs/cells/sim_pair.yaml").read_text()
 BASE = yaml.safe_load(SIM)
 HOME = np.array([0.0, 0.7, 0.0, -1.3, 0.0, 1.1, 0.0])
 MODEL = RobotModel()
-RATES = [10.0, 20.0, 30.0, 60.0, 120.0, 250.0, 500.0, 1000.0]
 STATES = 100
 EPS = 1e-9
-
-
-@st.composite
-def safety_settings(draw: st.DrawFn) -> dict:
-    per_joint = draw(st.booleans())
-    accel = (draw(st.lists(st.floats(0.1, 20.0), min_size=7, max_size=7)) if per_joint
-             else draw(st.floats(0.1, 20.0)))
-    return {
-        "backend": draw(st.sampled_from(["osqp", "daqp", "quadprog"])),
-        "velocity_fraction": draw(st.floats(0.05, 1.0)),
-        "acceleration_limit": accel,
-        "position_margin": draw(st.floats(0.0, 0.5)),
-        "limit_tolerance": draw(st.floats(0.0, 0.05)),
-        "acceleration_relax": draw(st.floats(0.0, 1.0)),
-        "min_arm_distance": draw(st.floats(0.01, 0.5)),
-        "force_limit": 35.0, "force_abort": 60.0,
-        "workspace": BASE["safety"]["workspace"] if draw(st.booleans()) else {},
-    }
-
-
-def accepted_cell(hz: float, safety: dict):
-    """The drawn settings as a cell file; None where the loader refuses them (then they never run)."""
-    data = {**BASE, "rates": {"control_hz": hz, "planner_hz": 5.0}, "safety": safety,
-            "simulation": {**BASE["simulation"], "physics_hz": hz * math.ceil(1000.0 / hz)}}
-    try:
-        return parse_cell_config(yaml.safe_dump(data), "drawn.yaml")
-    except ConfigError:
-        return None
+HEALTH = [HealthCheck.too_slow, HealthCheck.filter_too_much]
 
 
 def _limits(f: SafetyFilter, name: str) -> tuple[np.ndarray, ...]:
@@ -61,58 +37,28 @@ def _limits(f: SafetyFilter, name: str) -> tuple[np.ndarray, ...]:
     return b.position.lower, b.position.upper, b.velocity.hi, b.acceleration.accel
 
 
-def _check_brake(q: np.ndarray, prev: np.ndarray, cmd: np.ndarray, *, lower: np.ndarray, upper: np.ndarray,
-                 accel: np.ndarray, dt: float) -> None:
-    """Per joint: decelerating (same sign as the previous command, no faster), or the return from a violated
-    limit, inward and no faster than a dt / 2."""
-    decel = (np.abs(cmd) <= np.abs(prev) + EPS) & (cmd * prev >= -EPS)
-    ret_up = (q > upper) & (cmd <= 0) & (-cmd <= accel * dt / 2 + EPS)
-    ret_down = (q < lower) & (cmd >= 0) & (cmd <= accel * dt / 2 + EPS)
-    ok = decel | ret_up | ret_down
-    assert ok.all(), (np.flatnonzero(~ok), q, prev, cmd)
-
-
-@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
-@given(hz=st.sampled_from(RATES), safety=safety_settings(), seed=st.integers(0, 2**32 - 1))
-def test_every_accepted_configuration_keeps_every_state_safe(hz: float, safety: dict, seed: int) -> None:
-    cell = accepted_cell(hz, safety)
-    assume(cell is not None)  # refused at load: never runs. max_examples counts accepted ones only: >= 200
-    f = SafetyFilter.from_config(cell)
-    dt, rng, names = f.dt, np.random.default_rng(seed), f.robot_names
+@settings(max_examples=200, deadline=None, suppress_health_check=HEALTH)
+@given(cell=cell_configurations(BASE), seed=st.integers(0, 2**32 - 1))
+def test_every_accepted_configuration_keeps_every_state_safe(cell, seed: int) -> None:
+    """Refused configurations never run (the strategy rejects them), so max_examples counts accepted ones."""
+    kit = ShieldKit(cell)
+    src = NumpySource(np.random.default_rng(seed))
     for k in range(STATES):
-        q, prev, nominal = {}, {}, {}
-        for name in names:
-            lower, upper, vmax, _ = _limits(f, name)
-            span = upper - lower
-            q[name] = rng.uniform(lower - 0.05 * span, upper + 0.05 * span) if k % 4 == 0 else \
-                np.clip(HOME + rng.normal(0, 0.3, 7), lower, upper)
-            prev[name] = rng.uniform(-1.2, 1.2, 7) * vmax if k % 3 else np.zeros(7)
-            nominal[name] = np.zeros(7) if k % 5 == 0 else rng.uniform(-1.5, 1.5, 7) * vmax
+        q, prev = {}, {}
+        for name in kit.robot_names:
+            q[name] = draw_joint_positions(kit, src, name, "beyond" if k % 4 == 0 else "home")
+            prev[name] = draw_previous(kit, src, name, q[name], consistent=False) if k % 3 else np.zeros(7)
+        nominal = {n: np.zeros(7) for n in q} if k % 5 == 0 else draw_nominal(kit, src)
         state = FilterState(float(k), q, prev, {})
-        res = f.filter(state, nominal)
-        for name in names:
-            lower, upper, vmax, accel = _limits(f, name)
-            cmd = res.command[name]
-            assert np.isfinite(cmd).all()
-            assert np.all(np.abs(cmd) <= vmax + EPS)  # never beyond the velocity limits
-            if res.braking:
-                _check_brake(q[name], prev[name], cmd, lower=lower, upper=upper, accel=accel, dt=dt)
-            else:  # the QP's answer meets the hard rows (the acceleration row may yield by the relaxation)
-                lo, hi = f.brakes[name].position.bounds(q[name], dt)
-                assert np.all(cmd <= hi + 1e-6) and np.all(cmd >= lo - 1e-6)
-                relax = 1.0 + cell.safety.acceleration_relax
-                assert np.all(np.abs(cmd - prev[name]) <= relax * accel * dt + 1e-6)
-        brake = f.brake(state)  # the fallback itself, for every state
-        for name in names:
-            lower, upper, _, accel = _limits(f, name)
-            _check_brake(q[name], prev[name], brake[name], lower=lower, upper=upper, accel=accel, dt=dt)
+        # never beyond the velocity limits; unbraked, every hard row (the acceleration row yielding only by the
+        # relaxation); braked, and the fallback itself for every state: decelerating or returning inward
+        assert_result_safe(kit, state, kit.filter.filter(state, nominal))
+        assert_brakes(kit, state, kit.filter.brake(state))
 
 
-@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
-@given(hz=st.sampled_from(RATES), safety=safety_settings(), seed=st.integers(0, 2**32 - 1))
-def test_a_zero_nominal_from_rest_inside_the_limits_stays_zero(hz: float, safety: dict, seed: int) -> None:
-    cell = accepted_cell(hz, {**safety, "workspace": {}})
-    assume(cell is not None)
+@settings(max_examples=200, deadline=None, suppress_health_check=HEALTH)
+@given(cell=cell_configurations(BASE, workspace=False), seed=st.integers(0, 2**32 - 1))
+def test_a_zero_nominal_from_rest_inside_the_limits_stays_zero(cell, seed: int) -> None:
     # one arm (no distance rows, no soft rows): only the joint limits act
     solo = SafetyFilter(cell.safety, [("arm", RobotModel(), "chisel_tip")], cell.rates.control_hz)
     rng = np.random.default_rng(seed)
@@ -154,13 +100,15 @@ def test_the_brake_brakes_by_construction_for_any_numbers(accel: float, hz: floa
     brake = ArmBrake(pos, JointVelocityLimit("arm", cols, lim.qd_max, fraction),
                      JointAccelerationLimit("arm", cols, np.full(7, accel)))
     rng, dt = np.random.default_rng(seed), 1.0 / hz
+    env = JointEnvelope(lim.q_min, lim.q_max, pos.lower, pos.upper, fraction * lim.qd_max, np.full(7, accel))
     span = pos.upper - pos.lower
     for _ in range(20):
         q = rng.uniform(pos.lower - 0.1 * span, pos.upper + 0.1 * span)
         prev = rng.uniform(-2, 2, 7) * lim.qd_max * rng.choice([0.0, 1e-3, 1.0])
         cmd = brake.command(q, prev, dt)
-        assert np.isfinite(cmd).all() and np.all(np.abs(cmd) <= fraction * lim.qd_max + EPS)
-        _check_brake(q, prev, cmd, lower=pos.lower, upper=pos.upper, accel=np.full(7, accel), dt=dt)
+        assert np.isfinite(cmd).all() and np.all(np.abs(cmd) <= env.vmax + EPS)
+        margin = brake_margins(env, dt, q, prev, cmd)  # the kit's own judgement of a brake (no cell needed)
+        assert np.all(margin >= -BRAKE_EPS), (np.flatnonzero(margin < -BRAKE_EPS), q, prev, cmd)
         inside = rng.uniform(pos.lower, pos.upper)
         assert np.array_equal(brake.command(inside, np.zeros(7), dt), np.zeros(7))
 

@@ -6,12 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dpaftg_ctrl.config.cell import load_cell_config
 from dpaftg_ctrl.safety import FilterState, SafetyFilter
 from dpaftg_ctrl.safety.backends import DaqpBackend, QPData, SolveOutcome
+from dpaftg_ctrl.safety.testing import assert_brakes
+from dpaftg_ctrl.safety.testing.plugin import kit_for
 from dpaftg_ctrl.types import SafetyEventKind, Severity, Wrench
 
-CELL = load_cell_config("configs/cells/sim_pair.yaml")
+KIT = kit_for("configs/cells/sim_pair.yaml")  # the plugin's (shared with its `shield` fixture)
+CELL = KIT.cell
 NAMES = [r.name for r in CELL.robots]
 HOME = {r.name: np.array(r.initial_q) for r in CELL.robots}
 PREV = {"chisel_arm": np.full(7, 0.3), "gripper_arm": np.full(7, -0.2)}
@@ -27,16 +29,14 @@ def state(q=None, prev=None, wrenches=None, stamp: float = 1.0) -> FilterState:
 
 
 def assert_braking(f: SafetyFilter, res, prev: dict, kind: SafetyEventKind) -> None:
+    """Braked with a ``kind`` event, and the kit's fallback promise (finite, within the velocity limit, a step of
+    at most a dt from ``prev``, decelerating: the states here are inside the limits)."""
     assert res.braking and res.modified
     assert res.event is not None and res.event.kind is kind, res.event
     assert res.event.source == "safety_filter"
+    assert_brakes(KIT, FilterState(1.0, HOME, prev), res.command)
     for name in NAMES:
-        cmd = res.command[name]
-        brake = f.brakes[name]
-        assert cmd.shape == (7,) and np.isfinite(cmd).all()
-        assert np.all(np.abs(cmd) <= brake.velocity.hi + 1e-12)
-        assert np.all(np.abs(cmd - prev[name]) <= brake.acceleration.accel * f.dt + 1e-12)
-        assert np.all(np.abs(cmd) <= np.abs(prev[name]) + 1e-12)  # decelerating
+        assert np.all(np.abs(res.command[name]) <= np.abs(prev[name]) + 1e-12)  # decelerating
 
 
 def nominal(value: float = 0.1) -> dict:

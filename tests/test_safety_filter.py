@@ -11,8 +11,9 @@ from hypothesis import strategies as st
 from dpaftg_ctrl.config.cell import load_cell_config
 from dpaftg_ctrl.robot_model import RobotModel
 from dpaftg_ctrl.safety import FilterResult, FilterState, SafetyFilter
-from dpaftg_ctrl.safety.benchmark import HardLimits
 from dpaftg_ctrl.safety.limits import braking_velocity
+from dpaftg_ctrl.safety.testing import ShieldKit, assert_holds, hard_row_violations
+from dpaftg_ctrl.safety.testing.strategies import nominals, states
 from dpaftg_ctrl.types import Wrench
 
 CELL = load_cell_config("configs/cells/sim_pair.yaml")
@@ -29,35 +30,12 @@ def with_rate(hz: float) -> object:
 
 
 @pytest.fixture(scope="module")
-def osqp_filter() -> SafetyFilter:
-    return SafetyFilter.from_config(CELL)
-
-
-@pytest.fixture(scope="module")
 def daqp_filter() -> SafetyFilter:
     return SafetyFilter.from_config(CELL, backend="daqp")
 
 
-def consistent_state(f: SafetyFilter, rng: np.random.Generator, stamp: float, spread: float | None = None,
-                     force: float = 0.0) -> FilterState:
-    """q in the limits (or near home), a previous command that the limits allowed there, a wrench."""
-    q, prev = {}, {}
-    for name, brake in f.brakes.items():
-        pos, vel = brake.position, brake.velocity
-        if spread is None:
-            q[name] = rng.uniform(pos.lower, pos.upper)
-        else:
-            q[name] = np.clip(HOME[name] + rng.uniform(-spread, spread, 7), pos.lower, pos.upper)
-        lo, hi = pos.bounds(q[name], f.dt)
-        lo, hi = np.maximum(lo, vel.lo), np.minimum(hi, vel.hi)
-        prev[name] = rng.uniform(np.minimum(lo, hi), hi)
-    direction = rng.normal(size=3)
-    wrench = Wrench(stamp, direction / np.linalg.norm(direction) * force, np.zeros(3))
-    return FilterState(stamp, q, prev, {"chisel_ft": wrench})
-
-
-def test_api_contract(osqp_filter: SafetyFilter) -> None:
-    f = osqp_filter
+def test_api_contract(shield_filter: SafetyFilter) -> None:
+    f = shield_filter  # the dpaftg_shield plugin's: the sim cell (shield_cell in pyproject.toml), OSQP
     f.reset()
     assert f.robot_names == NAMES
     assert f.dofs == {"chisel_arm": 7, "gripper_arm": 7}
@@ -75,48 +53,21 @@ def test_api_contract(osqp_filter: SafetyFilter) -> None:
 
 
 @settings(max_examples=2000)
-@given(seed=st.integers(0, 2**32 - 1), scale=st.floats(0.0, 3.0), force=st.floats(0.0, 50.0))
-def test_every_output_meets_every_hard_limit(osqp_filter: SafetyFilter, seed: int, scale: float,
-                                             force: float) -> None:
-    f = osqp_filter
-    rng = np.random.default_rng(seed)
-    state = consistent_state(f, rng, stamp=float(seed), force=force)
-    nominal = {n: rng.uniform(-1.0, 1.0, 7) * scale * f.brakes[n].velocity.hi for n in NAMES}
-    res = f.filter(state, nominal)
+@given(data=st.data())
+def test_every_output_meets_every_hard_limit(shield: ShieldKit, data: st.DataObject) -> None:
+    """States anywhere in the limits with a previous command the rows allowed there (so the acceleration rows
+    never have to yield), nominals up to 3x the velocity limits, wrenches up to 50 N."""
+    state = data.draw(states(shield, mode="uniform", consistent=1.0, force=50.0))
+    res = shield.filter.filter(state, data.draw(nominals(shield, scale=3.0)))
     assert all(np.isfinite(v).all() for v in res.command.values())
-    hard, accel = HardLimits(CELL).violation(state, res.command)
-    assert hard <= 1e-6
-    assert accel <= 1e-6  # consistent states: the acceleration rows never have to yield
+    violations, _ = hard_row_violations(shield, state, res.command)
+    assert not violations, "\n".join(map(str, violations))
 
 
-@settings(max_examples=1000)
-@given(seed=st.integers(0, 2**32 - 1), fraction=st.floats(0.0, 1.0))
-def test_feasible_nominal_comes_back_unchanged(seed: int, fraction: float) -> None:
-    # No workspace boxes; q near home keeps the arms apart: a command inside the hard box is feasible.
-    f = _filter_without_boxes()
-    rng = np.random.default_rng(seed)
-    state = consistent_state(f, rng, stamp=float(seed), spread=0.3)
-    nominal = {}
-    for name, brake in f.brakes.items():
-        lo, hi = brake.position.bounds(state.q[name], f.dt)
-        step = brake.acceleration.accel * f.dt
-        lo = np.maximum.reduce([lo, brake.velocity.lo, state.qd_prev[name] - step])
-        hi = np.minimum.reduce([hi, brake.velocity.hi, state.qd_prev[name] + step])
-        nominal[name] = lo + fraction * (hi - lo)
-    res = f.filter(state, nominal)
-    assert not res.braking
-    for name in NAMES:
-        np.testing.assert_allclose(res.command[name], nominal[name], atol=1e-6, rtol=0)
-    assert not res.modified
-
-
-_NO_BOXES: list[SafetyFilter] = []
-
-
-def _filter_without_boxes() -> SafetyFilter:
-    if not _NO_BOXES:
-        _NO_BOXES.append(SafetyFilter.from_config(with_safety(workspace={})))
-    return _NO_BOXES[0]
+def test_feasible_nominal_comes_back_unchanged(shield: ShieldKit) -> None:
+    """Nominals inside the hard box that meet every general row (workspace boxes included) come back bit for
+    bit (the kit's property, 1,000 cases)."""
+    assert_holds(shield, "feasible_unchanged", cases=1000)
 
 
 @pytest.mark.parametrize("hz", [60.0, 1000.0])

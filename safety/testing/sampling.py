@@ -48,7 +48,9 @@ class NumpySource:
 
 
 def chance(src: Source, p: float) -> bool:
-    return float(src.uniform(0.0, 1.0)) < p
+    """True with probability ``p`` (always for p >= 1: a hypothesis draw may hit the interval's end, 1.0)."""
+    u = float(src.uniform(0.0, 1.0))  # drawn even where p decides alone: the draws that follow stay the same
+    return u < p or p >= 1.0
 
 
 def position_bound(d: np.ndarray, accel: np.ndarray, dt: float) -> np.ndarray:
