@@ -31,7 +31,7 @@ def report_data(report: VerifyReport) -> dict[str, Any]:
 def _fmt(value: float | None, unit: str) -> str:
     if value is None:
         return "-"
-    return f"{value:+.3g} {unit}"
+    return f"{value + 0.0:+.3g} {unit}"  # (+ 0.0: no "-0")
 
 
 def format_markdown(report: VerifyReport) -> str:
