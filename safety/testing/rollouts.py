@@ -19,7 +19,7 @@ import numpy as np
 from dpaftg_ctrl.safety.filter import FilterResult, FilterState
 from dpaftg_ctrl.safety.testing.checks import check_result
 from dpaftg_ctrl.safety.testing.kit import ShieldKit
-from dpaftg_ctrl.safety.testing.properties import Outcome, Property, meets_general_rows
+from dpaftg_ctrl.safety.testing.properties import Failure, Outcome, Property, meets_general_rows
 from dpaftg_ctrl.safety.testing.sampling import Source, chance, draw_joint_positions, position_bound
 from dpaftg_ctrl.types import Wrench
 
@@ -49,7 +49,7 @@ def rollout(kit: ShieldKit, q0: Mapping[str, np.ndarray], prev0: Mapping[str, np
         q = {n: q[n] + prev[n] * kit.dt for n in q}
         observe(k, q, res)
         if outcome.failure is not None:
-            outcome.failure = type(outcome.failure)(outcome.failure.limit, f"tick {k}: {outcome.failure.message}")
+            outcome.failure = Failure(outcome.failure.limit, f"tick {k}: {outcome.failure.message}")
             return outcome
         if done is not None and done(k, q, res):
             break
