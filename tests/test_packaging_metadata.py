@@ -32,6 +32,7 @@ DIRS = {"dpaftg_ctrl": "dpaftg_ctrl", "drivers": "dpaftg_ctrl.drivers", "safety"
 # Which extra a module (by its dotted-name prefix) may need beyond the core; the longest prefix wins.
 PART_EXTRA = {
     "dpaftg_ctrl.safety": "control",
+    "dpaftg_ctrl.safety.testing": "shield-testing",
     "dpaftg_ctrl.drivers.can_gripper": "control",
     "dpaftg_ctrl.drivers.realsense": "realsense",
     "dpaftg_ctrl.drivers.sim": "sim",
