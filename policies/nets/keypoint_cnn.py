@@ -57,8 +57,10 @@ class KeypointCNN(nn.Module):
         self.features = nn.Sequential(_conv(3, channels, 5, groups), _conv(channels, 2 * channels, 3, groups),
                                       _conv(2 * channels, 2 * channels, 3, groups))
         self.keypoint_maps = nn.Conv2d(2 * channels, keypoints, 1)
-        for kernel in (5, 3, 3):  # each layer: stride 2, padding kernel // 2
-            h, w = (h + 2 * (kernel // 2) - kernel) // 2 + 1, (w + 2 * (kernel // 2) - kernel) // 2 + 1
+        for layer in self.features:  # the maps' size, from the layers themselves
+            conv = layer[0]
+            (k, _), (s, _), (p, _) = conv.kernel_size, conv.stride, conv.padding
+            h, w = (h + 2 * p - k) // s + 1, (w + 2 * p - k) // s + 1
         self.softmax = SpatialSoftmax(h, w)
         self.out_dim = 2 * keypoints
 
