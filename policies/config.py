@@ -28,6 +28,9 @@ class DataConfig(StrictModel):
     cameras: tuple[str, ...] | None = Field(None, description="cameras the planner sees; None: all of the dataset")
     window_stride: int = Field(2, ge=1, description="control steps between VQ-VAE / motion training windows")
     val_fraction: float = Field(0.1, ge=0.0, lt=1.0, description="episodes held out for validation")
+    episodes: Literal["all", "successful"] = Field(
+        "successful", description="which recorded episodes to learn from: 'successful' drops those whose metrics "
+        "say the demonstration failed (a DART episode that ended in an abort teaches the moments before it)")
 
 
 class TrainConfig(StrictModel):

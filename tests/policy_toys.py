@@ -32,13 +32,14 @@ def skill_window(mode: int, rng: np.random.Generator) -> tuple[np.ndarray, np.nd
     return act + 0.01 * rng.standard_normal(act.shape), wrench + 0.1 * rng.standard_normal(wrench.shape)
 
 
-def write_toy_store(path: Path, episodes: int = 6, windows: int = 10, seed: int = 0, camera: bool = False
-                    ) -> list[list[int]]:
-    """Episodes of ``windows`` skills each (aligned to H); returns the mode sequence of each episode."""
+def write_toy_store(path: Path, episodes: int = 6, windows: int = 10, seed: int = 0, camera: bool = False, *,
+                    success: list[bool] | None = None) -> list[list[int]]:
+    """Episodes of ``windows`` skills each (aligned to H); returns the mode sequence of each episode.
+    ``success``: per episode, the ``metrics.success`` the episode is closed with (none written by default)."""
     rng = np.random.default_rng(seed)
     store = EpisodeStore(path, mode="w")
     modes_all = []
-    for _ in range(episodes):
+    for n in range(episodes):
         attrs = {"robot_order": ["arm"], "dofs": [DOF], "force_sensor_order": ["ft"], "camera_order":
                  ["cam"] if camera else [], "control_hz": 60.0, "planner_hz": 5.0, "gripper_order": ["grip"]}
         w = store.create_episode(attrs)
@@ -55,7 +56,10 @@ def write_toy_store(path: Path, episodes: int = 6, windows: int = 10, seed: int 
                          q=q.copy(), qd=act[i], wrench=wrench[i], phase=m, skill=-1)
                 q = q + act[i] / 60.0
                 t = (k * H + i + 1) / 60.0
-        w.close()
+        if success is None:
+            w.close()
+        else:
+            w.close(metrics={"success": success[n]})
         modes_all.append(modes)
     return modes_all
 

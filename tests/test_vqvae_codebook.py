@@ -97,3 +97,14 @@ def test_normalizers_fit_training_split_only(tmp_path):
     np.testing.assert_allclose(norms["action"].mean, rows.mean(0))
     with pytest.raises(ValueError, match="no episodes"):
         fit_normalizers([])
+
+
+def test_only_successful_demonstrations_are_loaded_when_asked(tmp_path):
+    write_toy_store(tmp_path / "s", episodes=4, windows=2, success=[True, False, True, False])
+    _, every = load_episodes(tmp_path / "s")
+    _, good = load_episodes(tmp_path / "s", successful_only=True)
+    assert len(every) == 4
+    assert [e.name for e in good] == [every[0].name, every[2].name]
+    write_toy_store(tmp_path / "bad", episodes=2, windows=2, success=[False, False])
+    with pytest.raises(ValueError, match="no successful episodes"):
+        load_episodes(tmp_path / "bad", successful_only=True)

@@ -30,18 +30,24 @@ force_sensors:
     rate_hz: 1020  # one sample per physics step
     noise_std: 0.05
 cameras:
+  # The global pair looks at the workpiece from the front corners, low enough that a released edge's lift
+  # shows and clear of both arms (the planner must see which edges have let go); the chisel's wrist camera
+  # looks at the blade and the edge under it. Poses: eye and look-at point turned into URDF rpy, camera z
+  # forward, y down.
   - name: global_left
     type: pybullet
     mount: world
-    pose: {xyz: [0.6, -0.9, 0.7], rpy: [-2.2, 0.0, 0.0]}
+    pose: {xyz: [1.0, -0.35, 0.35], rpy: [-1.9596, 0.0, 0.9601]}
+    fov_deg: 25
   - name: global_right
     type: pybullet
     mount: world
-    pose: {xyz: [0.6, 0.9, 0.7], rpy: [2.2, 0.0, 3.14159]}
+    pose: {xyz: [1.0, 0.35, 0.4], rpy: [-2.0277, -0.0, 2.1815]}
+    fov_deg: 25
   - name: chisel_wrist
     type: pybullet
     mount: chisel_arm
-    pose: {xyz: [0.0, 0.07, 0.05], rpy: [0.0, 0.0, 0.0]}
+    pose: {xyz: [0.0, 0.07, 0.05], rpy: [-0.6126, 0.4636, -1.5708]}
   - name: gripper_wrist
     type: pybullet
     mount: gripper_arm

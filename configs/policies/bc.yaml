@@ -9,6 +9,7 @@ data:
   cameras: null
   window_stride: 1              # control rows between training samples
   val_fraction: 0.1
+  episodes: successful
 image_feature_dim: 64
 image_encoder_weights: null
 image_groups: 8

@@ -14,6 +14,7 @@ data:
   cameras: null                 # null: every camera of the dataset
   window_stride: 2              # unused by DP (one sample per planner step)
   val_fraction: 0.1
+  episodes: successful
 diffusion:                      # the slow-context encoder, the FiLM 1D U-Net and the noise schedule
   latent_horizon: 1             # unused (the chunk length is data.horizon); leave at 1
   lead_steps: 0                 # unused by the chunk baselines (DPA-FTG trains its planner for its latency)

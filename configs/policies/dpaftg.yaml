@@ -12,6 +12,7 @@ data:
   cameras: null                 # null: every camera of the dataset
   window_stride: 2
   val_fraction: 0.1
+  episodes: successful          # drop demonstrations whose metrics say they failed
 vqvae:
   codebook_size: 16             # K
   latent_dim: 16                # D_z

@@ -13,6 +13,7 @@ data:
   cameras: null
   window_stride: 2              # tokenizer training windows
   val_fraction: 0.1
+  episodes: successful
 tokenizer:
   latent_dim: 8
   downsample: 4                 # 24 control steps -> 6 latent steps

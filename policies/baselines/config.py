@@ -113,6 +113,7 @@ class BcDataConfig(StrictModel):
     cameras: tuple[str, ...] | None = Field(None, description="cameras BC sees; None: all of the dataset")
     window_stride: int = Field(1, ge=1, description="control rows between training samples")
     val_fraction: float = Field(0.1, ge=0.0, lt=1.0, description="episodes held out for validation")
+    episodes: Literal["all", "successful"] = Field("successful", description="as DPA-FTG's data.episodes")
 
 
 class BcConfig(StrictModel):

@@ -281,7 +281,8 @@ def train_baseline(cfg: BaselineConfig, data: str | Path | tuple[DatasetSpec, li
     out = Path(out)
     gen = seed_everything(cfg.seed)
     if isinstance(data, str | Path):
-        spec, episodes = load_episodes(data, cameras=cfg.data.cameras, image_size=cfg.data.image_size)
+        spec, episodes = load_episodes(data, cameras=cfg.data.cameras, image_size=cfg.data.image_size,
+                                       successful_only=cfg.data.episodes == "successful")
     else:
         spec, episodes = data
     train_eps, val_eps = split_episodes(episodes, cfg.data.val_fraction, cfg.seed)

@@ -134,16 +134,28 @@ def _field(ctrl: Mapping[str, np.ndarray], key: str, n: int, dim: int, name: str
     return arr
 
 
+def _succeeded(attrs: dict[str, Any]) -> bool:
+    metrics = attrs.get("metrics")
+    return not isinstance(metrics, dict) or "success" not in metrics or bool(metrics["success"])
+
+
 def load_episodes(path: str | Path, *, cameras: Sequence[str] | None = None,
                   image_size: tuple[int, int] = (96, 96), with_images: bool = True,
-                  ) -> tuple[DatasetSpec, list[EpisodeArrays]]:
-    """Read every complete episode of the store at ``path``; all must share one DatasetSpec."""
+                  successful_only: bool = False) -> tuple[DatasetSpec, list[EpisodeArrays]]:
+    """Read every complete episode of the store at ``path``; all must share one DatasetSpec.
+
+    ``successful_only`` keeps the episodes whose recorded metrics say ``success`` (an episode without metrics,
+    such as an imported human demonstration, counts as successful)."""
     from dpaftg_ctrl.recording import EpisodeStore
 
     store = EpisodeStore(path, mode="r")
     names = store.episodes()
     if not names:
         raise ValueError(f"no complete episodes in {path}")
+    if successful_only:
+        names = [n for n in names if _succeeded(store.read(n).attrs)]
+        if not names:
+            raise ValueError(f"no successful episodes in {path} (data.episodes: successful)")
     spec: DatasetSpec | None = None
     out: list[EpisodeArrays] = []
     for name in names:

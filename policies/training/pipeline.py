@@ -92,7 +92,8 @@ def run_training(cfg: DpaftgConfig, data: str | Path | tuple[DatasetSpec, list[E
     gen = seed_everything(cfg.seed)
     if isinstance(data, str | Path):
         spec, episodes = load_episodes(data, cameras=cfg.data.cameras, image_size=cfg.data.image_size,
-                                       with_images=cfg.ablation.fixed_skill is None)
+                                       with_images=cfg.ablation.fixed_skill is None,
+                                       successful_only=cfg.data.episodes == "successful")
     else:
         spec, episodes = data
     train_eps, val_eps = split_episodes(episodes, cfg.data.val_fraction, cfg.seed)
