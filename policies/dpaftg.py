@@ -2,7 +2,9 @@
 
 ``load_policy(cell, checkpoint, **options)`` is the factory registered as BUILTIN_POLICIES["dpaftg"].
 Options: ``sampler`` ("ddim" | "ddpm"), ``ddim_steps``, ``seed``, ``device`` (planner), ``planner_threads``,
-``plan_samples`` (latents drawn per plan, one batch; the code most of them snap to is published).
+``plan_samples`` (latents drawn per plan, one batch; the code most of them snap to is published),
+``fast_planner`` (default true: a one-latent plan denoises with ``SingleLatentUnet``, the U-Net as numpy
+products, ~10x cheaper than torch's dispatch here and equal to it; false runs the torch reference).
 pi_motion always runs on the CPU in numpy (``MotionStepper``), one tick per ``act`` call.
 """
 
@@ -22,6 +24,7 @@ from dpaftg_ctrl.policies.data.normalizer import NormalizerSet
 from dpaftg_ctrl.policies.data.windows import history_rows
 from dpaftg_ctrl.policies.model import DpaftgModel
 from dpaftg_ctrl.policies.motion import MotionStepper
+from dpaftg_ctrl.policies.nets.unet1d_fast import SingleLatentUnet
 from dpaftg_ctrl.policy import Plan, Policy, PolicyRequirements
 from dpaftg_ctrl.types import Action, FastObservation, GripperCommand, SlowObservation
 
@@ -52,7 +55,8 @@ class DpaftgPolicy(Policy):
 
     def __init__(self, model: DpaftgModel, norms: NormalizerSet, meta: dict[str, Any], *, cell: Any = None,
                  sampler: str | None = None, ddim_steps: int | None = None, seed: int = 0,
-                 planner_threads: int | None = None, plan_samples: int | None = None) -> None:
+                 planner_threads: int | None = None, plan_samples: int | None = None,
+                 fast_planner: bool = True) -> None:
         self.model, self.cfg, self.spec = model.eval(), model.cfg, model.spec
         if plan_samples is None:
             plan_samples = self.cfg.planner.plan_samples
@@ -91,6 +95,13 @@ class DpaftgPolicy(Policy):
         fixed = self.cfg.ablation.fixed_skill
         self._fixed = meta.get("fixed_skill") if fixed == "most_used" else fixed
         self.stepper = MotionStepper(model.motion)
+        self._fast_unet: SingleLatentUnet | None = None
+        planner = model.planner
+        if not isinstance(fast_planner, bool):
+            raise ValueError(f"fast_planner must be true or false, got {fast_planner!r}")
+        if (fast_planner and planner is not None and planner.cfg.latent_horizon == 1
+                and self.device.type == "cpu"):
+            self._fast_unet = SingleLatentUnet(planner.unet, planner.cfg.train_steps)
         self.reset(seed)
 
     @property
@@ -175,7 +186,12 @@ class DpaftgPolicy(Policy):
                 cond = planner.condition(images, torch.from_numpy(fn).float()[None].to(self.device),
                                          torch.from_numpy(qn).float()[None].to(self.device))
                 cond = cond.expand(self.plan_samples, -1)
-                z = planner.sample(cond, sampler=self.sampler, steps=self.ddim_steps, generator=self._gen)
+                eps_fn = None
+                if self._fast_unet is not None:
+                    self._fast_unet.prepare(cond.double().numpy())
+                    eps_fn = self._fast_unet.eps_fn()
+                z = planner.sample(cond, sampler=self.sampler, steps=self.ddim_steps, generator=self._gen,
+                                   eps_fn=eps_fn)
         finally:
             torch.set_num_threads(threads)
         assert self._latent_norm is not None

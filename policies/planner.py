@@ -15,6 +15,7 @@ from torch import nn
 
 from dpaftg_ctrl.policies.config import PlannerConfig
 from dpaftg_ctrl.policies.diffusion import NoiseSchedule, ddim_sample, ddpm_sample
+from dpaftg_ctrl.policies.diffusion.ddpm import EpsFn
 from dpaftg_ctrl.policies.nets.obs_encoder import SlowObsEncoder
 from dpaftg_ctrl.policies.nets.unet1d import ConditionalUnet1D
 
@@ -52,14 +53,18 @@ class TaskPlanner(nn.Module):
         return F.mse_loss(self.unet(noisy, t, cond), noise)
 
     def sample(self, cond: torch.Tensor, *, sampler: str | None = None, steps: int | None = None,
-               generator: torch.Generator | None = None) -> torch.Tensor:
-        """Normalised latents (B, L, D) drawn from p(z | o_slow)."""
+               generator: torch.Generator | None = None, eps_fn: EpsFn | None = None) -> torch.Tensor:
+        """Normalised latents (B, L, D) drawn from p(z | o_slow). ``eps_fn``: another evaluation of this
+        planner's U-Net for ``cond`` (the run time's ``SingleLatentUnet``); the draws are the same."""
         sampler = sampler or self.cfg.sampler
         x = torch.randn((cond.shape[0], self.cfg.latent_horizon, self.latent_dim), generator=generator,
                         device=cond.device)
 
         def eps(x_t: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
             return self.unet(x_t, step, cond)
+
+        if eps_fn is not None:
+            eps = eps_fn
 
         if sampler == "ddpm":
             return ddpm_sample(eps, self.schedule, x, clip=self.cfg.clip_sample, generator=generator)
