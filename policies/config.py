@@ -31,6 +31,11 @@ class DataConfig(StrictModel):
     episodes: Literal["all", "successful"] = Field(
         "successful", description="which recorded episodes to learn from: 'successful' drops those whose metrics "
         "say the demonstration failed (a DART episode that ended in an abort teaches the moments before it)")
+    disturbed_episodes: Literal["all", "planner"] = Field(
+        "planner", description="the stages that learn from demonstrations recorded under a command disturbance "
+        "(`dpaftg collect --disturbance`): 'planner' keeps them out of the VQ-VAE and pi_motion, which learn "
+        "the skills from undisturbed ones (with them in, pi_motion given the demonstration's own codes "
+        "overshot the approach by 5 cm: docs/learning.md)")
 
 
 class TrainConfig(StrictModel):

@@ -33,15 +33,17 @@ def skill_window(mode: int, rng: np.random.Generator) -> tuple[np.ndarray, np.nd
 
 
 def write_toy_store(path: Path, episodes: int = 6, windows: int = 10, seed: int = 0, camera: bool = False, *,
-                    success: list[bool] | None = None) -> list[list[int]]:
+                    success: list[bool] | None = None, disturbed: list[bool] | None = None) -> list[list[int]]:
     """Episodes of ``windows`` skills each (aligned to H); returns the mode sequence of each episode.
-    ``success``: per episode, the ``metrics.success`` the episode is closed with (none written by default)."""
+    ``success``: per episode, the ``metrics.success`` the episode is closed with (none written by default);
+    ``disturbed``: per episode, whether it is marked as recorded under a command disturbance."""
     rng = np.random.default_rng(seed)
     store = EpisodeStore(path, mode="w")
     modes_all = []
     for n in range(episodes):
         attrs = {"robot_order": ["arm"], "dofs": [DOF], "force_sensor_order": ["ft"], "camera_order":
-                 ["cam"] if camera else [], "control_hz": 60.0, "planner_hz": 5.0, "gripper_order": ["grip"]}
+                 ["cam"] if camera else [], "control_hz": 60.0, "planner_hz": 5.0, "gripper_order": ["grip"],
+                 "command_disturbance_std": 0.004 if disturbed and disturbed[n] else 0.0}
         w = store.create_episode(attrs)
         modes = [int(m) for m in rng.integers(0, 4, windows)]
         q = np.zeros(DOF)

@@ -108,3 +108,25 @@ def test_only_successful_demonstrations_are_loaded_when_asked(tmp_path):
     write_toy_store(tmp_path / "bad", episodes=2, windows=2, success=[False, False])
     with pytest.raises(ValueError, match="no successful episodes"):
         load_episodes(tmp_path / "bad", successful_only=True)
+
+
+def test_disturbed_demonstrations_train_the_planner_only(tmp_path):
+    """The skills (VQ-VAE, pi_motion, and the normalisers they share) come from undisturbed demonstrations;
+    DART-style ones reach the planner's training set only (data.disturbed_episodes: planner)."""
+    flags = [False, True] * 4
+    write_toy_store(tmp_path / "s", episodes=8, windows=4, disturbed=flags)
+    _, eps = load_episodes(tmp_path / "s")
+    assert [e.disturbed for e in eps] == flags
+    cfg = toy_config()
+    cfg = cfg.model_copy(update={"data": cfg.data.model_copy(update={"val_fraction": 0.0})})
+    meta = run_training(cfg, tmp_path / "s", tmp_path / "out", stages=("vqvae",), progress=False)
+    from dpaftg_ctrl.policies.data.normalizer import NormalizerSet
+
+    norms = NormalizerSet.from_dict(meta["normalizers"])
+    clean = np.concatenate([e.action for e in eps if not e.disturbed])
+    every = np.concatenate([e.action for e in eps])
+    np.testing.assert_allclose(norms["action"].mean, clean.mean(0))
+    assert not np.allclose(norms["action"].mean, every.mean(0))
+    assert meta["stage_info"]["vqvae"]["codebook_usage"]["counts"] and sum(
+        meta["stage_info"]["vqvae"]["codebook_usage"]["counts"]) == len(build_windows(
+            [e for e in eps if not e.disturbed], norms, 12, 12))

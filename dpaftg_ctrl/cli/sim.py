@@ -246,7 +246,8 @@ def cmd_collect(args: argparse.Namespace) -> int:
             try:
                 for i in range(args.episodes_per_shape):
                     seed = args.seed + 1000 * shapes.index(shape) + i
-                    writer = store.create_episode({"shape": shape, "seed": seed})
+                    writer = store.create_episode({"shape": shape, "seed": seed,
+                                                   "command_disturbance_std": float(args.disturbance)})
                     outcome = session.run(seed, args.max_duration, recorder=writer)
                     m = episode_metrics(outcome.record)
                     writer.set_attrs(shape=shape, metrics=m, strategy=session.policy.strategy.to_dict(),

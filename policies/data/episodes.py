@@ -92,6 +92,7 @@ class EpisodeArrays:
     qd: np.ndarray  # (N, A)
     frames_t: dict[str, np.ndarray] = field(default_factory=dict)  # camera -> (M,)
     frames: dict[str, np.ndarray] = field(default_factory=dict)  # camera -> (M, h, w, 3) uint8
+    disturbed: bool = False  # recorded under a command disturbance (DART-style, `dpaftg collect --disturbance`)
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -179,7 +180,8 @@ def load_episodes(path: str | Path, *, cameras: Sequence[str] | None = None,
             action=_field(ctrl, "action", n, spec.action_dim, name),
             gripper=_field(ctrl, "gripper_cmd", n, spec.gripper_dim, name),
             wrench=_field(ctrl, "wrench", n, spec.wrench_dim, name),
-            q=_field(ctrl, "q", n, spec.action_dim, name), qd=_field(ctrl, "qd", n, spec.action_dim, name))
+            q=_field(ctrl, "q", n, spec.action_dim, name), qd=_field(ctrl, "qd", n, spec.action_dim, name),
+            disturbed=float(ep.attrs.get("command_disturbance_std", 0.0) or 0.0) > 0.0)
         for cam in spec.camera_order:
             stream = ep[f"camera/{cam}"]
             arrays.frames_t[cam] = np.asarray(stream["t"], dtype=np.float64)
