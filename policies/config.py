@@ -31,11 +31,11 @@ class DataConfig(StrictModel):
     episodes: Literal["all", "successful"] = Field(
         "successful", description="which recorded episodes to learn from: 'successful' drops those whose metrics "
         "say the demonstration failed (a DART episode that ended in an abort teaches the moments before it)")
-    disturbed_episodes: Literal["all", "planner"] = Field(
-        "planner", description="the stages that learn from demonstrations recorded under a command disturbance "
-        "(`dpaftg collect --disturbance`): 'planner' keeps them out of the VQ-VAE and pi_motion, which learn "
-        "the skills from undisturbed ones (with them in, pi_motion given the demonstration's own codes "
-        "overshot the approach by 5 cm: docs/learning.md)")
+    disturbed_for: tuple[Literal["vqvae", "planner", "motion"], ...] = Field(
+        ("planner",), description="the stages that learn from demonstrations recorded under a command "
+        "disturbance (`dpaftg collect --disturbance`); the others see only undisturbed ones, and the "
+        "normalisers are fitted on what the VQ-VAE sees. With them in the VQ-VAE and pi_motion, the "
+        "demonstration's own codes drove the chisel 5 cm past the expert's approach (docs/learning.md)")
 
 
 class TrainConfig(StrictModel):

@@ -112,7 +112,7 @@ def test_only_successful_demonstrations_are_loaded_when_asked(tmp_path):
 
 def test_disturbed_demonstrations_train_the_planner_only(tmp_path):
     """The skills (VQ-VAE, pi_motion, and the normalisers they share) come from undisturbed demonstrations;
-    DART-style ones reach the planner's training set only (data.disturbed_episodes: planner)."""
+    DART-style ones reach the planner's training set only (data.disturbed_for: [planner])."""
     flags = [False, True] * 4
     write_toy_store(tmp_path / "s", episodes=8, windows=4, disturbed=flags)
     _, eps = load_episodes(tmp_path / "s")

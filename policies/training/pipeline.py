@@ -97,17 +97,19 @@ def run_training(cfg: DpaftgConfig, data: str | Path | tuple[DatasetSpec, list[E
     else:
         spec, episodes = data
     train_eps, val_eps = split_episodes(episodes, cfg.data.val_fraction, cfg.seed)
-    skill_train, skill_val = train_eps, val_eps  # what the VQ-VAE and pi_motion learn from
-    if cfg.data.disturbed_episodes == "planner":
-        skill_train = [e for e in train_eps if not e.disturbed]
-        skill_val = [e for e in val_eps if not e.disturbed]
-        if not skill_train:
-            raise ValueError("every training demonstration was recorded under a command disturbance; the "
-                             "VQ-VAE and pi_motion need undisturbed ones (or data.disturbed_episodes: all)")
+    def stage_split(stage: str) -> tuple[list, list]:
+        if stage in cfg.data.disturbed_for:
+            return train_eps, val_eps
+        return [e for e in train_eps if not e.disturbed], [e for e in val_eps if not e.disturbed]
+
+    for stage in STAGES:
+        if not stage_split(stage)[0]:
+            raise ValueError(f"every training demonstration was recorded under a command disturbance; stage "
+                             f"'{stage}' learns from undisturbed ones only (data.disturbed_for)")
     model = DpaftgModel(cfg, spec).to(dev)
     extra: dict[str, Any] = {"stages_done": [], "history": {}, "stage_info": {},
                              "episodes": {"train": [e.name for e in train_eps], "val": [e.name for e in val_eps]}}
-    norms = fit_normalizers(skill_train)
+    norms = fit_normalizers(stage_split("vqvae")[0])
     if (out / "config.json").is_file() and (resume or set(stages) != set(STAGES)):
         meta, tensors = read_checkpoint(out, "dpaftg", dev)
         if meta["config"] != cfg.model_dump(mode="json") or meta["dataset"] != spec.to_dict():
@@ -120,10 +122,8 @@ def run_training(cfg: DpaftgConfig, data: str | Path | tuple[DatasetSpec, list[E
     wanted = [s for s in STAGES if s in stages]
     if model.planner is None and "planner" in wanted:
         wanted.remove("planner")  # fixed-skill ablation: no task selection to train
-    planner_data = StageData(spec, train_eps, val_eps, norms)
-    skill_data = StageData(spec, skill_train, skill_val, norms)
     for name in wanted:
-        stage_data = planner_data if name == "planner" else skill_data
+        stage_data = StageData(spec, *stage_split(name), norms)
         if resume and name in extra["stages_done"]:
             continue
         for prev in STAGES[:STAGES.index(name)]:
