@@ -32,10 +32,11 @@ class DataConfig(StrictModel):
         "successful", description="which recorded episodes to learn from: 'successful' drops those whose metrics "
         "say the demonstration failed (a DART episode that ended in an abort teaches the moments before it)")
     disturbed_for: tuple[Literal["vqvae", "planner", "motion"], ...] = Field(
-        ("planner",), description="the stages that learn from demonstrations recorded under a command "
+        ("planner", "motion"), description="the stages that learn from demonstrations recorded under a command "
         "disturbance (`dpaftg collect --disturbance`); the others see only undisturbed ones, and the "
-        "normalisers are fitted on what the VQ-VAE sees. With them in the VQ-VAE and pi_motion, the "
-        "demonstration's own codes drove the chisel 5 cm past the expert's approach (docs/learning.md)")
+        "normalisers are fitted on what the VQ-VAE sees. The skills come from clean demonstrations (with "
+        "disturbed ones in the VQ-VAE, the demonstration's own codes drove the chisel 5-8 cm past the "
+        "expert's approach); the planner and pi_motion learn the recoveries (docs/learning.md)")
 
 
 class TrainConfig(StrictModel):

@@ -13,7 +13,7 @@ data:
   window_stride: 2
   val_fraction: 0.1
   episodes: successful          # drop demonstrations whose metrics say they failed
-  disturbed_for: [planner]      # the stages that learn from DART-style demonstrations
+  disturbed_for: [planner, motion]  # the stages that learn from DART-style demonstrations (not the VQ-VAE)
 vqvae:
   codebook_size: 16             # K
   latent_dim: 16                # D_z
