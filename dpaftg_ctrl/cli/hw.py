@@ -230,13 +230,17 @@ def check_devices(cell: Any, duration: float = 2.0, registry: Any = None) -> lis
     return list(reports.values())
 
 
-def emulated_cell(cell: Any, stack: contextlib.ExitStack, workdir: Path) -> Any:
-    """Start an emulator for every device of ``cell``; the returned config points every device at its own."""
+def emulated_cell(cell: Any, stack: contextlib.ExitStack, workdir: Path,
+                  emulators: dict[str, str] | None = None) -> Any:
+    """Start an emulator for every device of ``cell``; the returned config points every device at its own.
+    ``emulators``: device type -> emulator reference, instead of EMULATORS (``dpaftg record``'s hand-guided
+    arms)."""
+    emulators = EMULATORS if emulators is None else emulators
     updates: dict[str, tuple[Any, ...]] = {}
     for section in ("robots", "force_sensors", "cameras", "grippers"):
         out = []
         for cfg in getattr(cell, section):
-            ref = EMULATORS.get(cfg.type)
+            ref = emulators.get(cfg.type)
             if ref is None:
                 raise ValueError(f"no emulator for device type '{cfg.type}' ({cfg.name})")
             out.append(_resolve(ref)(cfg, stack, workdir))

@@ -129,11 +129,13 @@ class EpisodeWriter:
     def set_attrs(self, **attrs: Any) -> None:
         self.group.attrs.update(to_json(attrs))
 
-    def flush(self) -> None:
+    def flush(self, wait: bool = True) -> None:
+        """Hand every buffered row to storage; ``wait=False`` (background mode) returns without waiting for
+        the worker (a recorder flushing on a timer, so that a kill loses only the rows since)."""
         for stream, buf in self._buffers.items():
             if buf.n:
                 self._submit(stream, buf.take())
-        if self._queue is not None:
+        if self._queue is not None and wait:
             self._queue.join()
         self._raise_worker_error()
 

@@ -5,7 +5,10 @@ positions (a first-order lag, as a stiff joint-impedance controller behaves), ru
 IDLE -> MONITORING_WAIT -> MONITORING_READY -> COMMANDING_WAIT -> COMMANDING_ACTIVE, derives the connection
 quality from the share of replies that arrived within one send period, and keeps a log of every message sent
 and answered. Faults are settable while it runs: packet loss (both ways), delay spikes, a forced quality, a
-forced session state.
+forced session state. ``hand_guide(motion)`` stands for a person moving the arm in the controller's own
+hand-guiding mode: outside command mode the measured joints follow ``motion(t)`` and the external torques
+show the push (the session held at MONITORING_READY, as a Sunrise application that opens FRI for
+monitoring only).
 
 Checks on every reply (counted in the log): decodable, command identifier, client sequence +1, reflected
 counter of a message actually sent, joint positions only in COMMANDING_ACTIVE (in COMMANDING_WAIT only the
@@ -28,6 +31,7 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -228,6 +232,9 @@ class FriControllerEmulator:
         self._delay_until = -math.inf
         self._forced_quality: ConnectionQuality | None = None
         self.target_state = SessionState.COMMANDING_ACTIVE
+        self._guide: Callable[[float], np.ndarray] | None = None  # hand-guiding: t (s) -> measured joints
+        self._guide_t0 = 0.0
+        self._external_tau = np.zeros(self.dof)
         # session
         self.state = SessionState.IDLE
         self.quality = ConnectionQuality.POOR
@@ -304,6 +311,16 @@ class FriControllerEmulator:
         with self._lock:
             self.target_state = SessionState.COMMANDING_ACTIVE
 
+    def hand_guide(self, motion: Callable[[float], np.ndarray] | None) -> None:
+        """A person guides the arm: outside command mode the joints follow ``motion(t)`` (t in s from now) and
+        the session stays at MONITORING_READY (FRI opened for monitoring only). None: the arm holds again."""
+        with self._lock:
+            self._guide = motion
+            self._guide_t0 = time.perf_counter()
+            if motion is not None:
+                self.target_state = SessionState.MONITORING_READY
+                self._change_state(min(self.state, SessionState.MONITORING_READY), "hand guiding")
+
     def snapshot(self) -> dict[str, Any]:
         with self._lock:
             return {"state": self.state.name, "quality": self.quality.name, "q": self.q.tolist(),
@@ -379,6 +396,13 @@ class FriControllerEmulator:
             self._answered.append(False)
 
     def _step_model(self) -> None:
+        if self._guide is not None and self.state != SessionState.COMMANDING_ACTIVE:
+            q = np.asarray(self._guide(time.perf_counter() - self._guide_t0), dtype=np.float64)
+            self._external_tau = 20.0 * (q - self.q) / self.period_s  # the push that moves a damped arm, N m
+            self.q = q
+            self.q_target = q.copy()
+            return
+        self._external_tau = np.zeros(self.dof)
         alpha = 1.0 - math.exp(-self.period_s / self.time_constant_s)
         self.q = self.q + alpha * (self.q_target - self.q)
         if self.state != SessionState.COMMANDING_ACTIVE:
@@ -438,7 +462,7 @@ class FriControllerEmulator:
         monitor = MonitorData(
             measured_joint_position=tuple(self.q), measured_torque=tuple(tau),
             commanded_joint_position=tuple(ipo) if traits(self.version).commanded_joint_position else None,
-            commanded_torque=tuple(tau), external_torque=(0.0,) * self.dof,
+            commanded_torque=tuple(tau), external_torque=tuple(self._external_tau),
             timestamp=(sec, int((t - sec) * 1e9)))
         return MonitoringMessage(
             header=MessageHeader(MONITORING_MESSAGE_ID, self._seq & 0xFFFFFFFF, 0),

@@ -1,0 +1,278 @@
+"""Every device of a connected cell at its native rate into one episode, with nothing commanded.
+
+The hand-guided recording (``dpaftg record``, docs/lab-demonstrations.md): the arms move under the
+controller's own hand-guiding mode and FRI only monitors, so this recorder never calls ``command_velocity``,
+``stop`` or ``command`` on anything. One thread polls the devices (``poll_hz``, above every device's rate) and
+is the episode's only writer (EpisodeWriter is single-producer):
+
+- ``joints/<robot>``: every distinct JointState (``q``, ``qd``, ``tau`` (NaN where not reported), ``device_t``,
+  the controller's own time stamp, NaN where none), at the robot's send rate (FRI: 200 Hz at 5 ms);
+- ``wrench/<sensor>``: every sample ``drain()`` returns (the F/T sensor's native rate);
+- ``camera/<name>``: every new frame's ``color`` (the camera's frame rate);
+- ``gripper/<name>``: every distinct GripperState (``width``, ``force``, ``grasped``);
+- the robots' events (``drain_events``: FRI session changes, quality) as the episode's events.
+
+Times are the samples' host stamps on the cell clock, less the episode's start (``clock_origin_s``). Rows are
+handed to storage every ``flush_s``, so a kill loses at most that much; the episode stays ``complete: false``
+(``status: recording``) until :meth:`finish` derives the ``control`` stream the datasets read and closes it.
+
+``control`` (the collect format, at the cell's control rate, on the span every robot covers): ``q`` interpolated
+from the joint streams, ``qd`` its difference, ``action`` = ``command`` = the joint-velocity commands that take
+the arm from ``q[k]`` to ``q[k+1]`` (zero at the last tick), ``gripper_cmd`` the measured width, ``wrench`` the
+newest F/T sample at each tick, ``phase`` = ``skill`` = -1 (unlabelled).
+
+The devices' own counters (``health()``: samples received, commands sent, ...) are kept at the start and the
+end (``recording.devices``), so that a reader can tell the samples a device delivered from those recorded,
+and see that no position command left for an arm while it was guided.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = ["NativeRecorder", "StreamCount", "stream_rates"]
+
+
+@dataclass
+class StreamCount:
+    rows: int = 0
+    first: float = math.nan
+    last: float = math.nan
+
+    def add(self, t: float) -> None:
+        if self.rows == 0:
+            self.first = t
+        self.last = t
+        self.rows += 1
+
+    @property
+    def rate_hz(self) -> float | None:
+        return (self.rows - 1) / (self.last - self.first) if self.rows > 1 and self.last > self.first else None
+
+
+@dataclass
+class _Poll:
+    """Bookkeeping of the poller thread."""
+
+    last: dict[str, Any] = field(default_factory=dict)
+    counts: dict[str, StreamCount] = field(default_factory=dict)
+    errors: dict[str, int] = field(default_factory=dict)
+
+
+class NativeRecorder:
+    """Records a connected ``cell`` into ``writer`` (an EpisodeWriter) from :meth:`start` to :meth:`finish`."""
+
+    def __init__(self, cell: Any, writer: Any, *, poll_hz: float = 1000.0, flush_s: float = 0.5,
+                 on_poll: Callable[[], None] | None = None) -> None:
+        """``on_poll``: called once per poll on the recording thread (a trigger watching a device)."""
+        self.cell = cell
+        self.writer = writer
+        self.period = 1.0 / poll_hz
+        self.flush_s = flush_s
+        self.on_poll = on_poll
+        self.t0 = math.nan
+        self._poll = _Poll()
+        self._halt = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._counters_start: dict[str, dict[str, float]] = {}
+        self.error: BaseException | None = None
+        self._joints: dict[str, list[tuple[float, np.ndarray]]] = {r: [] for r in cell.robots}
+        self._wrench: dict[str, list[tuple[float, np.ndarray]]] = {s: [] for s in cell.force_sensors}
+        self._width: dict[str, list[tuple[float, float]]] = {g: [] for g in cell.grippers}
+
+    @property
+    def counts(self) -> dict[str, StreamCount]:
+        return dict(self._poll.counts)
+
+    def start(self) -> None:
+        clock = self.cell.clock
+        for sensor in self.cell.force_sensors.values():  # the backlog from before the start is not this episode's
+            sensor.drain()
+        self._counters_start = self._counters()
+        self.t0 = clock.now()
+        self.writer.set_attrs(clock_origin_s=self.t0, status="recording")
+        self._thread = threading.Thread(target=self._run, name="dpaftg-record", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        next_flush = time.monotonic() + self.flush_s
+        try:
+            while not self._halt.is_set():
+                t_poll = time.monotonic()
+                self.poll_once()
+                if self.on_poll is not None:
+                    self.on_poll()
+                if t_poll >= next_flush:  # the slow work twice a second, not every poll
+                    self._events()
+                    self.writer.flush(wait=False)
+                    next_flush = t_poll + self.flush_s
+                delay = self.period - (time.monotonic() - t_poll)
+                if delay > 0:
+                    self._halt.wait(delay)
+        except BaseException as exc:  # reported by stop(); the devices keep running
+            self.error = exc
+
+    def poll_once(self) -> None:
+        """Read every device once and append what is new (the recording thread, or a test driving it)."""
+        cell, poll, w, t0 = self.cell, self._poll, self.writer, self.t0
+        for name, robot in cell.robots.items():
+            s = self._new(f"joints/{name}", robot.read)
+            if s is not None:
+                tau = s.tau if s.tau is not None else np.full(len(s.q), np.nan)
+                dev = math.nan if s.device_stamp is None else float(s.device_stamp)
+                w.append(f"joints/{name}", s.stamp - t0, q=s.q, qd=s.qd, tau=tau, device_t=dev)
+                self._joints[name].append((s.stamp - t0, np.array(s.q)))
+                poll.counts.setdefault(f"joints/{name}", StreamCount()).add(s.stamp - t0)
+        for name, sensor in cell.force_sensors.items():
+            try:
+                samples = sensor.drain()
+            except Exception:
+                poll.errors[f"wrench/{name}"] = poll.errors.get(f"wrench/{name}", 0) + 1
+                continue
+            for s in samples:
+                if s.stamp < t0:
+                    continue
+                w.append(f"wrench/{name}", s.stamp - t0, force=s.force, torque=s.torque)
+                self._wrench[name].append((s.stamp - t0, s.as_vector()))
+                poll.counts.setdefault(f"wrench/{name}", StreamCount()).add(s.stamp - t0)
+        for name, cam in cell.cameras.items():
+            f = self._new(f"camera/{name}", cam.read)
+            if f is not None:
+                w.append(f"camera/{name}", f.stamp - t0, color=f.color)
+                poll.counts.setdefault(f"camera/{name}", StreamCount()).add(f.stamp - t0)
+        for name, grip in cell.grippers.items():
+            g = self._new(f"gripper/{name}", grip.read)
+            if g is not None:
+                w.append(f"gripper/{name}", g.stamp - t0, width=g.width, force=g.force, grasped=bool(g.grasped))
+                self._width[name].append((g.stamp - t0, g.width))
+                poll.counts.setdefault(f"gripper/{name}", StreamCount()).add(g.stamp - t0)
+
+    def _events(self) -> None:
+        for robot in self.cell.robots.values():
+            drain = getattr(robot, "drain_events", None)
+            if callable(drain):
+                for ev in drain():
+                    self.writer.add_event({**ev.to_dict(), "stamp": ev.stamp - self.t0})
+
+    def _new(self, stream: str, read: Callable[[], Any]) -> Any:
+        """The device's newest sample if it is one this episode has not seen (and not from before its start)."""
+        try:
+            s = read()
+        except Exception:
+            self._poll.errors[stream] = self._poll.errors.get(stream, 0) + 1
+            return None
+        if s is None or s.stamp < self.t0:
+            return None
+        last = self._poll.last.get(stream)
+        if last is not None and (s is last or s.stamp == last.stamp):
+            return None
+        self._poll.last[stream] = s
+        return s
+
+    def stop(self) -> None:
+        """Stop polling (the episode stays open); raises what the recording thread raised."""
+        self._halt.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        if self.error is not None:
+            raise RuntimeError(f"recording failed: {self.error}") from self.error
+
+    def finish(self, complete: bool = True, **attrs: Any) -> dict[str, Any]:
+        """Stop, derive ``control`` (when complete and every robot has samples) and close the episode."""
+        self.stop()
+        self.poll_once()  # what arrived since the thread's last poll
+        self._events()
+        end = self._counters()
+        summary = {"streams": {k: {"rows": c.rows, "rate_hz": c.rate_hz} for k, c in sorted(self.counts.items())},
+                   "read_errors": dict(self._poll.errors),
+                   "devices": {n: {"start": self._counters_start.get(n, {}), "end": c} for n, c in end.items()}}
+        if complete:
+            why = self._write_control()
+            if why is not None:
+                complete = False
+                summary["incomplete_reason"] = why
+        status = "complete" if complete else attrs.pop("status", "incomplete")
+        self.writer.close(complete=complete, status=status, recording=summary, **attrs)
+        return summary
+
+    def _counters(self) -> dict[str, dict[str, float]]:
+        """Every device's numeric health counters and figures (received, frames, commands sent, ...)."""
+        out: dict[str, dict[str, float]] = {}
+        for dev in self.cell.devices():
+            try:
+                h = dev.health()
+            except Exception:
+                continue
+            vals = {**dict(h.errors), **dict(h.detail)}
+            out[dev.name] = {k: v for k, v in vals.items() if isinstance(v, int | float) and not isinstance(v, bool)}
+        return out
+
+    def _write_control(self) -> str | None:
+        cfg = self.cell.config
+        dt = 1.0 / cfg.rates.control_hz
+        tracks = {}
+        for name, rows in self._joints.items():
+            if len(rows) < 2:
+                return f"robot '{name}' gave {len(rows)} joint samples"
+            tracks[name] = (np.array([r[0] for r in rows]), np.stack([r[1] for r in rows]))
+        if not tracks:
+            return "the cell has no robot"
+        start = max(t[0] for t, _ in tracks.values())
+        end = min(t[-1] for t, _ in tracks.values())
+        n = math.floor((end - start) / dt + 1e-9) + 1
+        if n < 2:
+            return f"the robots' joint streams overlap for {max(end - start, 0.0):.3f} s only"
+        grid = start + dt * np.arange(n)
+        q = np.concatenate([np.column_stack([np.interp(grid, t, qs[:, j]) for j in range(qs.shape[1])])
+                            for t, qs in tracks.values()], axis=1)
+        cmd = np.vstack([np.diff(q, axis=0) / dt, np.zeros((1, q.shape[1]))])
+        qd = np.vstack([np.zeros((1, q.shape[1])), np.diff(q, axis=0) / dt])
+        held = []
+        for rows in self._wrench.values():
+            if rows:
+                ts = np.array([r[0] for r in rows])
+                vec = np.stack([r[1] for r in rows])
+                held.append(vec[np.clip(np.searchsorted(ts, grid, side="right") - 1, 0, len(ts) - 1)])
+            else:
+                held.append(np.zeros((n, 6)))
+        widths = []
+        for name, rows in self._width.items():
+            if rows:
+                widths.append(np.interp(grid, [r[0] for r in rows], [r[1] for r in rows]))
+            else:
+                widths.append(np.full(n, float(self.cell.grippers[name].max_width)))
+        wrench = np.concatenate(held, axis=1) if held else np.zeros((n, 0))
+        gcmd = np.column_stack(widths) if widths else np.zeros((n, 0))
+        for k in range(n):
+            self.writer.append("control", float(grid[k]), action=cmd[k], command=cmd[k], gripper_cmd=gcmd[k],
+                               q=q[k], qd=qd[k], wrench=wrench[k], phase=-1, skill=-1)
+        return None
+
+
+def stream_rates(episode: Any) -> dict[str, dict[str, Any]]:
+    """Per stream of a stored episode: rows, span, median rate and the gaps (intervals > 1.5 median periods),
+    the figures ``dpaftg data info`` prints."""
+    out: dict[str, dict[str, Any]] = {}
+    for stream in episode.streams:
+        t = np.asarray(episode.field(stream, "t"), dtype=np.float64)
+        row: dict[str, Any] = {"rows": int(t.size)}
+        if t.size:
+            row.update(start_s=float(t[0]), end_s=float(t[-1]))
+        if t.size > 2:
+            d = np.diff(t)
+            med = float(np.median(d))
+            row["rate_hz"] = 1.0 / med if med > 0 else None
+            big = np.flatnonzero(d > 1.5 * med) if med > 0 else np.zeros(0, dtype=int)
+            row["gaps"] = int(big.size)
+            row["longest_gap_s"] = float(d.max()) if big.size else 0.0
+            row["gap_at_s"] = [round(float(t[i]), 4) for i in big[np.argsort(-d[big])][:3]]
+        out[stream] = row
+    return out
