@@ -258,19 +258,25 @@ class NativeRecorder:
 
 
 def stream_rates(episode: Any) -> dict[str, dict[str, Any]]:
-    """Per stream of a stored episode: rows, span, median rate and the gaps (intervals > 1.5 median periods),
-    the figures ``dpaftg data info`` prints."""
+    """Per stream of a stored episode: rows, span, mean rate and the gaps (intervals longer than twice the mean
+    period), the figures ``dpaftg data info`` prints. A stream with the device's own time stamps (``device_t``,
+    FRI's controller time) is timed by them (``clock: device``), else by the host stamps ``t``."""
     out: dict[str, dict[str, Any]] = {}
     for stream in episode.streams:
         t = np.asarray(episode.field(stream, "t"), dtype=np.float64)
-        row: dict[str, Any] = {"rows": int(t.size)}
+        row: dict[str, Any] = {"rows": int(t.size), "clock": "host"}
         if t.size:
             row.update(start_s=float(t[0]), end_s=float(t[-1]))
-        if t.size > 2:
-            d = np.diff(t)
-            med = float(np.median(d))
-            row["rate_hz"] = 1.0 / med if med > 0 else None
-            big = np.flatnonzero(d > 1.5 * med) if med > 0 else np.zeros(0, dtype=int)
+        clock_t = t
+        if "device_t" in episode.group[stream]:
+            dev = np.asarray(episode.field(stream, "device_t"), dtype=np.float64)
+            if dev.size == t.size and dev.size and np.all(np.isfinite(dev)):
+                clock_t, row["clock"] = dev, "device"
+        if t.size > 2 and clock_t[-1] > clock_t[0]:
+            period = (clock_t[-1] - clock_t[0]) / (t.size - 1)
+            row["rate_hz"] = 1.0 / period
+            d = np.diff(clock_t)
+            big = np.flatnonzero(d > 2.0 * period)
             row["gaps"] = int(big.size)
             row["longest_gap_s"] = float(d.max()) if big.size else 0.0
             row["gap_at_s"] = [round(float(t[i]), 4) for i in big[np.argsort(-d[big])][:3]]

@@ -592,6 +592,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--period-ms", type=float, default=5.0)
     p.add_argument("--receive-multiplier", type=int, default=1)
     p.add_argument("--stage-cycles", type=int, default=10)
+    p.add_argument("--initial-q", default=None, help="the arm's joints at the start, comma-separated (rad)")
     p.add_argument("--loss", type=float, default=0.0, help="probability of dropping each datagram, both ways")
     p.add_argument("--duration", type=float, default=0.0, help="seconds to run (0: until interrupted)")
     p.add_argument("--json", default=None, help="write the log summary here at the end")
@@ -606,7 +607,9 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr, flush=True)
     emu = FriControllerEmulator((args.client_host, args.client_port), version=args.version,
                                 send_period_ms=args.period_ms, receive_multiplier=args.receive_multiplier,
-                                bind=(args.bind_host, args.port), stage_cycles=args.stage_cycles)
+                                bind=(args.bind_host, args.port), stage_cycles=args.stage_cycles,
+                                initial_q=None if args.initial_q is None else
+                                np.array([float(v) for v in args.initial_q.split(",")]))
     emu.packet_loss = emu.reply_loss = args.loss
     print(f"FRI {args.version} emulator on {emu.address[0]}:{emu.address[1]} -> client "
           f"{args.client_host}:{args.client_port}, {args.period_ms} ms", flush=True)
