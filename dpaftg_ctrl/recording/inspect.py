@@ -168,4 +168,4 @@ def _shade_phases(ax: Any, ctrl: dict[str, np.ndarray] | None, names: list[str])
             labelled.add(i)
             label = names[i].replace("_", " ") if i < len(names) else f"phase {i}"
         end = t[b] if b < len(t) else t[-1]
-        ax.axvspan(t[a], end, color=PHASE_COLORS[i % len(PHASE_COLORS)], alpha=0.8, lw=0, label=label)
+        ax.axvspan(t[a], end, color=PHASE_COLORS[i % len(PHASE_COLORS)], lw=0, label=label)
