@@ -154,3 +154,27 @@ def test_a_long_gap_in_a_simulated_take_refuses_the_episode(sim, tmp_path, capsy
     err = capsys.readouterr().err
     assert f"REFUSED at t={a / 120.0:.3f} s: chisel_arm:" in err and "lost for" in err
     assert EpisodeStore(tmp_path / "store", mode="r").episodes(include_incomplete=True) == []
+
+
+def test_a_c3d_file_of_the_same_take_imports_through_the_c3d_reader(sim, tmp_path, capsys):
+    pytest.importorskip("c3d")
+    _, episode, cell, _, _ = sim
+    take = take_from_episode(episode, cell, tmp_path / "take", seed=4, c3d=True)
+    assert take.tracks.suffix == ".c3d" and set(take.frames) == {"gap", "swap"}  # markers only: no Motive pose
+    assert _import(take, tmp_path / "store", tmp_path / "r.json") == 0
+    report = json.loads((tmp_path / "r.json").read_text())
+    kinds = {(f["kind"], f["body"]) for f in report["faults"]}
+    assert kinds == {("gap", "chisel"), ("marker_swap", "gripper")}
+    imported = EpisodeStore(tmp_path / "store", mode="r").read(report["episode"])
+    truth = episode["control"]
+    t_sim = imported["control"]["t"] + imported.attrs["clock_origin_host_s"] - 1000.0
+    q_true = np.column_stack([np.interp(t_sim, truth["t"], truth["q"][:, j]) for j in range(14)])
+    err = imported["control"]["q"] - q_true
+    assert np.sqrt(np.mean(err ** 2)) < JOINT_RMS_RAD and np.abs(err).max() < JOINT_MAX_RAD
+    # without the marker layouts a C3D file cannot give rigid bodies: refused with the calibration's line
+    text = take.calibration.read_text()
+    start = text.index("markers: {")
+    take.calibration.write_text(text[:start] + text[text.index("}, ", start) + 3:])
+    capsys.readouterr()
+    assert _import(take, tmp_path / "store2") == 2
+    assert "calibration.yaml:4: arms.chisel_arm: a C3D file holds markers only" in capsys.readouterr().err

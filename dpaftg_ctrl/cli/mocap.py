@@ -39,7 +39,17 @@ def cmd_import_mocap(args: argparse.Namespace) -> int:
         cell = load_cell_config(args.cell)
         cal, src = load_calibration(args.calibration)
         check_against_cell(cal, src, cell)
-        take = read_motive_csv(args.tracks)
+        if Path(args.tracks).suffix.lower() == ".c3d":
+            from dpaftg_ctrl.mocap.c3d_file import read_c3d
+
+            missing = [arm for arm, spec in cal.arms.items() if not spec.markers]
+            if missing:
+                raise ConfigError([src.fault(("arms", missing[0]), "a C3D file holds markers only: give the rigid "
+                                             "body's marker layout (markers: {LABEL: [x, y, z]}, m)")])
+            take = read_c3d(args.tracks, {spec.rigid_body: spec.markers for spec in cal.arms.values()
+                                          if spec.markers})
+        else:
+            take = read_motive_csv(args.tracks)
         for arm, spec in cal.arms.items():
             if spec.rigid_body not in take.rigid_bodies:
                 raise ConfigError([src.fault(("arms", arm, "rigid_body"),
@@ -141,7 +151,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     m = isub.add_parser("mocap", help="MoCap tool tracks + F/T log -> an episode of the collect format")
     m.add_argument("--cell", required=True)
     m.add_argument("--calibration", required=True, help="MoCap calibration YAML (docs/mocap.md)")
-    m.add_argument("--tracks", required=True, help="Motive CSV export of the take")
+    m.add_argument("--tracks", required=True, help="Motive CSV export of the take, or a C3D file (*.c3d)")
     m.add_argument("--wrench", action="append", required=True, help="F/T log CSV (t,fx,fy,fz,tx,ty,tz); "
                                                                      "NAME=FILE when the cell has several")
     m.add_argument("--gripper", action="append", help="gripper log CSV (t,width[,force]); NAME=FILE")

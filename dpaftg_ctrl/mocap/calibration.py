@@ -29,6 +29,9 @@ class ArmTrack(StrictModel):
     rigid_body: str = Field(description="Motive rigid body that the demonstrator's tool carries")
     body_to_tool: Pose = Field(default_factory=Pose,
                                description="rigid-body frame <- the robot's tool frame (pivot calibration)")
+    markers: dict[str, tuple[float, float, float]] | None = Field(
+        None, description="the rigid body's markers in its own frame (m), by label: needed to read C3D files, "
+                          "which hold markers only (Motive's rigid body definition)")
 
 
 class ClockAlignment(StrictModel):

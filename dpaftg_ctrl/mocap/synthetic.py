@@ -118,14 +118,16 @@ def make_take(out: str | Path, cell_path: str | Path = "configs/cells/lab_iiwa_p
 
 def take_from_episode(episode: Any, cell: Any, out: str | Path, *, rate_hz: float = 120.0, seed: int = 0,
                       noise_m: float = 2e-4, host_offset_s: float = 1000.0, gap: bool = True, swap: bool = True,
-                      outlier: bool = True, long_gap: bool = False, markers: bool = True) -> SyntheticTake:
+                      outlier: bool = True, long_gap: bool = False, markers: bool = True,
+                      c3d: bool = False) -> SyntheticTake:
     """A take of a recorded episode (a simulated expert demonstration): the tool poses along its measured joints
     from the simulator's own kinematics (PyBullet, not the Pinocchio model the import solves with), observed
     as five noisy markers per tool with the faults above; its F/T, gripper and camera streams as the logs.
 
     Clocks: the MoCap clock starts at the episode's first control tick; the host clock is the episode's
     clock plus ``host_offset_s``. The truth (``q``, ``tool``) is on the MoCap frames (joints interpolated
-    linearly between the control ticks)."""
+    linearly between the control ticks). ``c3d``: the markers as a C3D file (``take.c3d``; the calibration
+    file then gives the marker layouts), instead of the Motive CSV."""
     from dpaftg_ctrl.registry import _resolve
 
     link_poses = _resolve(SIM_KINEMATICS)
@@ -148,8 +150,9 @@ def take_from_episode(episode: Any, cell: Any, out: str | Path, *, rate_hz: floa
         q_truth[arm] = np.column_stack([np.interp(t + t_ep[0], t_ep, q[:, j]) for j in range(dof)])
         tools[arm] = link_poses(rcfg.base_pose.matrix(), q_truth[arm], rcfg.tool_frame, rcfg.model)
     out = Path(out)
-    frames = write_tracks(out / "take.csv", t, tools, rng, rate_hz=rate_hz, noise_m=noise_m, gap=gap, swap=swap,
-                          outlier=outlier, long_gap=long_gap, markers=markers)
+    tracks = out / ("take.c3d" if c3d else "take.csv")
+    frames = write_tracks(tracks, t, tools, rng, rate_hz=rate_hz, noise_m=noise_m, gap=gap, swap=swap,
+                          outlier=outlier, long_gap=long_gap, markers=markers or c3d)
     offset_s = host_offset_s + float(t_ep[0])  # t_host = t_mocap + offset_s
     sensors = list(episode.attrs.get("force_sensor_order", []))
     w = episode[f"wrench/{sensors[0]}"]
@@ -158,8 +161,9 @@ def take_from_episode(episode: Any, cell: Any, out: str | Path, *, rate_hz: floa
     cams = {c: (episode[f"camera/{c}"]["t"] + host_offset_s, episode[f"camera/{c}"]["color"])
             for c in episode.attrs.get("camera_order", []) if f"camera/{c}" in episode}
     logs = write_logs(out, (w["t"] + host_offset_s, w["force"], w["torque"]),
-                      None if g is None else (g["t"] + host_offset_s, g["width"], g["force"]), cams, offset_s)
-    return SyntheticTake(out / "take.csv", *logs, t + offset_s, q_truth, tools, offset_s, frames)
+                      None if g is None else (g["t"] + host_offset_s, g["width"], g["force"]), cams, offset_s,
+                      layouts=c3d)
+    return SyntheticTake(tracks, *logs, t + offset_s, q_truth, tools, offset_s, frames)
 
 
 def write_tracks(path: Path, t: np.ndarray, tools: dict[str, np.ndarray], rng: np.random.Generator, *,
@@ -205,14 +209,20 @@ def write_tracks(path: Path, t: np.ndarray, tools: dict[str, np.ndarray], rng: n
                 pos[a] += np.array([0.03, -0.02, 0.01])
         labelled = {f"Marker{j + 1}": obs[:, j] for j in range(len(LAYOUT))} if markers else {}
         bodies.append(RigidBodyTrack(BODIES[arm], pos, quat, err, labelled))
-    write_motive_csv(path, t, bodies, rate_hz=rate_hz, take_name="synthetic")
+    if path.suffix == ".c3d":  # markers only: the reader solves the bodies (the outlier, a Motive pose, is moot)
+        from dpaftg_ctrl.mocap.c3d_file import write_c3d
+
+        frames.pop("outlier", None)
+        write_c3d(path, {f"{b.name}:{m}": v for b in bodies for m, v in b.markers.items()}, rate_hz=rate_hz)
+    else:
+        write_motive_csv(path, t, bodies, rate_hz=rate_hz, take_name="synthetic")
     return frames
 
 
 def write_logs(out: Path, wrench: tuple[np.ndarray, np.ndarray, np.ndarray],
                gripper: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
                cameras: dict[str, tuple[np.ndarray, np.ndarray]], offset_s: float, *,
-               mocap_to_world: tuple | None = None) -> tuple[Path, Path | None, Path, Path]:
+               mocap_to_world: tuple | None = None, layouts: bool = False) -> tuple[Path, Path | None, Path, Path]:
     """The F/T log (t, force, torque), gripper log (t, width, force), camera npz files and the calibration
     file; times on the host clock. Returns their paths (wrench, gripper, cameras dir, calibration)."""
     wrench_path = out / "wrench.csv"
@@ -227,6 +237,11 @@ def write_logs(out: Path, wrench: tuple[np.ndarray, np.ndarray, np.ndarray],
         np.savez(cams / f"{name}.npz", t=t_c, color=color)
     cal = out / "calibration.yaml"
     text = CALIBRATION.replace("OFFSET", repr(float(offset_s)))
+    if layouts:  # the rigid bodies' marker layouts (needed to read a C3D file)
+        marks = "{" + ", ".join(f"Marker{j + 1}: {[float(v) for v in p]}" for j, p in enumerate(LAYOUT)) + "}"
+        for arm in BODY_TO_TOOL:
+            text = text.replace(f"  {arm}: {{rigid_body: {BODIES[arm]}, ",
+                                f"  {arm}: {{rigid_body: {BODIES[arm]}, markers: {marks}, ")
     if mocap_to_world is not None:  # a wrong calibration (tests)
         text = text.replace(f"mocap_to_world: {{xyz: {list(MOCAP_TO_WORLD[0])}",
                             f"mocap_to_world: {{xyz: {list(mocap_to_world)}")
