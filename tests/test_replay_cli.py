@@ -4,8 +4,8 @@ Stated bound (issue 15): the simulated expert's own episode, replayed on the sim
 (same seed, same workpiece, the same start posture), is changed by the shield by at most REPLAY_RMS_BOUND
 rad/s RMS and REPLAY_MAX_BOUND rad/s at any joint and tick, and the replayed joints stay within
 REPLAY_TRACKING_RAD of the recording's (measured: 0 changed ticks and 0.0034 rad over a whole 16 s square
-episode; 0.003 rad over the 4 s used here). The lab cell's stricter limits (half the velocity limits,
-5 rad/s^2) must show up on the same commands as active acceleration limits.
+episode; 0 changed ticks and < 1e-4 rad over the 4 s used here). The lab cell's stricter limits (half the
+velocity limits, 5 rad/s^2) must show up on the same commands as active acceleration limits.
 """
 
 from __future__ import annotations

@@ -32,7 +32,8 @@ STREAMS: dict[str, str] = {
     "control": "control rate: action, command, gripper_cmd, q, qd, wrench, phase, skill",
     "wrench/<sensor>": "sensor's native rate: force (3,), torque (3,)",
     "camera/<name>": "planner rate: color (H, W, 3) uint8",
-    "gripper/<name>": "control rate: width, force, grasped",
+    "gripper/<name>": "control rate (dpaftg record: the gripper's rate): width, force, grasped",
+    "joints/<robot>": "the robot's native rate (dpaftg record): q, qd, tau, device_t",
     "plan": "planner rate: payload (flat float vector), skill, visible_t",
     "timing": "control rate: tick cost breakdown (s)",
 }

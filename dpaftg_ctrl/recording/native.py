@@ -82,6 +82,7 @@ class NativeRecorder:
         self._halt = threading.Event()
         self._thread: threading.Thread | None = None
         self._counters_start: dict[str, dict[str, float]] = {}
+        self._backlog: dict[str, list[Any]] = {}
         self.error: BaseException | None = None
         self._joints: dict[str, list[tuple[float, np.ndarray]]] = {r: [] for r in cell.robots}
         self._wrench: dict[str, list[tuple[float, np.ndarray]]] = {s: [] for s in cell.force_sensors}
@@ -92,11 +93,11 @@ class NativeRecorder:
         return dict(self._poll.counts)
 
     def start(self) -> None:
-        clock = self.cell.clock
-        for sensor in self.cell.force_sensors.values():  # the backlog from before the start is not this episode's
-            sensor.drain()
+        self.t0 = self.cell.clock.now()
+        # the backlog from before the start is not this episode's; each sensor's counters are read right after
+        # its drain, so that "delivered" (counters) and "recorded" (rows) cover the same samples
+        self._backlog = {n: [w for w in s.drain() if w.stamp >= self.t0] for n, s in self.cell.force_sensors.items()}
         self._counters_start = self._counters()
-        self.t0 = clock.now()
         self.writer.set_attrs(clock_origin_s=self.t0, status="recording")
         self._thread = threading.Thread(target=self._run, name="dpaftg-record", daemon=True)
         self._thread.start()
@@ -132,7 +133,7 @@ class NativeRecorder:
                 poll.counts.setdefault(f"joints/{name}", StreamCount()).add(s.stamp - t0)
         for name, sensor in cell.force_sensors.items():
             try:
-                samples = sensor.drain()
+                samples = self._backlog.pop(name, []) + sensor.drain()
             except Exception:
                 poll.errors[f"wrench/{name}"] = poll.errors.get(f"wrench/{name}", 0) + 1
                 continue
