@@ -32,7 +32,8 @@ STREAMS: dict[str, str] = {
     "control": "control rate: action, command, gripper_cmd, q, qd, wrench, phase, skill",
     "wrench/<sensor>": "sensor's native rate: force (3,), torque (3,)",
     "camera/<name>": "planner rate: color (H, W, 3) uint8",
-    "gripper/<name>": "control rate: width, force, grasped",
+    "gripper/<name>": "control rate (dpaftg record: the gripper's rate): width, force, grasped",
+    "joints/<robot>": "the robot's native rate (dpaftg record): q, qd, tau, device_t",
     "plan": "planner rate: payload (flat float vector), skill, visible_t",
     "timing": "control rate: tick cost breakdown (s)",
 }
@@ -129,11 +130,13 @@ class EpisodeWriter:
     def set_attrs(self, **attrs: Any) -> None:
         self.group.attrs.update(to_json(attrs))
 
-    def flush(self) -> None:
+    def flush(self, wait: bool = True) -> None:
+        """Hand every buffered row to storage; ``wait=False`` (background mode) returns without waiting for
+        the worker (a recorder flushing on a timer, so that a kill loses only the rows since)."""
         for stream, buf in self._buffers.items():
             if buf.n:
                 self._submit(stream, buf.take())
-        if self._queue is not None:
+        if self._queue is not None and wait:
             self._queue.join()
         self._raise_worker_error()
 
