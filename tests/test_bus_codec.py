@@ -110,11 +110,11 @@ def test_non_finite_values_are_refused() -> None:
 
 def test_plan_shape_fields_are_checked() -> None:
     raw = bytearray(PlanMsg(1, 0.0, np.ones((2, 3))).encode())
-    struct.pack_into("<I", raw, HEADER.size + 8 + 4 * 2, 7)  # a size beyond ndim
+    struct.pack_into("<I", raw, HEADER.size + 16 + 4 * 2, 7)  # a size beyond ndim
     with pytest.raises(DecodeError, match="beyond its dimensions"):
         decode(bytes(raw))
     raw = bytearray(PlanMsg(1, 0.0, np.ones((2, 3))).encode())
-    struct.pack_into("<I", raw, HEADER.size + 8, 1 << 20)
+    struct.pack_into("<I", raw, HEADER.size + 16, 1 << 20)
     with pytest.raises(DecodeError):
         decode(bytes(raw))
 
@@ -175,3 +175,40 @@ def test_task_context_must_be_a_bounded_json_object_of_finite_numbers() -> None:
                       (b"\xff\xfe", "UTF-8")):
         with pytest.raises(DecodeError, match=why):
             TaskMsg.decode(header + body)
+
+
+@pytest.mark.parametrize(("body", "why"), [
+    (b'{"yaw": 1e999}', "not finite"), (b'{"yaw": -1e999}', "not finite"),
+    (b'{"n": ' + b"9" * 5000 + b"}", "digits"), (b'{"n": ' + b"1" * 21 + b"}", "digits"),
+    (b'{"d":' + b"[" * 30000 + b"]" * 30000 + b"}", "nested"), (b'{"d":' + b"[" * 40 + b"]" * 40 + b"}", "nested"),
+])
+def test_task_contexts_found_by_the_fuzzer_are_refused_with_decode_error(body, why) -> None:
+    """``dpaftg fuzz bus`` found these escaping as RecursionError or ValueError, or accepted as inf."""
+    header = TaskMsg(1, 0.5, {}).encode()[:HEADER.size]
+    with pytest.raises(DecodeError, match=why):
+        TaskMsg.decode(header + body)
+    deep: dict = {}
+    for _ in range(40):
+        deep = {"k": deep}
+    for context in (deep, {"n": 10 ** 25}):  # the sender refuses what the receiver would
+        with pytest.raises(ValueError, match="cannot go on the bus"):
+            TaskMsg(2, 0.5, context).encode()
+    assert TaskMsg.decode(header + b'{"d":' + b"[" * 30 + b"]" * 30 + b', "n": -12345678901234567890}').context
+
+
+def test_plan_shapes_found_by_the_fuzzer_are_refused() -> None:
+    raw = bytearray(PlanMsg(1, 0.0, np.ones(1)).encode())
+    struct.pack_into("<B", raw, HEADER.size + 12, 0)  # ndim 0: decoded as a scalar, re-encoded as shape (1,)
+    with pytest.raises(DecodeError, match="dimensions"):
+        decode(bytes(raw))
+    raw = bytearray(PlanMsg(1, 0.0, np.zeros((0, 1))).encode())
+    struct.pack_into("<I", raw, HEADER.size + 20, 2**32 - 1)  # (0, 2**32-1): no value, yet no array holds it
+    with pytest.raises(DecodeError, match="size beyond"):
+        decode(bytes(raw))
+
+
+def test_plans_carry_their_epoch() -> None:
+    msg = PlanMsg(7, 0.5, np.ones(3), skill=2, epoch=2**64 - 1)
+    assert decode(msg.encode()).epoch == 2**64 - 1
+    with pytest.raises(ValueError, match="epoch"):
+        PlanMsg(7, 0.5, np.ones(3), epoch=2**64).encode()

@@ -67,7 +67,8 @@ def test_payload_layouts():
     assert SetInputPos(0.0, 1e6, -1e6).payload()[4:] == struct.pack("<hh", 32767, -32768)  # saturates, no wrap
 
 
-@given(st.floats(allow_nan=False, width=32), st.floats(allow_nan=False, width=32))
+@given(st.floats(allow_nan=False, allow_infinity=False, width=32),
+       st.floats(allow_nan=False, allow_infinity=False, width=32))
 def test_float_pairs_round_trip(a, b):
     for cls in (EncoderEstimates, Iq, SetLimits):
         arb, data = cls(a, b).frame(5)
@@ -86,6 +87,17 @@ def test_malformed_frames_are_refused():
         decode(0x009, b"\x00" * 8, is_extended=True)
 
 
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_floats_are_refused_by_the_codec(bad):
+    """Found by ``dpaftg fuzz can``: float32 fields decoded NaN and inf (a limit, a position, a current)."""
+    for cls in (EncoderEstimates, Iq, SetLimits):
+        arb, data = cls(bad, 1.0).frame(5)
+        with pytest.raises(CanDecodeError, match=r"nan|inf"):
+            decode(arb, data)
+    with pytest.raises(CanDecodeError, match="input_pos"):
+        decode(*SetInputPos(bad).frame(5))
+
+
 @given(st.integers(0, 0x7FF), st.binary(max_size=8), st.booleans())
 def test_decode_raises_only_decode_errors(arb, data, remote):
     try:
@@ -93,7 +105,7 @@ def test_decode_raises_only_decode_errors(arb, data, remote):
     except CanDecodeError:
         return
     assert node == arb >> 5 and not remote
-    assert math.isnan(getattr(m, "pos_estimate", 0.0)) or m is not None
+    assert all(math.isfinite(v) for v in dataclasses.astuple(m) if isinstance(v, float))
 
 
 def test_error_names():

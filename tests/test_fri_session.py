@@ -12,6 +12,7 @@ from dpaftg_ctrl.drivers.fri.messages import (
     MONITORING_MESSAGE_ID,
     ConnectionInfo,
     ConnectionQuality,
+    DecodeError,
     IpoData,
     MessageHeader,
     MonitorData,
@@ -145,3 +146,15 @@ def test_stop_ramps_and_a_new_command_resumes():
     integ.set_velocity(np.full(7, 1.0), 0.0)
     integ.step(DT, 0.0)
     assert np.all(integ.velocity > 0)
+
+
+def test_a_reply_period_beyond_100_ms_is_refused_and_leaves_the_session_as_it_was(session):
+    """Found by ``dpaftg fuzz fri``: send period x receive multiplier is the integrator's step at once."""
+    q = np.full(7, 0.1)
+    session.handle(monitoring(1, SessionState.COMMANDING_WAIT, q, ipo=q), 0.0)
+    session.handle(monitoring(2, SessionState.COMMANDING_ACTIVE, q, ipo=q), DT)
+    state, counter = session.state, session.sequence_counter
+    with pytest.raises(DecodeError, match="reply period"):
+        session.handle(monitoring(3, SessionState.MONITORING_READY, q, multiplier=21), 2 * DT)  # 5 ms x 21
+    assert session.state == state and session.sequence_counter == counter
+    assert session.handle(monitoring(4, SessionState.COMMANDING_ACTIVE, q, multiplier=20), 3 * DT) is None

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import struct
 import zlib
 
@@ -36,7 +38,8 @@ from dpaftg_ctrl.drivers.fri.messages import (
 D1 = struct.pack("<d", 1.0)
 D0 = struct.pack("<d", 0.0)
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
-joints = st.tuples(*[finite] * 7)
+angle = st.floats(-2 * math.pi, 2 * math.pi, width=64)  # the decoder refuses joint angles beyond +-2 pi
+joints = st.tuples(*[angle] * 7)
 u32 = st.integers(0, 2**32 - 1)
 
 
@@ -160,7 +163,7 @@ def test_decoder_refuses_bad_messages():
     with pytest.raises(DecodeError, match="joint values"):
         decode_monitoring(encode_monitoring(_monitoring(q), dof=7), dof=6)
     nan = (float("nan"), *q[1:])
-    with pytest.raises(DecodeError, match="non-finite"):
+    with pytest.raises(DecodeError, match="not finite"):
         decode_monitoring(encode_monitoring(_monitoring(nan)))
     bad_state = (wire.field_bytes(1, b"\x08\x01\x10\x01\x18\x00")
                  + wire.field_bytes(4, wire.field_varint(1, 9) + wire.field_varint(2, 0)))
@@ -229,3 +232,29 @@ def test_decode_caches_never_return_a_stale_sub_message():
     for _ in range(2):  # a refused sub-message is refused every time, never served from a cache
         with pytest.raises(DecodeError, match="SafetyState"):
             decode_monitoring(bad)
+
+
+def test_values_no_controller_sends_are_refused():
+    """Found by ``dpaftg fuzz fri``: a send period of 4e6 ms made one reply jump a joint to its limit."""
+    q = tuple(float(i) * 0.5 for i in range(7))
+    ok = _monitoring(q)
+    assert decode_monitoring(encode_monitoring(ok)) == ok
+
+    def refused(msg, why):
+        with pytest.raises(DecodeError, match=why):
+            decode_monitoring(encode_monitoring(msg))
+
+    refused(dataclasses.replace(ok, connection_info=ConnectionInfo(SessionState.COMMANDING_ACTIVE,
+                                                                   ConnectionQuality.GOOD, 101, 1)), "sendPeriod")
+    refused(dataclasses.replace(ok, connection_info=ConnectionInfo(SessionState.COMMANDING_ACTIVE,
+                                                                   ConnectionQuality.GOOD, 5, 101)),
+            "receiveMultiplier")
+    refused(_monitoring(q, tp=float("nan")), "trackingPerformance")
+    refused(_monitoring((7.0, *q[1:])), "beyond")  # no LBR joint turns beyond 2 pi
+    refused(dataclasses.replace(ok, monitor_data=MonitorData(measured_joint_position=q, measured_torque=(1e5,) * 7,
+                                                             timestamp=(12, 345))), "beyond")
+    refused(dataclasses.replace(ok, monitor_data=MonitorData(measured_joint_position=q, timestamp=(12, 10**9))),
+            "nanosec")
+    cmd = CommandMessage(MessageHeader(COMMAND_MESSAGE_ID, 1, 2), CommandData(wrench=(float("inf"),) * 6))
+    with pytest.raises(DecodeError, match="non-finite"):
+        decode_command(encode_command(cmd))

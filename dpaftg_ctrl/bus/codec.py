@@ -43,12 +43,14 @@ __all__ = [
 ]
 
 MAGIC = b"DPFT"
-VERSION = 1
+VERSION = 2  # 2: plans carry their planner session's epoch
 HEADER = struct.Struct("<4sBBHQdQ")
 MAX_DOF = 64
 MAX_PLAN_VALUES = 1 << 16
 MAX_TEXT = 1024
 MAX_TASK_BYTES = 1 << 16
+MAX_TASK_DEPTH = 32
+MAX_TASK_INT_DIGITS = 20
 
 
 class Kind(enum.IntEnum):
@@ -240,18 +242,24 @@ class GripperMsg:
         return cls(h.seq, h.stamp, width, vel, force, bool(grasped), h.sent_ns)
 
 
-_PLAN = struct.Struct("<iB3x4I")
+_PLAN = struct.Struct("<QiB3x4I")
 
 
 @dataclass(frozen=True, slots=True)
 class PlanMsg:
-    """A plan: ``stamp`` = its observation time on the control node's clock, payload up to 4-D, skill index."""
+    """A plan: ``stamp`` = its observation time on the control node's clock, payload up to 4-D, skill index.
+
+    ``epoch`` names the planner session that sent it (a random 64-bit number drawn when the session starts):
+    sequence numbers only have to increase within one epoch, so a plan numbered 2**64 - 1 (by a bug, a
+    corrupted counter or another sender) cannot lock out the plans of a later session.
+    """
 
     seq: int
     stamp: float
     payload: np.ndarray
     skill: int = -1
     sent_ns: int = 0
+    epoch: int = 0
 
     def encode(self) -> bytes:
         p = np.ascontiguousarray(self.payload, dtype="<f8")
@@ -262,25 +270,30 @@ class PlanMsg:
         if not np.all(np.isfinite(p)):
             raise ValueError("plan payload contains NaN or inf")
         shape = (*p.shape, *([0] * (4 - p.ndim)))
-        return _header(Kind.PLAN, self.seq, self.stamp) + _PLAN.pack(int(self.skill), p.ndim, *shape) + p.tobytes()
+        if not 0 <= self.epoch < 1 << 64:
+            raise ValueError(f"plan epoch {self.epoch} outside 0..2**64-1")
+        return (_header(Kind.PLAN, self.seq, self.stamp) + _PLAN.pack(self.epoch, int(self.skill), p.ndim, *shape)
+                + p.tobytes())
 
     @classmethod
     def decode(cls, buf: bytes | memoryview) -> PlanMsg:
         h = peek_header(buf, Kind.PLAN)
         if len(buf) < HEADER.size + _PLAN.size:
             raise DecodeError("plan message shorter than its layout")
-        skill, ndim, *dims = _PLAN.unpack_from(buf, HEADER.size)
-        if ndim > 4:
-            raise DecodeError(f"plan payload of {ndim} dimensions (at most 4)")
+        epoch, skill, ndim, *dims = _PLAN.unpack_from(buf, HEADER.size)
+        if not 1 <= ndim <= 4:  # the encoder writes a scalar as one value of shape (1,)
+            raise DecodeError(f"plan payload of {ndim} dimensions (1 to 4)")
         if any(d != 0 for d in dims[ndim:]):
             raise DecodeError("plan shape has sizes beyond its dimensions")
         shape = tuple(dims[:ndim])
+        if any(d > MAX_PLAN_VALUES for d in shape):  # (0, 2**32-1, ...) holds no value yet no array can have it
+            raise DecodeError(f"plan shape {shape} has a size beyond {MAX_PLAN_VALUES}")
         n = math.prod(shape)
         if n > MAX_PLAN_VALUES:
             raise DecodeError(f"plan payload of {n} values (at most {MAX_PLAN_VALUES})")
         _expect_len(buf, HEADER.size + _PLAN.size + 8 * n, f"plan of shape {shape}")
         payload = _floats(buf, HEADER.size + _PLAN.size, n, "plan payload").reshape(shape)
-        return cls(h.seq, h.stamp, payload, skill, h.sent_ns)
+        return cls(h.seq, h.stamp, payload, skill, h.sent_ns, epoch)
 
 
 _KINDS = list(SafetyEventKind)
@@ -392,11 +405,52 @@ def _refuse_constant(name: str) -> float:
     raise DecodeError(f"task context contains {name}")
 
 
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):  # 1e999 parses to inf
+        raise DecodeError(f"task context number {text[:40]} is not finite")
+    return value
+
+
+def _bounded_int(text: str) -> int:
+    digits = len(text) - text.startswith("-")
+    if digits > MAX_TASK_INT_DIGITS:  # (Python refuses beyond 4300 digits with a ValueError of its own)
+        raise DecodeError(f"task context integer of {digits} digits (at most {MAX_TASK_INT_DIGITS})")
+    return int(text)
+
+
+def _depth(value: object) -> int:
+    """Nesting depth of decoded JSON, without recursion."""
+    deepest, stack = 0, [(value, 1)]
+    while stack:
+        v, d = stack.pop()
+        if isinstance(v, (dict, list)):
+            deepest = max(deepest, d)
+            stack.extend((c, d + 1) for c in (v.values() if isinstance(v, dict) else v))
+    return deepest
+
+
+def _parse_task(text: str) -> dict:
+    try:
+        context = json.loads(text, parse_constant=_refuse_constant, parse_float=_finite_float,
+                             parse_int=_bounded_int)
+    except json.JSONDecodeError as exc:
+        raise DecodeError(f"task context is not JSON: {exc}") from None
+    except RecursionError:  # the parser recurses per level: it gives up at the interpreter's limit (~1000)
+        raise DecodeError(f"task context nested deeper than {MAX_TASK_DEPTH}") from None
+    if not isinstance(context, dict):
+        raise DecodeError(f"task context is a JSON {type(context).__name__}, not an object")
+    if _depth(context) > MAX_TASK_DEPTH:
+        raise DecodeError(f"task context nested deeper than {MAX_TASK_DEPTH}")
+    return context
+
+
 @dataclass(frozen=True, slots=True)
 class TaskMsg:
     """What the task looks like to a human demonstrator (a simulated cell's ``task_context``: workpiece
     polygon, pose, lifted edges), for a planner in another process. A JSON object of finite numbers,
-    strings, booleans, lists and objects, at most ``MAX_TASK_BYTES``."""
+    strings, booleans, lists and objects, at most ``MAX_TASK_BYTES``, nested at most ``MAX_TASK_DEPTH`` deep,
+    integers of at most ``MAX_TASK_INT_DIGITS`` digits."""
 
     seq: int
     stamp: float
@@ -410,6 +464,10 @@ class TaskMsg:
             raise ValueError(f"task context cannot go on the bus: {exc}") from None
         if len(body) > MAX_TASK_BYTES:
             raise ValueError(f"task context of {len(body)} bytes exceeds {MAX_TASK_BYTES}")
+        try:
+            _parse_task(body.decode("utf-8"))  # what the receiver would refuse is refused here, at the sender
+        except DecodeError as exc:
+            raise ValueError(f"task context cannot go on the bus: {exc}") from None
         return _header(Kind.TASK, self.seq, self.stamp) + body
 
     @classmethod
@@ -419,13 +477,7 @@ class TaskMsg:
         if n > MAX_TASK_BYTES:
             raise DecodeError(f"task context of {n} bytes exceeds {MAX_TASK_BYTES}")
         text = _text(bytes(buf)[HEADER.size:], "task context")
-        try:
-            context = json.loads(text, parse_constant=_refuse_constant)
-        except json.JSONDecodeError as exc:
-            raise DecodeError(f"task context is not JSON: {exc}") from None
-        if not isinstance(context, dict):
-            raise DecodeError(f"task context is a JSON {type(context).__name__}, not an object")
-        return cls(h.seq, h.stamp, context, h.sent_ns)
+        return cls(h.seq, h.stamp, _parse_task(text), h.sent_ns)
 
 
 _DECODERS = {
@@ -443,15 +495,34 @@ def decode(buf: bytes | memoryview) -> object:
 
 @dataclass
 class SequenceCheck:
-    """Per-stream sequence numbers: a repeated or older one is refused, a gap is counted."""
+    """Per-stream sequence numbers: a repeated or older one is refused, a gap is counted.
+
+    With an ``epoch`` (the sender's session, see :class:`PlanMsg`) the numbers are compared within one epoch
+    only: a message of another epoch starts that stream afresh (a restarted sender), so no number a stream
+    has seen can lock out a later session. Within an epoch a jump of more than ``max_jump`` is refused too
+    (the sender counts on by one per message; such a jump is a corrupt or foreign number, and accepting it
+    would lock out the rest of the session).
+    """
 
     last: dict[str, int] = field(default_factory=dict)
     gaps: int = 0
     refused: int = 0
+    max_jump: int | None = None
+    epochs: dict[str, int] = field(default_factory=dict)
+    new_epochs: int = 0  # sender sessions started after the first
 
-    def accept(self, stream: str, seq: int) -> bool:
+    def accept(self, stream: str, seq: int, epoch: int | None = None) -> bool:
+        if epoch is not None and self.epochs.get(stream) != epoch:
+            if stream in self.epochs:
+                self.new_epochs += 1
+            self.epochs[stream] = epoch
+            self.last[stream] = seq
+            return True
         prev = self.last.get(stream)
         if prev is not None and seq <= prev:
+            self.refused += 1
+            return False
+        if prev is not None and self.max_jump is not None and seq - prev > self.max_jump:
             self.refused += 1
             return False
         if prev is not None and seq > prev + 1:
@@ -463,5 +534,7 @@ class SequenceCheck:
         """Forget a stream's last number (its publisher restarted)."""
         if stream is None:
             self.last.clear()
+            self.epochs.clear()
         else:
             self.last.pop(stream, None)
+            self.epochs.pop(stream, None)

@@ -9,6 +9,7 @@ Positions are in turns, velocities in turns/s, currents in amperes.
 from __future__ import annotations
 
 import enum
+import math
 import struct
 from dataclasses import dataclass
 from typing import ClassVar
@@ -327,7 +328,8 @@ MESSAGES: dict[int, type] = {m.cmd: m for m in (Heartbeat, GetError, EncoderEsti
 
 def decode(arbitration_id: int, data: bytes, *, is_remote: bool = False, is_extended: bool = False,
            ) -> tuple[int, _Message]:
-    """(node_id, message) of a data frame; raises :class:`CanDecodeError` for anything else.
+    """(node_id, message) of a data frame; raises :class:`CanDecodeError` for anything else (a wrong size, an
+    id beyond 11 bits, a non-finite float).
 
     Remote (RTR) frames are requests, not messages: they raise too, with ``remote`` in the text.
     """
@@ -343,4 +345,9 @@ def decode(arbitration_id: int, data: bytes, *, is_remote: bool = False, is_exte
     ok = len(data) in (0, 1) if cls is ClearErrors else len(data) == size
     if not ok:
         raise CanDecodeError(f"{cls.__name__} needs {size} bytes, got {len(data)}")
-    return node, cls.unpack(bytes(data))
+    msg = cls.unpack(bytes(data))
+    for name in cls.__slots__:  # float32 fields can carry NaN and inf: no position, current or limit is one
+        value = getattr(msg, name)
+        if isinstance(value, float) and not math.isfinite(value):
+            raise CanDecodeError(f"{cls.__name__} of node {node}: {name} is {value}")
+    return node, msg

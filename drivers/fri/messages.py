@@ -58,6 +58,10 @@ from dpaftg_ctrl.drivers.fri.wire import WireError
 __all__ = [
     "COMMAND_MESSAGE_ID",
     "MAX_DATAGRAM",
+    "MAX_JOINT_ANGLE",
+    "MAX_JOINT_TORQUE",
+    "MAX_RECEIVE_MULTIPLIER",
+    "MAX_SEND_PERIOD_MS",
     "MONITORING_MESSAGE_ID",
     "ClientCommandMode",
     "CommandData",
@@ -89,6 +93,12 @@ MONITORING_MESSAGE_ID = 0x245142
 COMMAND_MESSAGE_ID = 0x34001
 MAX_DATAGRAM = 1500
 DEFAULT_DOF = 7
+# Plausibility bounds of decoded values (a value beyond them is refused, never clipped): joint angles of an
+# LBR are within +-175 deg, its torques within a few hundred N m; the FRI send period is 1-100 ms.
+MAX_JOINT_ANGLE = 2 * math.pi
+MAX_JOINT_TORQUE = 1e4
+MAX_SEND_PERIOD_MS = 100
+MAX_RECEIVE_MULTIPLIER = 100
 
 FriVersion = Literal["1", "2.5", "2.7"]
 
@@ -389,7 +399,8 @@ def _unpacked_joints_struct(dof: int) -> struct.Struct:
     return _UNPACKED_JOINTS[dof]
 
 
-def _decode_joints(payload: bytes, dof: int, name: str) -> Joints:
+def _decode_joints(payload: bytes, dof: int, name: str, bound: float = MAX_JOINT_ANGLE) -> Joints:
+    """``dof`` joint values, each finite and within +-``bound``."""
     layout = _unpacked_joints_struct(dof)
     if len(payload) == layout.size and payload[::9] == b"\x09" * dof:
         values = list(layout.unpack(payload)[1::2])  # the SDK's layout: key 0x09 + 8 bytes, per joint
@@ -400,8 +411,9 @@ def _decode_joints(payload: bytes, dof: int, name: str) -> Joints:
                 values.extend(wire.doubles_from(wt, value))
     if len(values) != dof:
         raise DecodeError(f"{name}: expected {dof} joint values, got {len(values)}")
-    if not all(map(math.isfinite, values)):
-        raise DecodeError(f"{name}: non-finite joint value in {values}")
+    if not all(-bound <= v <= bound for v in values):  # (NaN fails every comparison)
+        bad = next(v for v in values if not -bound <= v <= bound)
+        raise DecodeError(f"{name}: joint value {bad} is not finite or beyond +-{bound:g}")
     return tuple(values)
 
 
@@ -456,6 +468,8 @@ def _decode_robot_info(payload: bytes) -> RobotInfo:
 
 _MONITOR_JOINTS = {1: "measured_joint_position", 2: "measured_torque", 3: "commanded_joint_position",
                    4: "commanded_torque", 5: "external_torque"}
+_MONITOR_BOUNDS = {1: MAX_JOINT_ANGLE, 2: MAX_JOINT_TORQUE, 3: MAX_JOINT_ANGLE, 4: MAX_JOINT_TORQUE,
+                   5: MAX_JOINT_TORQUE}
 
 
 def _decode_monitor_data(payload: bytes, t: VersionTraits, dof: int) -> MonitorData:
@@ -463,7 +477,7 @@ def _decode_monitor_data(payload: bytes, t: VersionTraits, dof: int) -> MonitorD
     for number, wt, value in wire.iter_fields(payload):
         if number in _MONITOR_JOINTS and (number != 3 or t.commanded_joint_position):
             name = _MONITOR_JOINTS[number]
-            kw[name] = _decode_joints(_sub(number, wt, value, "monitorData"), dof, name)
+            kw[name] = _decode_joints(_sub(number, wt, value, "monitorData"), dof, name, _MONITOR_BOUNDS[number])
         elif number == 15:
             got: dict[int, int] = {}
             for n, w, v in wire.iter_fields(_sub(number, wt, value, "monitorData")):
@@ -471,6 +485,8 @@ def _decode_monitor_data(payload: bytes, t: VersionTraits, dof: int) -> MonitorD
                     got[n] = _varint(n, w, v, "timestamp") & 0xFFFFFFFF
             if set(got) != {1, 2}:
                 raise DecodeError("timestamp: sec and nanosec are required")
+            if got[2] >= 1_000_000_000:
+                raise DecodeError(f"timestamp: nanosec {got[2]} is not below 1e9")
             kw["timestamp"] = (got[1], got[2])
     return MonitorData(**kw)
 
@@ -484,8 +500,14 @@ def _decode_connection_info(payload: bytes) -> ConnectionInfo:
             kw["quality"] = _enum(ConnectionQuality, _varint(number, wt, value, "connectionInfo"), "quality")
         elif number == 3:
             kw["send_period_ms"] = _varint(number, wt, value, "connectionInfo") & 0xFFFFFFFF
+            if kw["send_period_ms"] > MAX_SEND_PERIOD_MS:  # the integrator would step this far at once
+                raise DecodeError(f"connectionInfo: sendPeriod {kw['send_period_ms']} ms beyond "
+                                  f"{MAX_SEND_PERIOD_MS} ms")
         elif number == 4:
             kw["receive_multiplier"] = _varint(number, wt, value, "connectionInfo") & 0xFFFFFFFF
+            if kw["receive_multiplier"] > MAX_RECEIVE_MULTIPLIER:
+                raise DecodeError(f"connectionInfo: receiveMultiplier {kw['receive_multiplier']} beyond "
+                                  f"{MAX_RECEIVE_MULTIPLIER}")
     if "session_state" not in kw or "quality" not in kw:
         raise DecodeError("connectionInfo: sessionState and quality are required")
     return ConnectionInfo(**kw)
@@ -504,7 +526,10 @@ def _decode_ipo_data(payload: bytes, dof: int) -> IpoData:
         elif number == 12:
             if wt != wire.FIXED64:
                 raise DecodeError(f"trackingPerformance: wire type {wt}, expected fixed64")
-            kw["tracking_performance"] = struct.unpack("<d", value)[0]  # type: ignore[arg-type]
+            tp = struct.unpack("<d", value)[0]  # type: ignore[arg-type]
+            if not math.isfinite(tp):
+                raise DecodeError(f"trackingPerformance {tp} is not finite")
+            kw["tracking_performance"] = tp
     return IpoData(**kw)
 
 
@@ -560,9 +585,12 @@ def _decode_command_data(payload: bytes, t: VersionTraits, dof: int) -> CommandD
                     elements.extend(wire.doubles_from(w, v))
             if len(elements) != 6:
                 raise DecodeError(f"cartesianWrenchFeedForward: expected 6 values, got {len(elements)}")
+            if not all(map(math.isfinite, elements)):
+                raise DecodeError(f"cartesianWrenchFeedForward: non-finite value in {elements}")
             kw["wrench"] = tuple(elements)
         elif number == 3:
-            kw["joint_torque"] = _decode_joints(_sub(number, wt, value, "commandData"), dof, "jointTorque")
+            kw["joint_torque"] = _decode_joints(_sub(number, wt, value, "commandData"), dof, "jointTorque",
+                                                MAX_JOINT_TORQUE)
         elif number == 6 and t.cartesian_pose_command:
             elements = []
             name = ""
@@ -573,6 +601,8 @@ def _decode_command_data(payload: bytes, t: VersionTraits, dof: int) -> CommandD
                     elements.extend(wire.doubles_from(w, v))
             if len(elements) != 7:
                 raise DecodeError(f"cartesianPose: expected 7 values, got {len(elements)}")
+            if not all(map(math.isfinite, elements)):
+                raise DecodeError(f"cartesianPose: non-finite value in {elements}")
             kw["cartesian_pose"] = tuple(elements)
             kw["cartesian_pose_name"] = name
     return CommandData(**kw)

@@ -35,7 +35,9 @@ from dpaftg_ctrl.drivers.fri.messages import (
 )
 from dpaftg_ctrl.types import SafetyEvent, SafetyEventKind, Severity
 
-__all__ = ["CommandIntegrator", "FriSession", "IntegratorLimits", "WrongMessageId"]
+__all__ = ["MAX_REPLY_PERIOD_S", "CommandIntegrator", "FriSession", "IntegratorLimits", "WrongMessageId"]
+
+MAX_REPLY_PERIOD_S = 0.1  # send period x receive multiplier: the longest step the integrator takes at once
 
 _COMMANDING = (SessionState.COMMANDING_WAIT, SessionState.COMMANDING_ACTIVE)
 
@@ -186,11 +188,16 @@ class FriSession:
         quality = info.quality if info is not None else ConnectionQuality.POOR
         measured = msg.monitor_data.measured_joint_position if msg.monitor_data is not None else None
         ipo = msg.ipo_data.joint_position if msg.ipo_data is not None else None
-        if msg.ipo_data is not None and msg.ipo_data.tracking_performance is not None:
-            self.tracking_performance = msg.ipo_data.tracking_performance
         if state != SessionState.IDLE and measured is None:
             raise DecodeError(f"monitoring message in {state.name} without measuredJointPosition")
-
+        if info is not None:  # checked before anything changes: a refused message leaves the session as it was
+            reply_period = ((info.send_period_ms * 1e-3 if info.send_period_ms else self.default_period_s)
+                            * max(1, info.receive_multiplier or 1))
+            if reply_period > MAX_REPLY_PERIOD_S:  # one integrator step would move the arm this far
+                raise DecodeError(f"reply period {reply_period * 1e3:g} ms (send period x receive multiplier) "
+                                  f"beyond {MAX_REPLY_PERIOD_S * 1e3:g} ms")
+        if msg.ipo_data is not None and msg.ipo_data.tracking_performance is not None:
+            self.tracking_performance = msg.ipo_data.tracking_performance
         self._on_quality(quality, state, now)
         if state != self.state:
             self._on_state_change(self.state, state, measured, ipo, now)
