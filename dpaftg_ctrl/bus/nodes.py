@@ -1,7 +1,8 @@
 """The two sides of planner/control split over zenoh.
 
-- :class:`RemotePlans` (control node): subscribes to plans, validates each (sequence, stamp, shape,
-  finiteness, bounds) and publishes it into the control loop's :class:`PlanBuffer`; subscribes to the e-stop
+- :class:`RemotePlans` (control node): subscribes to plans, validates each (sequence within its planner
+  session's epoch, stamp, shape, finiteness, bounds) and publishes it into the control loop's
+  :class:`PlanBuffer` (a plan the buffer refuses is a refused plan); subscribes to the e-stop
   and stops the cell from the subscriber thread at once (the loop ends at its next tick).
 - :class:`PlannerNode` (planner process): keeps the control-rate history from the control node's telemetry,
   reads its own cameras, takes the task context (a simulated cell's workpiece as a demonstrator sees it) from
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import secrets
 import threading
 import time
 from collections.abc import Callable
@@ -46,6 +48,7 @@ __all__ = ["PlannerNode", "RemotePlans", "plan_from_msg"]
 log = logging.getLogger(__name__)
 MAX_PAYLOAD_ABS = 1e6
 FUTURE_TOLERANCE_S = 0.05
+MAX_PLAN_SEQUENCE_JUMP = 1 << 20  # plans a session may lose in a row (5 Hz: 58 h) before its numbers look foreign
 
 
 def plan_from_msg(msg: PlanMsg) -> Plan:
@@ -68,7 +71,7 @@ class RemotePlans:
         self.plan_timeout = plan_timeout
         self.on_estop = on_estop
         self.on_refused = on_refused
-        self.seq = SequenceCheck()
+        self.seq = SequenceCheck(max_jump=MAX_PLAN_SEQUENCE_JUMP)  # per planner session (epoch)
         self.shape: tuple[int, ...] | None = None
         self.refused = 0
         self.received = 0
@@ -116,11 +119,17 @@ class RemotePlans:
             elif msg.payload.shape != self.shape:
                 self._refuse(f"plan payload shape {msg.payload.shape} differs from {self.shape}")
                 return False
-            if not self.seq.accept("plan", msg.seq):
-                self._refuse(f"plan sequence {msg.seq} not after {self.seq.last['plan']}")
+            if not self.seq.accept("plan", msg.seq, msg.epoch):
+                self._refuse(f"plan sequence {msg.seq} of planner session {msg.epoch:#x} is not after "
+                             f"{self.seq.last['plan']}, or more than {MAX_PLAN_SEQUENCE_JUMP} after it")
+                return False
+            slot = self.buffer.publish(plan_from_msg(msg), now, (recv_ns - msg.sent_ns) * 1e-9)
+            if slot is None:  # the buffer holds a plan from a newer observation
+                current = self.buffer.latest()
+                self._refuse(f"plan observed at {msg.stamp:.3f} is older than the current plan's "
+                             f"{current.obs_t if current is not None else float('nan'):.3f}")
                 return False
             self.received += 1
-            self.buffer.publish(plan_from_msg(msg), now, (recv_ns - msg.sent_ns) * 1e-9)
             return True
 
     def _on_estop(self, sample: Any) -> None:
@@ -180,8 +189,9 @@ class PlannerNode:
         self._pub_plan = session.declare_publisher(keys.plan, congestion_control=zenoh.CongestionControl.BLOCK,
                                                    express=True)
         self._pub_event = session.declare_publisher(keys.event, congestion_control=zenoh.CongestionControl.DROP)
-        self._plan_seq = next_sequence_base()
-        self._event_seq = self._plan_seq
+        self.epoch = secrets.randbits(64)  # this planner session: the control node compares numbers within it
+        self._plan_seq = 0
+        self._event_seq = next_sequence_base()
         self._subs = [session.declare_subscriber(f"{keys.prefix}/{keys.cell}/{topic}/*", self._on_sample)
                       for topic in ("joints", "wrench", "gripper")]
         self._subs.append(session.declare_subscriber(keys.status, self._on_status))
@@ -291,7 +301,7 @@ class PlannerNode:
             arr = np.zeros(0) if payload is None else np.asarray(payload, dtype=np.float64)
             self._plan_seq += 1
             info = outcome.plan.info or {}
-            msg = PlanMsg(self._plan_seq, outcome.plan.stamp, arr, int(info.get("skill", -1)))
+            msg = PlanMsg(self._plan_seq, outcome.plan.stamp, arr, int(info.get("skill", -1)), epoch=self.epoch)
             self._pub_plan.put(msg.encode())
         except (TypeError, ValueError) as exc:
             self._publish_event(SafetyEvent(now, SafetyEventKind.PLANNER_ERROR, Severity.WARNING, "planner_node",
