@@ -43,8 +43,8 @@ def wait_for(cond: Callable[[], bool], timeout: float = 3.0) -> bool:
 
 def make_pair(version: str = "1", mode: str = "process", **emu_kw):
     port = free_udp_port()
-    cfg = KukaFriConfig(name="arm", port=port, bind_host="127.0.0.1", fri_version=version,
-                        send_period_ms=PERIOD_MS, reply_loop=mode)
+    cfg = KukaFriConfig(name="arm", port=port, bind_host="127.0.0.1", controller_host="127.0.0.1",
+                        fri_version=version, send_period_ms=PERIOD_MS, reply_loop=mode)
     robot = KukaFriRobot(cfg, DeviceContext(WallClock()))
     emu = FriControllerEmulator(("127.0.0.1", port), version=version, send_period_ms=PERIOD_MS, stage_cycles=4,
                                 **emu_kw)
@@ -243,7 +243,8 @@ from dpaftg_ctrl.clock import WallClock
 from dpaftg_ctrl.drivers.fri.config import KukaFriConfig
 from dpaftg_ctrl.drivers.fri.robot import KukaFriRobot
 from dpaftg_ctrl.registry import DeviceContext
-robot = KukaFriRobot(KukaFriConfig(name="arm", port=int(sys.argv[1]), bind_host="127.0.0.1"),
+robot = KukaFriRobot(KukaFriConfig(name="arm", port=int(sys.argv[1]), bind_host="127.0.0.1",
+                                   controller_host="127.0.0.1"),
                      DeviceContext(WallClock()))
 robot.connect()
 print(robot._channel.pid, flush=True)
@@ -285,3 +286,54 @@ def test_receive_multiplier_every_third_message_answered_none_missed():
     assert s["missed"] == 0 and s["phase_resyncs"] == 0 and s["position_commands"] > 20
     assert s["not_due"] == pytest.approx(2 * (s["in_time"] + s["late"]), abs=3)  # two of every three
     assert s["velocity_violations"] == 0 and s["commands_outside_active"] == 0
+
+
+def test_the_port_is_not_shared_with_another_socket():
+    robot, _ = make_pair("1", mode="thread")
+    port = robot.config.port
+    with robot:
+        other, _ = make_pair("1", mode="thread")
+        other = KukaFriRobot(other.config.model_copy(update={"port": port}), DeviceContext(WallClock()))
+        with pytest.raises(OSError, match="cannot bind"):
+            other.connect()
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # nor a plain socket asking to share it
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            with pytest.raises(OSError):
+                s.bind(("127.0.0.1", port))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # held by another process: refused as well
+        s.bind(("127.0.0.1", port))
+        with pytest.raises(OSError, match="another FRI client"):
+            robot.connect()
+
+
+@pytest.mark.parametrize("mode", ["process", "thread"])
+def test_datagrams_from_any_other_sender_are_dropped_and_counted(mode):
+    robot, emu = make_pair("1", mode=mode)
+    template = FriControllerEmulator(("127.0.0.1", 9))
+    template.state = SessionState.COMMANDING_ACTIVE
+    good = encode_monitoring(template._monitoring_message(0.0))
+    template.stop()
+    with robot, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger:
+        stranger.bind(("127.0.0.2", 0))  # loopback, but not the controller's address
+        stranger.settimeout(0.05)
+        for _ in range(50):
+            stranger.sendto(good, robot.local_address)
+        assert wait_for(lambda: robot.errors["foreign_sender"] == 50)
+        assert robot.read() is None and robot.health().detail["received"] == 0
+        with pytest.raises(TimeoutError):
+            stranger.recv(2048)  # never answered
+        with emu:  # the controller itself is served
+            assert wait_for(lambda: active(robot), timeout=10.0)
+        assert robot.errors["foreign_sender"] == 50
+
+
+def test_a_robot_without_its_controller_host_is_refused():
+    from dpaftg_ctrl.devices import DeviceError
+
+    with pytest.raises(DeviceError, match="controller_host"):
+        KukaFriRobot(KukaFriConfig(name="arm", port=free_udp_port(), bind_host="127.0.0.1"),
+                     DeviceContext(WallClock()))
+    robot = KukaFriRobot(KukaFriConfig(name="arm", port=free_udp_port(), bind_host="127.0.0.1",
+                                       controller_host="no-such-host.invalid"), DeviceContext(WallClock()))
+    with pytest.raises(DeviceError, match="cannot resolve"):
+        robot.connect()

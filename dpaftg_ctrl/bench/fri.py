@@ -82,8 +82,8 @@ def run(args: argparse.Namespace) -> int:
     cfg_cls = default_registry().config_class("robot", "kuka_fri")
     port = _free_udp_port()
     extra = {} if args.reply_priority is None else {"reply_priority": args.reply_priority}
-    cfg = cfg_cls(name="bench_arm", port=port, bind_host="127.0.0.1", fri_version=args.version,
-                  send_period_ms=args.period_ms, reply_loop=args.reply_loop, **extra)
+    cfg = cfg_cls(name="bench_arm", port=port, bind_host="127.0.0.1", controller_host="127.0.0.1",
+                  fri_version=args.version, send_period_ms=args.period_ms, reply_loop=args.reply_loop, **extra)
     robot = default_registry().create(cfg, DeviceContext(WallClock()))
     load_s = args.control_load_ms * 1e-3
     load_avg = os.getloadavg()

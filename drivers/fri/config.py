@@ -16,7 +16,8 @@ class KukaFriConfig(RobotConfig):
     type: Literal["kuka_fri"] = "kuka_fri"
     port: int = Field(30200, ge=1, le=65535, description="UDP port this FRI client listens on")
     bind_host: str = Field("0.0.0.0", description="local address to bind (the KONI interface)")
-    controller_host: str | None = Field(None, description="accept datagrams only from this address")
+    controller_host: str | None = Field(None, description="accept datagrams only from this address (the "
+                                                              "controller's KONI address; required to connect)")
     fri_version: Literal["1", "2.5", "2.7"] = "1"
     send_period_ms: PositiveFloat = Field(5.0, le=100, description="FRI send period set in the Sunrise app")
     watchdog_periods: PositiveFloat = Field(2.0, description="ramp to zero when the newest command is older "

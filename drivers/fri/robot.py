@@ -7,11 +7,14 @@ process``: its own interpreter and GIL, SCHED_FIFO where permitted), else in a t
 (``reply_loop: thread``). Either way this object only exchanges data with it through a shared-memory
 :class:`~dpaftg_ctrl.drivers.fri.channel.Channel`: ``command_velocity`` writes the newest joint-velocity target
 and its stamp, ``read`` / ``health`` / ``drain_events`` read the newest state, counters and events. Nothing a
-datagram contains can raise out of the loop: every fault is counted by name in ``health().errors``.
+datagram contains can raise out of the loop: every fault is counted by name in ``health().errors``. Only the
+configured ``controller_host`` is answered (a datagram from any other sender is dropped and counted as
+``foreign_sender``), and the port is never shared with another socket (no ``SO_REUSEADDR``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
@@ -73,6 +76,9 @@ class KukaFriRobot(Robot):
     def __init__(self, config: KukaFriConfig, context: DeviceContext) -> None:
         from dpaftg_ctrl.robot_model import RobotModel
 
+        if config.controller_host is None:
+            raise DeviceError(f"{config.name}: a KUKA FRI robot needs its controller_host (the KONI address of "
+                              f"its controller): datagrams from any other sender are dropped")
         model = RobotModel(config.base_pose.matrix(), name=config.model)
         super().__init__(config.name, context.clock, model.dof, model.limits.qd_max)
         self.config = config
@@ -119,16 +125,28 @@ class KukaFriRobot(Robot):
         return self._thread is not None and self._thread.is_alive()
 
     def _bind(self) -> socket.socket:
+        """The arm's UDP socket, without SO_REUSEADDR: a port another process (or arm) holds is refused, not
+        shared (two sockets on one port would split the controller's datagrams between them)."""
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             sock.bind((self.config.bind_host, self.config.port))
         except OSError as exc:
             sock.close()
-            raise OSError(f"{self.name}: cannot bind UDP {self.config.bind_host}:{self.config.port}: {exc}") from exc
+            raise OSError(f"{self.name}: cannot bind UDP {self.config.bind_host}:{self.config.port}: {exc} "
+                          f"(another FRI client on this port?)") from exc
         return sock
 
+    def _resolve_controller(self) -> None:
+        """The reply loop compares each sender's address with the controller's: a name is resolved once, here."""
+        host = self.config.controller_host
+        try:
+            address = socket.gethostbyname(str(host))
+        except OSError as exc:
+            raise DeviceError(f"{self.name}: cannot resolve controller_host '{host}': {exc}") from exc
+        self.spec = dataclasses.replace(self.spec, controller_host=address)
+
     def _open(self) -> None:
+        self._resolve_controller()
         sock = self._bind()
         self._address = sock.getsockname()[:2]
         self._cache_joints, self._cache_sample = -1.0, None
@@ -171,6 +189,11 @@ class KukaFriRobot(Robot):
         loop = ReplyLoop(self.spec, sock, ch)
         self._thread = threading.Thread(target=loop.run, name=f"fri-{self.name}", daemon=True)
         self._thread.start()
+        end = time.monotonic() + START_TIMEOUT_S  # as in process mode: connected = the loop is listening
+        while ch.ready == ch_mod.READY_NOT_YET and self._thread.is_alive():
+            if time.monotonic() > end:
+                raise DeviceError(f"{self.name}: the FRI reply thread did not start within {START_TIMEOUT_S} s")
+            time.sleep(0.001)
 
     def _log_scheduling(self, bits: int) -> None:
         if bits & ch_mod.SCHED_FIFO_OK:

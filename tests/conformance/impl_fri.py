@@ -26,7 +26,7 @@ def _factory(version: str):
     def make():
         port = _free_udp_port()  # the emulator must know where the client listens, across reconnects
         cfg = KukaFriConfig(name=f"fri_{version.replace('.', '_')}", port=port, bind_host="127.0.0.1",
-                            fri_version=version, send_period_ms=5.0)
+                            controller_host="127.0.0.1", fri_version=version, send_period_ms=5.0)
         robot = KukaFriRobot(cfg, DeviceContext(WallClock()))
         emu = FriControllerEmulator(("127.0.0.1", port), version=version, send_period_ms=5.0, stage_cycles=3)
         try:
