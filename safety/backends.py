@@ -144,8 +144,17 @@ class OsqpBackend(QPBackend):
         # on every call (a third of the solve time at this size); bounds are already clipped above.
         inner = self._solver._solver
         self._used = True
-        inner.update_data_vec(q=c, l=lo, u=hi)
-        inner.update_data_mat(P_x=None, P_i=None, A_x=ax, A_i=None)
+        # Both updates return OSQP's exit flag (0: done): a refused update (bounds out of order, a matrix of
+        # another size) leaves the problem partly updated, so a solve would answer an older problem. A failed
+        # update is a failed solve, and the solver is rebuilt from scratch for the next tick.
+        code = inner.update_data_vec(q=c, l=lo, u=hi)
+        what = "update_data_vec"
+        if code in (0, None):
+            code = inner.update_data_mat(P_x=None, P_i=None, A_x=ax, A_i=None)
+            what = "update_data_mat"
+        if code not in (0, None):
+            self._build()
+            return SolveOutcome(None, False, f"osqp {what} failed (exit flag {code})")
         inner.solve()
         info = inner.info
         if info.status_val != self._solved:  # a warm start from an unrelated problem can stall ADMM: retry cold

@@ -3,7 +3,9 @@
 ``filter(state, nominal)`` never raises and never returns a non-finite or out-of-box command. Its steps:
 
 1. Inputs: every q, previous command, nominal command and wrench must be there, of the right size and finite
-   (a NaN must not reach a solver: solvers answer it with NaN marked "solved", or drop the row silently).
+   (a NaN must not reach a solver: solvers answer it with NaN marked "solved", or drop the row silently). A
+   wrench stamped ahead of the tick (beyond ``future_stamp_tolerance_s``) is refused and counted: the force
+   barrier keeps its last good sample.
 2. Kinematics: each arm's model is updated once; the limits read tool poses and Jacobians from it.
 3. Rows: the limits' rows are stacked. A state beyond a joint limit (more than ``limit_tolerance``) or an
    empty hard box (position, velocity and acceleration rows in conflict) brakes without solving.
@@ -76,6 +78,7 @@ class FilterResult:
     total_time_s: float = 0.0  # the whole filter call
     soft_violation: float = 0.0  # largest violation of a softened row (m/s), 0 when all hold
     acceleration_relaxed: float = 0.0  # largest step beyond accel*dt taken to keep a position row (rad/s)
+    refused_wrenches: tuple[str, ...] = ()  # sensors whose sample was stamped ahead of the tick (not used)
 
 
 class _Fault(Exception):
@@ -144,6 +147,8 @@ class SafetyFilter:
             [b.acceleration.accel for b in self.brakes.values()])
         self._build_qp(backend if backend is not None else config.backend)
         self._last = np.zeros(self.layout.size)
+        self.future_wrenches: dict[str, int] = {}  # per sensor: samples refused as stamped ahead of the tick
+        self._refused: tuple[str, ...] = ()
 
     def _build_qp(self, backend: QPBackend | str) -> None:
         weights = np.ones(self.layout.size)
@@ -186,10 +191,11 @@ class SafetyFilter:
     def filter(self, state: FilterState, nominal: Mapping[str, np.ndarray]) -> FilterResult:
         start = time.perf_counter()
         solve_time = 0.0
+        self._refused = ()
         try:
-            q, prev = self._read_state(state)
+            q, prev, wrenches = self._read_state(state)
             qn = self._gather(nominal, "nominal command")
-            ctx = self._context(state, q, prev)
+            ctx = self._context(state, q, prev, wrenches)
             problem = self.qp.assemble(ctx, self._relax)
             gap = problem.box_gap()
             if 0.0 < gap <= BOX_ROUNDING:  # rounding of a box that is tight by construction: one point
@@ -231,7 +237,7 @@ class SafetyFilter:
                 relaxed = float(problem.relaxed.max())
                 active = (*active, "acceleration_relaxed")
             return FilterResult(command, modified, active, None, False, solve_time, time.perf_counter() - start,
-                                soft, relaxed)
+                                soft, relaxed, self._refused)
         except _Fault as fault:
             return self._braking_result(state, fault, start, solve_time)
         except Exception as exc:  # a bug here must still end in a braking command, not in the control loop
@@ -268,7 +274,7 @@ class SafetyFilter:
             raise _Fault(SafetyEventKind.NON_FINITE_INPUT, f"{what} is not finite for {bad}", robots=bad)
         return out
 
-    def _read_state(self, state: FilterState) -> tuple[np.ndarray, np.ndarray]:
+    def _read_state(self, state: FilterState) -> tuple[np.ndarray, np.ndarray, Mapping[str, Wrench]]:
         if not _is_finite_number(state.stamp):
             raise _Fault(SafetyEventKind.NON_FINITE_INPUT, "state stamp is not finite", Severity.STOP)
         try:
@@ -289,12 +295,27 @@ class SafetyFilter:
                      for name, arm in self.arms.items() if beyond[arm.columns].any()}
             raise _Fault(SafetyEventKind.BEYOND_LIMIT, f"joints beyond their limits (less the margin): {where}",
                          joints=where)
-        return q, prev
+        return q, prev, self._current_wrenches(state)
 
-    def _context(self, state: FilterState, q: np.ndarray, prev: np.ndarray) -> TickContext:
+    def _current_wrenches(self, state: FilterState) -> Mapping[str, Wrench]:
+        """The wrenches not stamped ahead of the tick (beyond ``future_stamp_tolerance_s``). A future stamp
+        would freeze the force barrier: its low-pass takes no sample older than the newest it has seen, so
+        every real sample after it would be ignored until the clock caught up. Refused ones are counted."""
+        wrenches = state.wrenches or {}
+        latest = float(state.stamp) + self.config.future_stamp_tolerance_s
+        if all(w.stamp <= latest for w in wrenches.values()):
+            return wrenches
+        refused = tuple(name for name, w in wrenches.items() if w.stamp > latest)
+        for name in refused:
+            self.future_wrenches[name] = self.future_wrenches.get(name, 0) + 1
+        self._refused = refused
+        return {name: w for name, w in wrenches.items() if name not in refused}
+
+    def _context(self, state: FilterState, q: np.ndarray, prev: np.ndarray,
+                 wrenches: Mapping[str, Wrench]) -> TickContext:
         for arm in self.arms.values():
             arm.update(q[arm.columns])
-        return TickContext(float(state.stamp), self.dt, self.arms, prev, state.wrenches or {})
+        return TickContext(float(state.stamp), self.dt, self.arms, prev, wrenches)
 
     def _accept(self, outcome: Any, problem: Any) -> np.ndarray:
         if not outcome.ok or outcome.x is None:

@@ -9,7 +9,8 @@ now". It stops on:
 - a tracking error: the commands are integrated into a reference q (from the first measured q after a reset)
   and compared with the measured q; more than ``safety.tracking_error_limit`` on any joint stops;
 - a stale or missing sample: joints, wrenches and grippers of the cell older than ``safety.stale_*_s``
-  (obs.stamp - sample.stamp), or absent; a non-finite command.
+  (obs.stamp - sample.stamp), stamped more than ``safety.future_stamp_tolerance_s`` ahead of it, or absent;
+  a non-finite command.
 
 Call ``reset()`` whenever the robots were stopped or re-seeded, so the reference restarts from measurement.
 """
@@ -90,6 +91,12 @@ class SafetyMonitor:
                                       device=name, age=None))
             return True
         age = float(stamp) - float(sample.stamp)
+        if age < -self.config.future_stamp_tolerance_s:  # a sample that cannot be dated cannot be judged fresh
+            events.append(self._event(stamp, SafetyEventKind.STALE_SENSOR,
+                                      f"{what} sample from '{name}' is stamped {-age * 1e3:.1f} ms ahead of the "
+                                      f"clock (tolerance {self.config.future_stamp_tolerance_s * 1e3:.0f} ms)",
+                                      device=name, age=age))
+            return True
         if not age <= limit:  # also catches a NaN age
             events.append(self._event(stamp, SafetyEventKind.STALE_SENSOR,
                                       f"{what} sample from '{name}' is {age * 1e3:.1f} ms old "

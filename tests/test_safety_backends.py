@@ -63,8 +63,8 @@ def test_shortcuts_give_the_qp_optimum() -> None:
         if res.solve_time_s > 0:
             continue
         shortcut += 1
-        q, prev = f._read_state(s.state)
-        ctx = f._context(s.state, q, prev)
+        q, prev, wrenches = f._read_state(s.state)
+        ctx = f._context(s.state, q, prev, wrenches)
         problem = f.qp.assemble(ctx, f._relax)
         qn = f._gather(s.nominal, "nominal")
         out = f.qp.solve(problem, qn)

@@ -8,6 +8,8 @@ import pytest
 
 from dpaftg_ctrl.safety import FilterState, SafetyFilter
 from dpaftg_ctrl.safety.backends import DaqpBackend, QPData, SolveOutcome
+from dpaftg_ctrl.safety.limits import ContactForceBarrier, Limit
+from dpaftg_ctrl.safety.rows import Rows
 from dpaftg_ctrl.safety.testing import assert_brakes
 from dpaftg_ctrl.safety.testing.plugin import kit_for
 from dpaftg_ctrl.types import SafetyEventKind, Severity, Wrench
@@ -179,3 +181,50 @@ def test_malformed_state_still_gets_a_command(f: SafetyFilter) -> None:
 def test_unknown_backend_is_refused_clearly() -> None:
     with pytest.raises(ValueError, match="not available"):
         SafetyFilter.from_config(CELL, backend="no_such_solver")
+
+
+def test_a_future_stamped_wrench_is_refused_and_counted_instead_of_freezing_the_force_barrier(f) -> None:
+    barrier = next(lim for lim in f.limits if isinstance(lim, ContactForceBarrier))
+    push = {n: np.zeros(7) for n in NAMES}
+
+    def tick(t: float, stamp: float, fz: float):
+        wrench = Wrench(stamp, np.array([0.0, 0.0, fz]), np.zeros(3))
+        return f.filter(FilterState(t, HOME, push, {"chisel_ft": wrench}), push)
+
+    assert tick(1.0, 1.0, 10.0).refused_wrenches == ()
+    res = tick(1.02, 1e6, 10.0)  # a sample stamped 1e6 s ahead of the clock
+    assert res.refused_wrenches == ("chisel_ft",) and not res.braking and f.future_wrenches == {"chisel_ft": 1}
+    assert barrier.filter.stamp == 1.0  # the barrier kept its last good sample
+    before = barrier.force_norm
+    tick(1.04, 1.04, 45.0)  # the next real sample still moves the barrier: it is not frozen
+    assert barrier.force_norm > before + 5.0 and barrier.filter.stamp == 1.04
+    tol = CELL.safety.future_stamp_tolerance_s
+    assert tick(1.06, 1.06 + 0.5 * tol, 45.0).refused_wrenches == ()  # within the tolerance: used
+    assert f.future_wrenches == {"chisel_ft": 1}
+
+
+class InvertedRows(Limit):
+    """A hard general row with lo > hi on request: OSQP refuses the data update (exit flag 1)."""
+
+    name, soft, is_box, count, columns = "inverted", False, False, 1, slice(0, 7)
+    broken = False
+
+    def rows(self, ctx) -> Rows:
+        lo, hi = (1.0, -1.0) if self.broken else (-1e20, 1e20)
+        return Rows(self.name, self.columns, np.array([lo]), np.array([hi]), A=np.ones((1, 7)))
+
+
+def test_a_failed_osqp_update_brakes_with_an_event_and_the_next_tick_solves() -> None:
+    rows = InvertedRows()
+    f = SafetyFilter.from_config(CELL, backend="osqp", extra_limits=[rows])
+    good = f.filter(state(wrenches=needs_solve()), nominal(0.0))
+    assert not good.braking and good.solve_time_s > 0
+    rows.broken = True
+    res = f.filter(state(wrenches=needs_solve()), nominal(0.0))
+    assert_braking(f, res, PREV, SafetyEventKind.SOLVER_FAILURE)
+    assert "update_data_vec failed" in res.event.message
+    rows.broken = False
+    after = f.filter(state(wrenches=needs_solve()), nominal(0.0))  # the solver was rebuilt, not left half-updated
+    assert not after.braking
+    for name in NAMES:
+        np.testing.assert_allclose(after.command[name], good.command[name], atol=1e-6)

@@ -110,3 +110,12 @@ def test_old_joint_states_stop(m: SafetyMonitor) -> None:
     stale = sorted(e.data["device"] for e in events if e.kind is SafetyEventKind.STALE_SENSOR)
     assert stale == ["chisel_arm", "gripper_arm"]
     assert events[0].data["age"] == pytest.approx(0.2)
+
+
+def test_a_sample_stamped_ahead_of_the_clock_stops(m: SafetyMonitor) -> None:
+    tol = CELL.safety.future_stamp_tolerance_s
+    assert m.check(obs(1.0, wrench_age=-0.5 * tol, joint_age=-0.5 * tol), ZERO) == []  # within the tolerance
+    events = m.check(obs(1.0, wrench_age=-1e6), ZERO)  # stamped 1e6 s ahead: it cannot be judged fresh
+    assert kinds(events) == {SafetyEventKind.STALE_SENSOR}
+    assert "ahead of the clock" in events[0].message and events[0].data["device"] == "chisel_ft"
+    assert kinds(m.check(obs(2.0, joint_age=-2 * tol), ZERO)) == {SafetyEventKind.STALE_SENSOR}

@@ -63,6 +63,10 @@ class SafetyConfig(StrictModel):
     stale_force_s: float = Field(0.05, gt=0, le=0.5, description="wrenches older than this stop the cell")
     stale_camera_s: float = Field(0.5, gt=0, le=5.0, description="camera frames older than this stop the cell")
     stale_gripper_s: float = Field(0.5, gt=0, le=5.0)
+    future_stamp_tolerance_s: float = Field(
+        0.01, ge=0, le=0.1, description="a sample stamped further ahead of the tick than this is refused by the "
+                                        "filter (its force barrier keeps the last good wrench) and stops the "
+                                        "cell in the monitor (s)")
     limit_tolerance: float = Field(
         0.01, ge=0, le=0.05, description="q beyond a margin-shrunk joint limit by more than this (rad): filter "
                                          "brakes")
