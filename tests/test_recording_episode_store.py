@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dpaftg_ctrl.recording import EpisodeStore
+from dpaftg_ctrl.recording import CorruptEpisodeError, EpisodeStore
 
 
 def _write(store: EpisodeStore, n: int, seed: int = 0, complete: bool = True, background: bool = False):
@@ -72,3 +72,39 @@ def test_read_only_store_refuses_missing_or_foreign_directories(tmp_path):
     zarr.open_group(str(tmp_path / "foreign.zarr"), mode="w").attrs["format"] = "other"
     with pytest.raises(ValueError, match="not a dpaftg episode store"):
         EpisodeStore(tmp_path / "foreign.zarr", mode="r")
+
+
+def _corrupt(path, how: str) -> None:
+    if how == "truncated":
+        path.write_bytes(path.read_bytes()[: len(path.read_bytes()) // 2])
+    elif how == "empty":
+        path.write_bytes(b"")
+    elif how == "garbage":
+        path.write_bytes(b"\xff\xfe\x00not json")
+    else:  # valid JSON, a 'complete' flag that is no boolean
+        import json
+
+        meta = json.loads(path.read_text())
+        meta["attributes"]["complete"] = "yes"
+        path.write_text(json.dumps(meta))
+
+
+@pytest.mark.parametrize(("where", "how"), [("", "truncated"), ("", "empty"), ("", "flag"),
+                                            ("control/action/", "garbage"), ("control/", "truncated")])
+def test_one_episode_with_corrupt_metadata_is_skipped_with_a_warning_naming_it(tmp_path, caplog, where, how):
+    store = EpisodeStore(tmp_path / "eps.zarr", mode="w")
+    for seed in range(3):
+        _write(store, 12, seed=seed)
+    _corrupt(tmp_path / "eps.zarr" / "episode_000001" / where / "zarr.json", how)
+    again = EpisodeStore(tmp_path / "eps.zarr", mode="r")
+    with caplog.at_level("WARNING"):
+        assert again.episodes() == ["episode_000000", "episode_000002"]
+        assert len(again) == 2 and [ep.name for ep in again] == ["episode_000000", "episode_000002"]
+    warned = [r.getMessage() for r in caplog.records if "episode_000001" in r.getMessage()]
+    assert len(warned) == 1 and "skipped" in warned[0]  # once, naming it
+    assert set(again.skipped) == {"episode_000001"} and again.summary()["episodes"] == 2
+    with pytest.raises(CorruptEpisodeError, match="episode_000001"):
+        again.read("episode_000001")
+    np.testing.assert_array_equal(again.read("episode_000002")["control"]["t"], np.arange(12) / 60)
+    appended = EpisodeStore(tmp_path / "eps.zarr", mode="a")
+    assert appended.create_episode({}).name == "episode_000003"  # the corrupt one's number is not reused

@@ -3,13 +3,16 @@
 One group per episode (``episode_000000``, ...), one sub-group per stream, arrays at the stream's native rate
 with a ``t`` array of time stamps. Rows are buffered and appended in blocks; an episode is marked
 ``complete`` only when it is closed, and readers skip incomplete ones, so a crash loses at most the episode in
-progress. Attributes are JSON (no pickle anywhere).
+progress. Attributes are JSON (no pickle anywhere). An episode whose metadata cannot be read (a truncated or
+garbled ``zarr.json`` of the episode or of one of its arrays, a ``complete`` flag that is not a boolean) is
+skipped with a warning naming it (``EpisodeStore.skipped``): one bad episode never takes the store down.
 
 The stream names and fields that the recorder writes and the datasets read are listed in ``STREAMS``.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import queue
 import re
@@ -21,7 +24,9 @@ from typing import Any
 import numpy as np
 import zarr
 
-__all__ = ["STREAMS", "Episode", "EpisodeStore", "EpisodeWriter", "to_json"]
+__all__ = ["STREAMS", "CorruptEpisodeError", "Episode", "EpisodeStore", "EpisodeWriter", "to_json"]
+
+log = logging.getLogger(__name__)
 
 FORMAT = "dpaftg-episodes"
 FORMAT_VERSION = 1
@@ -234,6 +239,10 @@ class Episode:
         return f"Episode({self.name}, streams={self.streams})"
 
 
+class CorruptEpisodeError(ValueError):
+    """An episode whose metadata cannot be read; the text names the episode, the store and the fault."""
+
+
 class EpisodeStore:
     """A directory of episodes. ``mode``: "r" read-only, "a" read/append (created if missing), "w" overwrite."""
 
@@ -251,9 +260,38 @@ class EpisodeStore:
         elif self.root.attrs.get("format") != FORMAT:
             raise ValueError(f"{self.path} is not a dpaftg episode store (attrs: {dict(self.root.attrs)})")
         self._lock = threading.Lock()
+        self._sound: set[str] = set()  # complete episodes whose metadata was read whole (they never change)
+        self.skipped: dict[str, str] = {}  # episode -> why it could not be read (warned about once)
 
     def _names(self) -> list[str]:
-        return sorted(name for name, _ in self.root.groups() if _EPISODE_RE.match(name))
+        """Episode groups, from the directory: zarr's own listing parses every member's metadata and fails
+        whole on one corrupt file. (Counted here, a corrupt episode's number is never reused either.)"""
+        if not self.path.is_dir():
+            return []
+        return sorted(p.name for p in self.path.iterdir() if _EPISODE_RE.match(p.name) and p.is_dir())
+
+    def _check(self, name: str) -> tuple[zarr.Group | None, bool]:
+        """(group, complete), or (None, False) with a warning when its metadata cannot be read."""
+        try:
+            group = self.root[name]
+            if not isinstance(group, zarr.Group):
+                raise TypeError("not a zarr group")
+            complete = group.attrs.get("complete", False)
+            if not isinstance(complete, bool):
+                raise TypeError(f"its 'complete' flag is {complete!r}, not true or false")
+            if complete and name not in self._sound:
+                for _ in group.members(max_depth=None):  # every stream's and array's metadata parses
+                    pass
+                self._sound.add(name)
+        except Exception as exc:  # whatever zarr or json raise for a file on disk
+            why = f"{type(exc).__name__}: {exc}"
+            if self.skipped.get(name) != why:
+                log.warning("episode store %s: episode %s skipped, its metadata cannot be read (%s)",
+                            self.path, name, why)
+            self.skipped[name] = why
+            return None, False
+        self.skipped.pop(name, None)
+        return group, complete
 
     def create_episode(self, attrs: Mapping[str, Any] | None = None, *, flush_rows: int = 600,
                        background: bool = False) -> EpisodeWriter:
@@ -265,15 +303,23 @@ class EpisodeStore:
         return EpisodeWriter(group, flush_rows=flush_rows, background=background)
 
     def episodes(self, include_incomplete: bool = False) -> list[str]:
-        names = self._names()
-        if include_incomplete:
-            return names
-        return [n for n in names if self.root[n].attrs.get("complete", False)]
+        """Names of the complete episodes (with ``include_incomplete``: of every readable one); episodes whose
+        metadata cannot be read are left out and named in ``skipped``."""
+        out = []
+        for name in self._names():
+            group, complete = self._check(name)
+            if group is not None and (complete or include_incomplete):
+                out.append(name)
+        return out
 
     def read(self, name: str) -> Episode:
         if name not in self._names():
             raise KeyError(f"no episode '{name}' in {self.path}")
-        return Episode(self.root[name])
+        group, _ = self._check(name)
+        if group is None:
+            raise CorruptEpisodeError(f"episode {name} in {self.path}: metadata cannot be read "
+                                      f"({self.skipped[name]})")
+        return Episode(group)
 
     def __iter__(self) -> Iterator[Episode]:
         for name in self.episodes():
@@ -286,7 +332,7 @@ class EpisodeStore:
         eps = [self.read(n) for n in self.episodes()]
         return {"path": str(self.path), "episodes": len(eps),
                 "incomplete": len(self.episodes(include_incomplete=True)) - len(eps),
-                "shapes": sorted({str(e.attrs.get("shape")) for e in eps})}
+                "shapes": sorted({str(e.attrs.get("shape")) for e in eps}), "skipped": dict(self.skipped)}
 
     def __repr__(self) -> str:
         return f"EpisodeStore({self.path}, {len(self)} episodes)"
