@@ -13,7 +13,19 @@ import pkgutil
 import sys
 from collections.abc import Sequence
 
-__all__ = ["build_parser", "command_group", "discover", "main"]
+__all__ = ["CommandError", "build_parser", "command_group", "discover", "main"]
+
+
+class CommandError(SystemExit):
+    """A refusal that ends a command before it does anything (a cell file or a checkpoint that cannot be used):
+    ``main`` prints its one-line message on stderr and returns 2, without a traceback."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(2)
+        self.message = message
+
+    def __str__(self) -> str:
+        return self.message
 
 
 def command_group(sub: argparse._SubParsersAction, name: str, help: str) -> argparse._SubParsersAction:
@@ -58,6 +70,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     try:
         return int(args.func(args) or 0)
+    except CommandError as exc:
+        print(exc.message, file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

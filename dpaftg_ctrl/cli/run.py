@@ -17,23 +17,26 @@ __all__ = ["load_policy", "register"]
 
 
 def load_policy(spec: str, cfg: Any) -> Any:
-    """A registered policy name (``expert``) or a checkpoint directory (its ``config.json`` names the policy)."""
+    """A registered policy name (``expert``) or a checkpoint directory (its ``config.json`` names the policy);
+    one that cannot be loaded (a corrupt checkpoint: ``CheckpointError``) ends the command with exit 2."""
+    from dpaftg_ctrl.cli import CommandError
     from dpaftg_ctrl.registry import load_policy as build
 
     try:
         return build(spec, cfg)
     except ValueError as exc:
-        raise SystemExit(f"dpaftg: --policy {spec}: {exc}") from None
+        raise CommandError(f"dpaftg: --policy {spec}: {exc}") from None
 
 
 def _load_cell(path: str) -> Any:
+    from dpaftg_ctrl.cli import CommandError
     from dpaftg_ctrl.config.cell import load_cell_config
     from dpaftg_ctrl.config.errors import ConfigError
 
     try:
         return load_cell_config(path)
     except ConfigError as exc:
-        raise SystemExit(f"dpaftg: {exc}") from None
+        raise CommandError(f"dpaftg: {exc}") from None
 
 
 def _print_result(i: int, res: Any) -> None:

@@ -39,6 +39,7 @@ class SimSession:
         the caller and shared by several sessions). ``shield``: (safety filter, monitor) to use instead of the
         cell's (tests); None: the cell's."""
         from dpaftg_ctrl.cell import Cell
+        from dpaftg_ctrl.cli import CommandError
         from dpaftg_ctrl.config import load_cell_config
         from dpaftg_ctrl.registry import load_policy
 
@@ -59,15 +60,15 @@ class SimSession:
         if updates:
             cfg = cfg.model_copy(update={"simulation": sim.model_copy(update=updates)})
         self.cfg = cfg
-        self.cell = Cell.from_config(cfg)  # builds the world: a bad workpiece is refused here
-        self.cell.connect()
         if isinstance(policy, Policy):
             self.policy = policy
-        else:
+        else:  # loaded before anything is built: a checkpoint that cannot be used ends the command (exit 2)
             try:  # a registered name or a checkpoint directory (its config.json names the policy)
                 self.policy = load_policy(policy, cfg, **(policy_options or {}))
             except ValueError as exc:
-                raise SystemExit(f"dpaftg: --policy {policy}: {exc}") from None
+                raise CommandError(f"dpaftg: --policy {policy}: {exc}") from None
+        self.cell = Cell.from_config(cfg)  # builds the world: a bad workpiece is refused here
+        self.cell.connect()
         self.planner_latency = planner_latency
         self.shield = shield
         self.resources = self.cell.context.resources
