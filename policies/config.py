@@ -7,12 +7,14 @@ is stored in every checkpoint and checked against the weights when it is loaded.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
 
 from pydantic import Field, model_validator
 
 from dpaftg_ctrl.config.base import PositiveFloat, StrictModel, validate_source
+from dpaftg_ctrl.config.overrides import apply_overrides
 from dpaftg_ctrl.config.yaml_source import load_yaml, parse_yaml
 
 __all__ = ["AblationConfig", "DataConfig", "DpaftgConfig", "MotionConfig", "PlannerConfig", "TrainConfig",
@@ -139,9 +141,10 @@ class DpaftgConfig(StrictModel):
         return self
 
 
-def load_policy_config(path: str | Path) -> DpaftgConfig:
-    """Load and validate a policy YAML file; raises ConfigError with file, line and key path of each fault."""
-    return validate_source(DpaftgConfig, load_yaml(path))
+def load_policy_config(path: str | Path, overrides: Sequence[str] = ()) -> DpaftgConfig:
+    """Load and validate a policy YAML file with its ``--set`` overrides applied; raises ConfigError with file,
+    line (or override) and key path of each fault."""
+    return validate_source(DpaftgConfig, apply_overrides(load_yaml(path), overrides))
 
 
 def parse_policy_config(text: str, file: str = "<string>") -> DpaftgConfig:

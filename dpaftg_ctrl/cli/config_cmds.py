@@ -6,6 +6,8 @@ import argparse
 import json
 import sys
 
+from dpaftg_ctrl.cli._overrides import add_set_argument
+
 
 def _version(args: argparse.Namespace) -> int:
     from dpaftg_ctrl import __version__
@@ -20,7 +22,7 @@ def _check_config(args: argparse.Namespace) -> int:
     status = 0
     for path in args.paths:
         try:
-            cfg = load_cell_config(path)
+            cfg = load_cell_config(path, overrides=args.overrides)
         except ConfigError as exc:
             for fault in exc.faults:
                 print(fault, file=sys.stderr)
@@ -59,6 +61,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("check-config", help="validate cell config files (exit 2 with PATH:LINE: key: reason)")
     p.add_argument("paths", nargs="+", metavar="PATH")
     p.add_argument("-q", "--quiet", action="store_true", help="print faults only")
+    add_set_argument(p, "each file")
     p.set_defaults(func=_check_config)
     p = sub.add_parser("config-schema", help="print the JSON Schema of the cell config (for editors)")
     p.add_argument("--out", help="write to this file instead of stdout")

@@ -8,6 +8,8 @@ import json
 import sys
 from pathlib import Path
 
+from dpaftg_ctrl.cli._overrides import add_set_argument
+
 DEFAULT_CELL = "configs/cells/sim_pair.yaml"
 
 
@@ -32,10 +34,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
         rows = json.loads(path.read_text())
     else:
         runner = EvalRunner(protocol, cell, out, quick=args.quick, max_duration=args.max_duration,
-                            resume=args.resume, progress=not args.quiet, jobs=args.jobs)
+                            resume=args.resume, progress=not args.quiet, jobs=args.jobs, overrides=args.overrides)
         try:
             rows = runner.run()
-        except ValueError as exc:  # a policy that cannot be loaded: refused before any trial ran
+        except ValueError as exc:  # ConfigError is one  # a policy that cannot be loaded: refused before any trial ran
             print(f"dpaftg eval: {exc}", file=sys.stderr)
             return 2
     tables = write_outputs(rows, protocol, out, cell=cell, quick=args.quick)
@@ -84,6 +86,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--jobs", type=_positive_int, default=1,
                    help="worker processes running trials side by side (the same results as --jobs 1)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_set_argument(p, "the cell file (every trial's)")
     p.set_defaults(func=cmd_eval)
     r = sub.add_parser("reproduce", help="collect demos, train DPA-FTG + ablations + baselines, evaluate")
     r.add_argument("--out", required=True, help="working directory (demos, runs, eval, timings.json)")

@@ -277,7 +277,7 @@ def _run(args: argparse.Namespace) -> int:
     from dpaftg_ctrl.config.errors import ConfigError
 
     try:
-        cell = load_cell_config(args.cell)
+        cell = load_cell_config(args.cell, overrides=args.overrides)
     except (ConfigError, OSError) as exc:
         print(f"check-hw: {exc}", file=sys.stderr)
         return 2
@@ -306,10 +306,13 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from dpaftg_ctrl.cli._overrides import add_set_argument
+
     p = sub.add_parser("check-hw", help="connect to every device of a cell and report rate, latency, health")
     p.add_argument("--cell", required=True, help="cell config (YAML)")
     p.add_argument("--emulate", action="store_true", help="start every device's emulator on loopback first")
     p.add_argument("--duration", type=float, default=2.0, help="seconds of sampling per run (default 2)")
     p.add_argument("--only", nargs="+", metavar="NAME", help="check only these devices")
     p.add_argument("--json", default=None, help="also write the reports here")
+    add_set_argument(p)
     p.set_defaults(func=_run)

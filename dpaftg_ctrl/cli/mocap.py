@@ -36,7 +36,7 @@ def cmd_import_mocap(args: argparse.Namespace) -> int:
     from dpaftg_ctrl.recording import EpisodeStore
 
     try:
-        cell = load_cell_config(args.cell)
+        cell = load_cell_config(args.cell, overrides=args.overrides)
         cal, src = load_calibration(args.calibration)
         check_against_cell(cal, src, cell)
         take = read_motive_csv(args.tracks)
@@ -136,6 +136,7 @@ def cmd_calibrate_mocap(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     from dpaftg_ctrl.cli import command_group
+    from dpaftg_ctrl.cli._overrides import add_set_argument
 
     isub = command_group(sub, "import", "read demonstrations from elsewhere into an episode store")
     m = isub.add_parser("mocap", help="MoCap tool tracks + F/T log -> an episode of the collect format")
@@ -151,6 +152,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--operator", default="")
     m.add_argument("--notes", default="")
     m.add_argument("--report", help="write the import report (faults, alignment, IK residuals) as JSON")
+    add_set_argument(m)
     m.set_defaults(func=cmd_import_mocap)
     csub = command_group(sub, "calibrate", "calibrations from short recordings")
     c = csub.add_parser("mocap", help="pivot calibration of a tool tip; MoCap-to-world from touched points")

@@ -13,6 +13,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from dpaftg_ctrl.cli._overrides import add_set_argument
+
 __all__ = ["load_policy", "register"]
 
 
@@ -26,12 +28,12 @@ def load_policy(spec: str, cfg: Any) -> Any:
         raise SystemExit(f"dpaftg: --policy {spec}: {exc}") from None
 
 
-def _load_cell(path: str) -> Any:
+def _load_cell(path: str, overrides: list[str] | None = None) -> Any:
     from dpaftg_ctrl.config.cell import load_cell_config
     from dpaftg_ctrl.config.errors import ConfigError
 
     try:
-        return load_cell_config(path)
+        return load_cell_config(path, overrides=overrides or ())
     except ConfigError as exc:
         raise SystemExit(f"dpaftg: {exc}") from None
 
@@ -53,7 +55,7 @@ def _print_result(i: int, res: Any) -> None:
 def _cmd_run(args: argparse.Namespace) -> int:
     from dpaftg_ctrl.cell import Cell
 
-    cfg = _load_cell(args.cell)
+    cfg = _load_cell(args.cell, args.overrides)
     mode = args.mode or cfg.runtime.mode
     policy = load_policy(args.policy, cfg)
     store = None
@@ -109,9 +111,10 @@ def _run_realtime(cell: Any, policy: Any, mode: str, args: argparse.Namespace, s
         node = ControlNode.create(cell, policy, session, recorder=writer, hold_on_plan_timeout=False,
                                   listen=(endpoint,), connect=())
         try:
+            sets = [a for item in args.overrides for a in ("--set", item)]  # the same cell as this process
             child = subprocess.Popen([sys.executable, "-m", "dpaftg_ctrl", "planner-node", "--cell", args.cell,
-                                      "--policy", args.policy, "--connect", endpoint, "--seed", str(args.seed)],
-                                     stdout=subprocess.PIPE, text=True)
+                                      "--policy", args.policy, "--connect", endpoint, "--seed", str(args.seed),
+                                      *sets], stdout=subprocess.PIPE, text=True)
             wait_for_planner(child, 60.0)
             return node.runner.run(args.duration, seed=args.seed)
         finally:
@@ -151,7 +154,7 @@ def _cmd_planner_node(args: argparse.Namespace) -> int:
     from dpaftg_ctrl.cell import Cell
     from dpaftg_ctrl.robot_model import RobotModel
 
-    cfg = _load_cell(args.cell)
+    cfg = _load_cell(args.cell, args.overrides)
     policy = load_policy(args.policy, cfg)
     policy.reset(args.seed)
     dofs = {r.name: RobotModel(name=r.model).dof for r in cfg.robots}
@@ -188,7 +191,7 @@ def _cmd_control_node(args: argparse.Namespace) -> int:
     from dpaftg_ctrl.bus.session import open_session
     from dpaftg_ctrl.cell import Cell
 
-    cfg = _load_cell(args.cell)
+    cfg = _load_cell(args.cell, args.overrides)
     policy = load_policy(args.policy, cfg)
     writer = None
     if args.record:
@@ -220,7 +223,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
         return view.show_recording(Path(args.recording), args.episode, args.plot)
     if not args.cell:
         raise SystemExit("dpaftg view: give --cell CONFIG (live) or --recording PATH (saved run)")
-    return view.show_live(_load_cell(args.cell), args.connect, args.duration)
+    return view.show_live(_load_cell(args.cell, args.overrides), args.connect, args.duration)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -233,6 +236,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--latency", type=float, default=None, help="lockstep: fixed planner latency (s)")
     p.add_argument("--record", help="zarr episode store to append the run to")
+    add_set_argument(p)
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("planner-node", help="the slow loop in its own process: plans over zenoh")
@@ -241,6 +245,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--connect", action="append", help="zenoh endpoint of the control node (repeatable)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--seed", type=int, default=0)
+    add_set_argument(p)
     p.set_defaults(func=_cmd_planner_node)
 
     p = sub.add_parser("control-node", help="the 60 Hz loop fed by a planner node over zenoh")
@@ -249,6 +254,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=3600.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--record", help="zarr episode store to append the run to")
+    add_set_argument(p)
     p.set_defaults(func=_cmd_control_node)
 
     p = sub.add_parser("view", help="live view of a cell's telemetry, or a saved recording (headless)")
@@ -258,4 +264,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--recording", help="zarr episode store (headless summary)")
     p.add_argument("--episode", help="episode name (default: the last complete one)")
     p.add_argument("--plot", help="write a PNG of joints, force, skill and events")
+    add_set_argument(p)
     p.set_defaults(func=_cmd_view)

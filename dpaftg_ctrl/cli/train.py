@@ -13,10 +13,15 @@ BASELINE_TRAINER = "dpaftg_ctrl.policies.baselines.cli"
 BASELINES = ("dp", "dp_force", "rdp", "bc")
 
 
-def _policy_key(path: str) -> object:
-    """The YAML's top-level ``policy`` value (None when unreadable: the trainer then reports the fault)."""
+def _policy_key(path: str, overrides: list[str] | None = None) -> object:
+    """The YAML's top-level ``policy`` value, or the last ``--set policy=...`` (None when unreadable: the
+    trainer then reports the fault)."""
     import yaml
 
+    for item in reversed(overrides or []):
+        key, sep, value = item.partition("=")
+        if sep and key.strip() == "policy":
+            return value.strip()
     try:
         with open(path, encoding="utf-8") as fh:
             data = yaml.safe_load(fh)
@@ -28,7 +33,7 @@ def _policy_key(path: str) -> object:
 def _run(args: argparse.Namespace) -> int:
     from dpaftg_ctrl.registry import _resolve
 
-    trainer = BASELINE_TRAINER if _policy_key(args.config) in BASELINES else TRAINER
+    trainer = BASELINE_TRAINER if _policy_key(args.config, args.overrides) in BASELINES else TRAINER
     return int(_resolve(f"{trainer}:run")(args))
 
 

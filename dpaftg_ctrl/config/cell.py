@@ -6,6 +6,7 @@ it with every fault's file, line and key path (:class:`ConfigError`) before anyt
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, Any, Union
@@ -23,6 +24,7 @@ from dpaftg_ctrl.config.devices import (
 )
 from dpaftg_ctrl.config.envelope import safety_faults, unique_address_faults
 from dpaftg_ctrl.config.errors import ConfigError, ConfigFault
+from dpaftg_ctrl.config.overrides import apply_overrides
 from dpaftg_ctrl.config.rates import RatesConfig, integer_ratio
 from dpaftg_ctrl.config.runtime import RuntimeConfig
 from dpaftg_ctrl.config.safety import SafetyConfig
@@ -182,9 +184,11 @@ def _validate(src: YamlSource, registry: Registry | None) -> CellConfig:
     return cfg
 
 
-def load_cell_config(path: str | Path, registry: Registry | None = None) -> CellConfig:
-    """Load and validate a cell file; raises :class:`ConfigError` listing every fault."""
-    return _validate(load_yaml(path), registry)
+def load_cell_config(path: str | Path, registry: Registry | None = None, *,
+                     overrides: Sequence[str] = ()) -> CellConfig:
+    """Load and validate a cell file with its ``--set`` overrides applied (``config.overrides``); raises
+    :class:`ConfigError` listing every fault."""
+    return _validate(apply_overrides(load_yaml(path), overrides), registry)
 
 
 def parse_cell_config(text: str, file: str = "<string>", registry: Registry | None = None) -> CellConfig:

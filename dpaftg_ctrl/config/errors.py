@@ -21,12 +21,18 @@ def format_path(path: Sequence[str | int]) -> str:
 
 @dataclass(frozen=True)
 class ConfigFault:
+    """``override``: the ``--set KEY=VALUE`` item that gave the faulty value (then it, not the file's line, is
+    where the fault is)."""
+
     file: str
     line: int | None
     path: tuple[str | int, ...]
     reason: str
+    override: str | None = None
 
     def __str__(self) -> str:
+        if self.override is not None:
+            return f"--set {self.override}: {format_path(self.path)}: {self.reason}"
         line = self.line if self.line is not None else 0
         return f"{self.file}:{line}: {format_path(self.path)}: {self.reason}"
 
@@ -36,5 +42,5 @@ class ConfigError(ValueError):
 
     def __init__(self, faults: Sequence[ConfigFault]) -> None:
         # one fault once (a shared setting checked against each robot reports once), in file order
-        self.faults = sorted(dict.fromkeys(faults), key=lambda f: (f.file, f.line or 0))
+        self.faults = sorted(dict.fromkeys(faults), key=lambda f: (f.override is not None, f.file, f.line or 0))
         super().__init__("\n".join(str(f) for f in self.faults))

@@ -80,6 +80,7 @@ class YamlSource:
     file: str
     data: Any
     lines: dict[Path_, int] = field(default_factory=dict)
+    overrides: dict[Path_, str] = field(default_factory=dict)  # key path -> the ``--set`` item that wrote it
 
     def line_of(self, path: Sequence[str | int]) -> int | None:
         """Line of ``path``, or of its nearest ancestor present in the file (for missing keys)."""
@@ -95,8 +96,25 @@ class YamlSource:
         """Whether ``path`` was written in the file (not filled in by a default)."""
         return tuple(path) in self.lines
 
+    def override_of(self, path: Sequence[str | int]) -> str | None:
+        """The ``--set`` item that wrote ``path`` or one of its ancestors (the nearest), if any."""
+        path = tuple(path)
+        for n in range(len(path), -1, -1):
+            if path[:n] in self.overrides:
+                return self.overrides[path[:n]]
+        return None
+
     def fault(self, path: Sequence[str | int], reason: str) -> ConfigFault:
-        return ConfigFault(self.file, self.line_of(path), tuple(path), _one_line(reason))
+        """A fault at ``path``: at its file line, or naming the ``--set`` override that gave the value there. A
+        fault of a section holding overridden values (a cross-field check) adds which overrides it holds."""
+        path = tuple(path)
+        override = self.override_of(path)
+        if override is not None:
+            return ConfigFault(self.file, None, path, _one_line(reason), override=override)
+        below = [t for p, t in self.overrides.items() if p[:len(path)] == path]
+        if below:
+            reason = f"{reason} (with --set {', --set '.join(below)})"
+        return ConfigFault(self.file, self.line_of(path), path, _one_line(reason))
 
 
 class _Builder:

@@ -44,11 +44,14 @@ def load_entry_policy(spec: str, cell_cfg: Any, options: dict[str, Any]) -> Any:
 class EvalRunner:
     def __init__(self, protocol: EvalProtocol, cell_path: str | Path, out: str | Path, *, quick: bool = False,
                  max_duration: float | None = None, resume: bool = False, progress: bool = True,
-                 jobs: int = 1) -> None:
+                 jobs: int = 1, overrides: Sequence[str] = ()) -> None:
+        """``overrides``: ``--set KEY=VALUE`` items for the cell file, applied in every trial's session (and
+        every worker's)."""
         if jobs < 1:
             raise ValueError(f"jobs must be at least 1, got {jobs}")
         self.protocol, self.cell_path, self.out = protocol, str(cell_path), Path(out)
         self.quick, self.resume, self.progress, self.jobs = quick, resume, progress, jobs
+        self.overrides = tuple(overrides)
         duration = protocol.quick.max_duration if quick else protocol.max_duration
         self.max_duration = float(max_duration) if max_duration is not None else float(duration)
         self.trials = protocol.trials(quick)
@@ -57,7 +60,7 @@ class EvalRunner:
         """Load every entry's policy once (None: built by name per session)."""
         from dpaftg_ctrl.config import load_cell_config
 
-        cfg = load_cell_config(self.cell_path)
+        cfg = load_cell_config(self.cell_path, overrides=self.overrides)
         if cfg.simulation is None:
             raise ValueError(f"{self.cell_path}: not a simulated cell (no 'simulation' section)")
         policies: dict[str, Any] = {}
@@ -76,7 +79,7 @@ class EvalRunner:
         options = dict(self.protocol.policy_options.get(entry, {}))
         # a checkpoint policy was loaded once in preflight and is shared by the sessions of every shape
         return SimSession(self.cell_path, spec if policy is None else policy, shape, options,
-                          planner_latency=self.protocol.planner_latency)
+                          planner_latency=self.protocol.planner_latency, overrides=self.overrides)
 
     def _row(self, trial: Trial, outcome: Any) -> dict[str, Any]:
         from dpaftg_ctrl.metrics import QualityThresholds, episode_metrics

@@ -8,6 +8,7 @@ each checkpoint and checked against the weights on load.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
 
@@ -15,6 +16,7 @@ from pydantic import Field, field_validator, model_validator
 
 from dpaftg_ctrl.config.base import PositiveFloat, StrictModel, validate_source
 from dpaftg_ctrl.config.errors import ConfigError
+from dpaftg_ctrl.config.overrides import apply_overrides
 from dpaftg_ctrl.config.yaml_source import YamlSource, load_yaml, parse_yaml
 from dpaftg_ctrl.policies.config import DataConfig, PlannerConfig, TrainConfig
 
@@ -159,9 +161,10 @@ def _validate(source: YamlSource) -> BaselineConfig:
     return validate_source(_MODELS.get(str(policy), DiffusionPolicyConfig), source)  # type: ignore[return-value]
 
 
-def load_baseline_config(path: str | Path) -> BaselineConfig:
-    """Load and validate a baseline's policy YAML (its ``policy`` key picks the model)."""
-    return _validate(load_yaml(path))
+def load_baseline_config(path: str | Path, overrides: Sequence[str] = ()) -> BaselineConfig:
+    """Load and validate a baseline's policy YAML (its ``policy`` key picks the model) with its ``--set``
+    overrides applied."""
+    return _validate(apply_overrides(load_yaml(path), overrides))
 
 
 def parse_baseline_config(text: str, file: str = "<string>") -> BaselineConfig:
