@@ -38,6 +38,7 @@ PART_EXTRA = {
     "dpaftg_ctrl.drivers.sim": "sim",
     "dpaftg_ctrl.policies": "learning",
     "dpaftg_ctrl.interop.lerobot": "lerobot",
+    "dpaftg_ctrl.envs": "gymnasium",
 }
 # zarr 3-only API (absent from zarr 2) that the code relies on
 ZARR3_API = ("create_array(", ".members(")
@@ -185,7 +186,8 @@ def test_every_imported_package_is_declared_where_it_is_needed():
 def test_all_extra_is_what_the_makefile_installs():
     makefile = (ROOT / "Makefile").read_text()
     assert '".[all,dev,realsense]"' in makefile
-    assert EXTRAS["all"] >= EXTRAS["control"] | EXTRAS["learning"] | EXTRAS["sim"] | EXTRAS["lerobot"]
+    assert EXTRAS["all"] >= (EXTRAS["control"] | EXTRAS["learning"] | EXTRAS["sim"] | EXTRAS["lerobot"]
+                             | EXTRAS["gymnasium"] | EXTRAS["tensorboard"] | EXTRAS["rerun"])
 
 
 BLOCKER = """
@@ -207,7 +209,8 @@ print("ok")
 
 # the importable names of every extra's packages (not the core's)
 EXTRA_MODULES = ["torch", "safetensors", "tqdm", "pybullet", "matplotlib", "PIL", "osqp", "scipy", "qpsolvers",
-                 "daqp", "quadprog", "can", "pyarrow", "av", "pyrealsense2", "gymnasium", "rerun"]
+                 "daqp", "quadprog", "can", "pyarrow", "av", "pyrealsense2", "gymnasium", "rerun",
+                 "tensorboard"]
 CORE_MODULES = ["dpaftg_ctrl", "dpaftg_ctrl.config", "dpaftg_ctrl.registry", "dpaftg_ctrl.recording",
                 "dpaftg_ctrl.robot_model", "dpaftg_ctrl.cell", "dpaftg_ctrl.runtime.lockstep",
                 "dpaftg_ctrl.bus.session", "dpaftg_ctrl.interop.lerobot"]
@@ -239,7 +242,7 @@ def test_a_node_imports_with_only_its_extra(node):
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-3000:]
 
 
-@pytest.mark.parametrize("extra", ["control", "learning", "sim", "lerobot"])
+@pytest.mark.parametrize("extra", ["control", "learning", "sim", "lerobot", "gymnasium", "tensorboard", "rerun"])
 def test_each_extra_is_installed_here(extra):
     """`make test` installs `all`: every extra's packages are present, so their tests run rather than skip."""
     missing = []

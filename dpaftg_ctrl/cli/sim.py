@@ -9,13 +9,15 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from dpaftg_ctrl.cli._overrides import add_set_argument
 from dpaftg_ctrl.policy import Policy
 
-__all__ = ["EpisodeOutcome", "SimSession", "register"]
+__all__ = ["EpisodeOutcome", "EpisodeTrace", "SimSession", "register"]
 
 DEFAULT_CELL = "configs/cells/sim_pair.yaml"
 
@@ -28,21 +30,55 @@ class EpisodeOutcome:
     frames: list[Any] = field(default_factory=list)
 
 
+class EpisodeTrace:
+    """The world's task signals at every control tick of one episode, scored by ``dpaftg_ctrl.metrics``."""
+
+    def __init__(self, signals_of: Any, policy: Any) -> None:
+        self.signals_of = signals_of
+        self.policy = policy
+        self.t: list[float] = []
+        self.force: list[Any] = []
+        self.phase: list[int] = []
+
+    def add(self, info: Any) -> bool:
+        """Record one tick; True when the sheet is separated (the episode's goal)."""
+        import numpy as np
+
+        sig = self.signals_of()
+        self.t.append(info.t)
+        self.force.append(np.array(sig.force_peak_vec, dtype=np.float64))
+        self.phase.append(int(getattr(self.policy, "phase", -1)))
+        return bool(sig.separated)
+
+    def record(self, shape: str, seed: int, result: Any) -> Any:
+        """The episode's ``metrics.EpisodeRecord`` (``result``: its ``EpisodeResult``)."""
+        import numpy as np
+
+        from dpaftg_ctrl.metrics import EpisodeRecord
+
+        phase_names = list(getattr(self.policy, "phase_names", []) or [])
+        return EpisodeRecord(shape, seed, np.array(self.t), np.array(self.force).reshape(-1, 3),
+                             np.array(self.phase), phase_names,
+                             completed=bool(result.completed and not result.aborted), aborted=result.aborted,
+                             abort_reason=result.abort_reason, events=list(self.signals_of().events),
+                             duration=result.duration)
+
+
 class SimSession:
     """One simulated cell with one policy; runs episodes on it (the world is rebuilt per episode's draw)."""
 
     def __init__(self, cell_path: str | Path, policy: str | Policy = "expert", shape: str | None = None,
                  policy_options: dict[str, Any] | None = None, *, gui: bool = False,
                  planner_latency: float | None = None, shield: tuple[Any, Any] | None = None,
-                 simulation: dict[str, Any] | None = None) -> None:
+                 simulation: dict[str, Any] | None = None, overrides: Sequence[str] = ()) -> None:
         """``policy``: a registered name, a checkpoint directory, or an already built Policy (loaded once by
         the caller and shared by several sessions). ``shield``: (safety filter, monitor) to use instead of the
-        cell's (tests); None: the cell's."""
+        cell's (tests); None: the cell's. ``overrides``: ``--set KEY=VALUE`` items for the cell file."""
         from dpaftg_ctrl.cell import Cell
         from dpaftg_ctrl.config import load_cell_config
         from dpaftg_ctrl.registry import load_policy
 
-        cfg = load_cell_config(cell_path)
+        cfg = load_cell_config(cell_path, overrides=overrides)
         if cfg.simulation is None:
             raise SystemExit(f"{cell_path}: not a simulated cell (no 'simulation' section)")
         sim = cfg.simulation
@@ -76,44 +112,39 @@ class SimSession:
     def shape(self) -> str:
         return self.resources["task_hidden"]().get("workpiece", self.cfg.simulation.workpiece)
 
+    def runner(self, recorder: Any = None) -> Any:
+        """The LockstepRunner of this session's cell, policy, shield and planner latency."""
+        from dpaftg_ctrl.runtime.lockstep import LockstepRunner
+
+        flt, mon = self.shield if self.shield is not None else (None, None)
+        return LockstepRunner(self.cell, self.policy, safety_filter=flt, monitor=mon,
+                              planner_latency=self.planner_latency, recorder=recorder)
+
+    def trace(self) -> EpisodeTrace:
+        """An empty trace of this session's next episode (what the metrics score)."""
+        return EpisodeTrace(self.resources["task_signals"], self.policy)
+
     def run(self, seed: int, max_duration: float = 40.0, recorder: Any = None, video_every: int = 0,
             video_camera: str | None = None) -> EpisodeOutcome:
         import time
 
-        import numpy as np
-
-        from dpaftg_ctrl.metrics import EpisodeRecord
-        from dpaftg_ctrl.runtime.lockstep import LockstepRunner
-
-        flt, mon = self.shield if self.shield is not None else (None, None)
-        runner = LockstepRunner(self.cell, self.policy, safety_filter=flt, monitor=mon,
-                                planner_latency=self.planner_latency, recorder=recorder)
-        signals_of = self.resources["task_signals"]
-        ts, forces, phases, frames = [], [], [], []
+        runner = self.runner(recorder)
+        trace = self.trace()
+        frames: list[Any] = []
         camera = self.cell.cameras.get(video_camera) if video_camera else None
 
         def on_tick(info: Any) -> bool:
-            sig = signals_of()
-            ts.append(info.t)
-            forces.append(np.array(sig.force_peak_vec, dtype=np.float64))
-            phases.append(int(getattr(self.policy, "phase", -1)))
+            separated = trace.add(info)
             if camera is not None and video_every and info.index % video_every == 0:
                 frame = camera.read()
                 if frame is not None:
                     frames.append(frame.color)
-            return bool(sig.separated)
+            return separated
 
         t0 = time.perf_counter()
         result = runner.run_episode(max_duration, seed=seed, on_tick=on_tick)
         wall = time.perf_counter() - t0
-        sig = signals_of()
-        events = list(sig.events)
-        phase_names = list(getattr(self.policy, "phase_names", []) or [])
-        record = EpisodeRecord(self.shape, seed, np.array(ts), np.array(forces).reshape(-1, 3),
-                               np.array(phases), phase_names, completed=bool(result.completed and not result.aborted),
-                               aborted=result.aborted, abort_reason=result.abort_reason, events=events,
-                               duration=result.duration)
-        return EpisodeOutcome(record, result, wall, frames)
+        return EpisodeOutcome(trace.record(self.shape, seed, result), result, wall, frames)
 
     def close(self) -> None:
         self.cell.close()
@@ -188,7 +219,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     shape = args.workpiece or args.shape
     try:
         session = SimSession(args.cell, args.policy, shape, _parse_options(args.option), gui=args.gui,
-                             planner_latency=args.planner_latency)
+                             planner_latency=args.planner_latency, overrides=args.overrides)
     except Exception as exc:  # a refused workpiece or config: one clear line, nothing built
         print(f"dpaftg sim: {exc}", file=sys.stderr)
         return 2
@@ -239,7 +270,8 @@ def cmd_collect(args: argparse.Namespace) -> int:
                 options = {"cameras": True, **_parse_options(args.option)}
                 disturbance = ({"command_disturbance": {"joint_offset_std": args.disturbance}}
                                if args.disturbance else None)
-                session = SimSession(args.cell, "expert", shape, options, simulation=disturbance)
+                session = SimSession(args.cell, "expert", shape, options, simulation=disturbance,
+                                     overrides=args.overrides)
             except Exception as exc:
                 print(f"dpaftg collect: {exc}", file=sys.stderr)
                 return 2
@@ -279,6 +311,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--planner-latency", type=float, default=None)
     p.add_argument("--gui", action="store_true")
     p.add_argument("--quiet", action="store_true")
+    add_set_argument(p)
     p.set_defaults(func=cmd_sim)
     c = sub.add_parser("collect", help="record scripted-expert demonstrations to a zarr episode store")
     c.add_argument("--cell", default=DEFAULT_CELL)
@@ -292,4 +325,5 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="a random joint offset on the arms while demonstrating (DART): its std per joint, rad "
                         "(simulation.command_disturbance); the recorded actions stay the expert's")
     c.add_argument("--quiet", action="store_true")
+    add_set_argument(c)
     c.set_defaults(func=cmd_collect)

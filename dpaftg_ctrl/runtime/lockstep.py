@@ -24,7 +24,7 @@ from dpaftg_ctrl.runtime.stats import TimingStats
 from dpaftg_ctrl.runtime.tick import ControlCore, TickInfo
 from dpaftg_ctrl.types import FastObservation, SafetyEvent, SafetyEventKind, Severity
 
-__all__ = ["EpisodeResult", "LockstepRunner", "TickInfo", "episode_attrs"]
+__all__ = ["EpisodeResult", "LockstepEpisode", "LockstepRunner", "TickInfo", "episode_attrs"]
 
 _perf = time.perf_counter
 STARTUP_TICKS = 30  # control periods of physics allowed for the first samples to arrive
@@ -113,81 +113,19 @@ class LockstepRunner:
 
     def run_episode(self, max_duration: float, seed: int = 0,
                     on_tick: Callable[[TickInfo], bool] | None = None) -> EpisodeResult:
-        if not (math.isfinite(max_duration) and max_duration > 0):
-            raise ValueError(f"max_duration must be a positive number of seconds, got {max_duration}")
-        stepper = self._stepper()
-        if not self.cell.connected:
-            self.cell.connect()
-        reset = self.cell.context.resources.get("episode_reset")
-        if callable(reset):
-            reset(seed)
-        self.policy.reset(seed)
-        self.buffer.clear()
-        self.slow.reset()
-        clock = self.cell.clock
-        core = self.core
-        if self.recorder is not None:
-            self.recorder.attrs(**episode_attrs(self.cell, self.policy, seed))
-        core.start(clock.now())
-        # the first samples: step the world until every device has reported (bounded)
-        for _ in range(STARTUP_TICKS):
-            if isinstance(core.sense(clock.now()), FastObservation):
-                break
-            self._advance(stepper, self.dt)
-        t0 = clock.now()
-        core.start(t0)
-        n_ticks = max(1, round(max_duration / self.dt))
-        pending: tuple[int, PlanSlot | Any, float] | None = None  # (visible tick, plan, latency)
-        next_plan_tick = 0
-        plans = 0
-        completed = False
+        episode = self.begin_episode(max_duration, seed)
         try:
-            for k in range(n_ticks):
-                now = t0 + k * self.dt
-                t_s = _perf()
-                obs = core.sense(now)
-                if not isinstance(obs, FastObservation):
-                    core.safe_stop(obs)
-                    break
-                core.record_history(obs)
-                sense_cost = _perf() - t_s
-                if pending is not None and k >= pending[0]:
-                    vis_tick, plan, latency = pending
-                    slot = self.buffer.publish(plan, t0 + vis_tick * self.dt, latency)
-                    pending = None
-                    if slot is not None and self.recorder is not None:
-                        self.recorder.plan(plan.stamp, slot.visible_t, plan.payload, slot.skill, latency)
-                if k >= next_plan_tick and pending is None:
-                    pending = self._plan(now, k)
-                    plans += pending is not None
-                    while next_plan_tick <= k:
-                        next_plan_tick += self.ticks_per_plan
-                    if core.stopped is not None:
-                        break
-                info = core.control(k, now, obs, self.buffer.latest(), sense_cost)
-                core.account(info)
-                if info.stopped:
-                    break
-                if on_tick is not None and on_tick(info):
-                    completed = True
-                    break
-                self._advance(stepper, self.dt)
+            while not episode.ended:
+                episode.tick(on_tick)
         finally:
-            self._settle(stepper)
-        stopped = core.stopped
-        result = EpisodeResult(
-            duration=self.stats.ticks * self.dt, ticks=self.stats.ticks, events=list(core.events),
-            aborted=stopped is not None,
-            abort_reason="" if stopped is None else f"{stopped.kind.value}: {stopped.message}",
-            stats=self.stats.summary(), completed=completed, plans=plans, seed=seed,
-            suppressed_events=core.suppressed_events)
-        self.stats = TimingStats()
-        core.stats = self.stats
-        if self.recorder is not None:
-            self.recorder.close(metrics={"duration": result.duration, "ticks": result.ticks,
-                                         "aborted": result.aborted, "abort_reason": result.abort_reason,
-                                         "completed": completed, "plans": plans, "timing": result.stats})
-        return result
+            episode.settle()
+        return episode.result()
+
+    def begin_episode(self, max_duration: float, seed: int = 0) -> LockstepEpisode:
+        """Reset the world and the policy for ``seed`` and return the episode, ready for its first tick. The
+        caller drives it (``tick`` until ``ended``, then ``settle`` and ``result``); ``run_episode`` does all
+        of that, an agent-facing wrapper (the Gymnasium environment) one tick per step."""
+        return LockstepEpisode(self, max_duration, seed)
 
     def _plan(self, now: float, k: int) -> tuple[int, Any, float] | None:
         """Call the planner on the observation at tick ``k``; the plan and the tick it becomes visible at."""
@@ -217,3 +155,133 @@ class LockstepRunner:
         except Exception as exc:  # the episode result matters more than the settling
             self.core.emit(SafetyEvent(self.cell.clock.now(), SafetyEventKind.DEVICE_FAULT, Severity.WARNING,
                                        "runtime", f"stepping the world after the stop failed: {exc}"))
+
+
+class LockstepEpisode:
+    """One episode of a :class:`LockstepRunner`, a control tick at a time (see ``begin_episode``).
+
+    A tick is: sense -> publish the plan due -> call the planner when due -> act, filter, monitor, command ->
+    ``on_tick`` -> one control period of physics. The episode ends when a STOP event stopped the cell
+    (``aborted``), ``on_tick`` returned True (``completed``) or ``max_duration`` ran out.
+    """
+
+    def __init__(self, runner: LockstepRunner, max_duration: float, seed: int) -> None:
+        if not (math.isfinite(max_duration) and max_duration > 0):
+            raise ValueError(f"max_duration must be a positive number of seconds, got {max_duration}")
+        self.runner = runner
+        self.seed = seed
+        self.stepper = runner._stepper()
+        cell, core = runner.cell, runner.core
+        if not cell.connected:
+            cell.connect()
+        reset = cell.context.resources.get("episode_reset")
+        if callable(reset):
+            reset(seed)
+        runner.policy.reset(seed)
+        # the shield's per-episode state (the monitor's tracking reference, the filter's warm start and last
+        # command): a runner reused for another episode must not judge its first tick by the last one's
+        for part in (core.safety_filter, core.monitor):
+            if callable(getattr(part, "reset", None)):
+                part.reset()
+        runner.buffer.clear()
+        runner.slow.reset()
+        clock = cell.clock
+        if runner.recorder is not None:
+            runner.recorder.attrs(**episode_attrs(cell, runner.policy, seed))
+        core.start(clock.now())
+        # the first samples: step the world until every device has reported (bounded)
+        for _ in range(STARTUP_TICKS):
+            if isinstance(core.sense(clock.now()), FastObservation):
+                break
+            runner._advance(self.stepper, runner.dt)
+        self.t0 = clock.now()
+        core.start(self.t0)
+        self.n_ticks = max(1, round(max_duration / runner.dt))
+        self.k = 0  # the next tick
+        self._pending: tuple[int, PlanSlot | Any, float] | None = None  # (visible tick, plan, latency)
+        self._next_plan_tick = 0
+        self.plans = 0
+        self.completed = False
+        self.ended = False
+        self._settled = False
+
+    @property
+    def now(self) -> float:
+        """The cell time of the next tick."""
+        return self.t0 + self.k * self.runner.dt
+
+    def observe(self) -> FastObservation | SafetyEvent:
+        """What the next tick will sense (reads the devices; changes nothing)."""
+        return self.runner.core.sense(self.now)
+
+    def tick(self, on_tick: Callable[[TickInfo], bool] | None = None) -> TickInfo | None:
+        """Run the next control tick and, unless the episode ended in it, one period of physics. Returns the
+        tick's info, or None when it ended before control (a stale sensor, a failed slow observation)."""
+        if self.ended:
+            raise RuntimeError("the episode has ended")
+        runner, core = self.runner, self.runner.core
+        k, now = self.k, self.now
+        self.k += 1
+        t_s = _perf()
+        obs = core.sense(now)
+        if not isinstance(obs, FastObservation):
+            core.safe_stop(obs)
+            self.ended = True
+            return None
+        core.record_history(obs)
+        sense_cost = _perf() - t_s
+        pending = self._pending
+        if pending is not None and k >= pending[0]:
+            vis_tick, plan, latency = pending
+            slot = runner.buffer.publish(plan, self.t0 + vis_tick * runner.dt, latency)
+            self._pending = None
+            if slot is not None and runner.recorder is not None:
+                runner.recorder.plan(plan.stamp, slot.visible_t, plan.payload, slot.skill, latency)
+        if k >= self._next_plan_tick and self._pending is None:
+            self._pending = runner._plan(now, k)
+            self.plans += self._pending is not None
+            while self._next_plan_tick <= k:
+                self._next_plan_tick += runner.ticks_per_plan
+            if core.stopped is not None:
+                self.ended = True
+                return None
+        info = core.control(k, now, obs, runner.buffer.latest(), sense_cost)
+        core.account(info)
+        if info.stopped:
+            self.ended = True
+            return info
+        if on_tick is not None and on_tick(info):
+            self.completed = True
+            self.ended = True
+            return info
+        runner._advance(self.stepper, runner.dt)
+        if self.k >= self.n_ticks:
+            self.ended = True
+        return info
+
+    def settle(self) -> None:
+        """Stop the arms and let them brake (once; ``result`` does it too if not done)."""
+        if not self._settled:
+            self._settled = True
+            self.ended = True
+            self.runner._settle(self.stepper)
+
+    def result(self) -> EpisodeResult:
+        """How the episode ended; closes its recording. Call once, after ``settle``."""
+        self.settle()
+        runner, core = self.runner, self.runner.core
+        stopped = core.stopped
+        result = EpisodeResult(
+            duration=runner.stats.ticks * runner.dt, ticks=runner.stats.ticks, events=list(core.events),
+            aborted=stopped is not None,
+            abort_reason="" if stopped is None else f"{stopped.kind.value}: {stopped.message}",
+            stats=runner.stats.summary(), completed=self.completed, plans=self.plans, seed=self.seed,
+            suppressed_events=core.suppressed_events)
+        runner.stats = TimingStats()
+        core.stats = runner.stats
+        if runner.recorder is not None:
+            runner.recorder.close(metrics={"duration": result.duration, "ticks": result.ticks,
+                                           "aborted": result.aborted, "abort_reason": result.abort_reason,
+                                           "completed": self.completed, "plans": self.plans,
+                                           "timing": result.stats})
+        return result
