@@ -29,6 +29,7 @@ from dpaftg_ctrl.policies.data.episodes import DatasetSpec, EpisodeArrays, load_
 from dpaftg_ctrl.policies.data.normalizer import Normalizer, NormalizerSet, fit_normalizers
 from dpaftg_ctrl.policies.data.windows import SlowContexts, build_slow_contexts, build_windows, normalised_rows
 from dpaftg_ctrl.policies.planner import TaskPlanner
+from dpaftg_ctrl.policies.training.logs import TrainingLog, active_log, training_log
 from dpaftg_ctrl.policies.training.pipeline import plot_history, seed_everything, setup_distributed
 from dpaftg_ctrl.policies.training.stages import StageData
 from dpaftg_ctrl.policies.training.trainer import StageResult, is_main_process, train_loop
@@ -272,9 +273,16 @@ def _meta(cfg: BaselineConfig, spec: DatasetSpec, norms: NormalizerSet, extra: d
 
 
 def train_baseline(cfg: BaselineConfig, data: str | Path | tuple[DatasetSpec, list[EpisodeArrays]],
-                   out: str | Path, *, resume: bool = False, device: str | None = None, progress: bool = True
-                   ) -> dict[str, Any]:
-    """Train every stage of ``cfg.policy`` in order; return the checkpoint metadata written to ``out``."""
+                   out: str | Path, *, resume: bool = False, device: str | None = None, progress: bool = True,
+                   log: TrainingLog | None = None) -> dict[str, Any]:
+    """Train every stage of ``cfg.policy`` in order; return the checkpoint metadata written to ``out``.
+    ``log``: an optional training log (``training.logs.TensorBoardLog``)."""
+    with training_log(log if is_main_process() else None):
+        return _train_baseline(cfg, data, out, resume=resume, device=device, progress=progress)
+
+
+def _train_baseline(cfg: BaselineConfig, data: str | Path | tuple[DatasetSpec, list[EpisodeArrays]],
+                    out: str | Path, *, resume: bool, device: str | None, progress: bool) -> dict[str, Any]:
     if device is not None:
         cfg = cfg.model_copy(update={"device": device})
     dev = setup_distributed(cfg.device)
@@ -308,6 +316,9 @@ def train_baseline(cfg: BaselineConfig, data: str | Path | tuple[DatasetSpec, li
                                      "stopped": result.stopped}
         if name not in extra["stages_done"]:
             extra["stages_done"].append(name)
+        stage_log = active_log()
+        if stage_log is not None:
+            stage_log.on_stage(name, extra["stage_info"][name], result.epochs)
         if is_main_process():
             write_checkpoint(out, model.state_dict(), _meta(cfg, spec, norms, extra))
             plot_history(result.history, out / "plots" / f"{name}.png", f"{cfg.policy} {name}")

@@ -6,8 +6,11 @@ import argparse
 import json
 import sys
 import time
+from typing import Any
 
-__all__ = ["add_arguments", "run"]
+from dpaftg_ctrl.cli._overrides import add_set_argument
+
+__all__ = ["add_arguments", "open_log", "run"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -20,6 +23,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", help="override the config's device (cpu, cuda, cuda:1)")
     p.add_argument("--seed", type=int, help="override the config's seed")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--log", choices=("tensorboard",), action="append", default=[],
+                   help="also write training logs: tensorboard = event files in OUT/tensorboard/ (losses, "
+                        "validation, codebook usage and perplexity; the 'tensorboard' extra)")
+    add_set_argument(p, "the policy YAML")
+
+
+def open_log(args: argparse.Namespace) -> Any:
+    """The training log ``--log`` asks for (None without one): TensorBoard files in OUT/tensorboard/."""
+    if "tensorboard" not in (getattr(args, "log", None) or []):
+        return None
+    from pathlib import Path
+
+    from dpaftg_ctrl.policies.training.logs import TensorBoardLog
+
+    return TensorBoardLog(Path(args.out) / "tensorboard")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -29,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     from dpaftg_ctrl.policies.training.stages import STAGES
 
     try:
-        cfg = load_policy_config(args.config)
+        cfg = load_policy_config(args.config, args.overrides)
     except ConfigError as exc:
         print(exc, file=sys.stderr)
         return 2
@@ -37,11 +55,19 @@ def run(args: argparse.Namespace) -> int:
         cfg = cfg.model_copy(update={"seed": args.seed})
     start = time.monotonic()
     try:
+        log = open_log(args)
+    except ImportError as exc:
+        print(f"dpaftg train: {exc}", file=sys.stderr)
+        return 2
+    try:
         meta = run_training(cfg, args.data, args.out, stages=tuple(args.stage or STAGES), resume=args.resume,
-                            device=args.device, progress=not args.no_progress)
+                            device=args.device, progress=not args.no_progress, log=log)
     except (ValueError, FileNotFoundError) as exc:
         print(f"dpaftg train: {exc}", file=sys.stderr)
         return 2
+    finally:
+        if log is not None:
+            log.close()
     summary = {"out": str(args.out), "stages_done": meta["stages_done"], "minutes": (time.monotonic() - start) / 60,
                "stage_info": {k: {kk: vv for kk, vv in v.items() if kk != "codebook_usage_val"}
                               for k, v in meta["stage_info"].items()}}

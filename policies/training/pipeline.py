@@ -23,6 +23,7 @@ from dpaftg_ctrl.policies.config import DpaftgConfig
 from dpaftg_ctrl.policies.data.episodes import DatasetSpec, EpisodeArrays, load_episodes, split_episodes
 from dpaftg_ctrl.policies.data.normalizer import NormalizerSet, fit_normalizers
 from dpaftg_ctrl.policies.model import DpaftgModel
+from dpaftg_ctrl.policies.training.logs import TrainingLog, active_log, training_log
 from dpaftg_ctrl.policies.training.stages import STAGES, StageData, train_motion, train_planner, train_vqvae
 from dpaftg_ctrl.policies.training.trainer import is_main_process, world
 
@@ -79,8 +80,16 @@ def plot_history(history: dict[str, list[float]], path: Path, title: str) -> Non
 
 def run_training(cfg: DpaftgConfig, data: str | Path | tuple[DatasetSpec, list[EpisodeArrays]], out: str | Path, *,
                  stages: Sequence[str] = STAGES, resume: bool = False, device: str | None = None,
-                 progress: bool = True) -> dict[str, Any]:
-    """Train ``stages`` (in pipeline order) and return the checkpoint metadata written to ``out``."""
+                 progress: bool = True, log: TrainingLog | None = None) -> dict[str, Any]:
+    """Train ``stages`` (in pipeline order) and return the checkpoint metadata written to ``out``.
+
+    ``log``: an optional training log (``training.logs.TensorBoardLog``) fed every step, epoch and stage."""
+    with training_log(log if is_main_process() else None):
+        return _run_training(cfg, data, out, stages=stages, resume=resume, device=device, progress=progress)
+
+
+def _run_training(cfg: DpaftgConfig, data: str | Path | tuple[DatasetSpec, list[EpisodeArrays]], out: str | Path,
+                  *, stages: Sequence[str], resume: bool, device: str | None, progress: bool) -> dict[str, Any]:
     unknown = sorted(set(stages) - set(STAGES))
     if unknown:
         raise ValueError(f"unknown stage(s) {unknown}; stages: {list(STAGES)}")
@@ -127,6 +136,9 @@ def run_training(cfg: DpaftgConfig, data: str | Path | tuple[DatasetSpec, list[E
                                      "stopped": result.stopped}
         if name not in extra["stages_done"]:
             extra["stages_done"].append(name)
+        stage_log = active_log()
+        if stage_log is not None:
+            stage_log.on_stage(name, extra["stage_info"][name], result.epochs)
         if name == "vqvae" and cfg.ablation.fixed_skill == "most_used":
             counts = info["codebook_usage"]["counts"]
             extra["fixed_skill"] = int(np.argmax(counts))

@@ -1,5 +1,6 @@
 """A small, reusable trainer loop: shuffled index batches, AdamW, gradient clipping, per-epoch validation,
-tqdm progress, resumable per-epoch state (safetensors + JSON), optional time budget, DDP by gradient all-reduce.
+tqdm progress, resumable per-epoch state (safetensors + JSON), optional time budget, DDP by gradient all-reduce,
+optional logs (``training.logs``: TensorBoard) when the caller made one active.
 
 Data stay as tensors; a stage supplies ``step(indices) -> {"loss": tensor, ...}`` that gathers its batch.
 Under torchrun every rank takes its own shard of each epoch's permutation and gradients are averaged over
@@ -21,6 +22,7 @@ import torch
 from torch import nn
 
 from dpaftg_ctrl.policies.config import TrainConfig
+from dpaftg_ctrl.policies.training.logs import active_log
 
 __all__ = ["StageResult", "is_main_process", "train_loop", "world"]
 
@@ -124,6 +126,7 @@ def train_loop(name: str, module: nn.Module, params: Iterable[nn.Parameter], ste
         sched.step()
     start = time.monotonic() - 60.0 * result.minutes
     global_step = result.epochs * batches
+    log = active_log() if rank == 0 else None  # optional (training.logs); None: nothing else happens
     bar = tqdm(total=cfg.epochs, initial=result.epochs, desc=name, disable=not (progress and rank == 0),
                leave=True, dynamic_ncols=True)
     while result.epochs < cfg.epochs:
@@ -150,6 +153,8 @@ def train_loop(name: str, module: nn.Module, params: Iterable[nn.Parameter], ste
             global_step += 1
             if after_step is not None:
                 after_step(global_step, out)
+            if log is not None:
+                log.on_step(name, global_step, out)
             for k, v in out.items():
                 if torch.is_tensor(v) and v.ndim == 0:
                     sums[k] = sums.get(k, 0.0) + float(v.detach())
@@ -170,6 +175,8 @@ def train_loop(name: str, module: nn.Module, params: Iterable[nn.Parameter], ste
                 result.history.setdefault(f"val_{k}", []).append(v / nb)
         result.epochs += 1
         result.minutes = (time.monotonic() - start) / 60.0
+        if log is not None:
+            log.on_epoch(name, result.epochs, {k: v[-1] for k, v in result.history.items() if v}, global_step)
         bar.update(1)
         bar.set_postfix({k: f"{v[-1]:.4g}" for k, v in result.history.items() if k in ("loss", "val_loss")})
         if state_dir is not None and rank == 0:
