@@ -39,6 +39,7 @@ PART_EXTRA = {
     "dpaftg_ctrl.policies": "learning",
     "dpaftg_ctrl.interop.lerobot": "lerobot",
     "dpaftg_ctrl.envs": "gymnasium",
+    "dpaftg_ctrl.runtime.rerun_view": "rerun",
 }
 # zarr 3-only API (absent from zarr 2) that the code relies on
 ZARR3_API = ("create_array(", ".members(")

@@ -15,9 +15,9 @@ from policy_toys import write_toy_store
 pytest.importorskip("torch", reason="the 'learning' extra is not installed")
 pytest.importorskip("tensorboard", reason="the 'tensorboard' extra is not installed")
 
-from tensorboard.backend.event_processing.event_accumulator import EventAccumulator  # noqa: E402
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from dpaftg_ctrl.cli import main  # noqa: E402
+from dpaftg_ctrl.cli import main
 
 SMALL = """
 policy: dpaftg

@@ -219,11 +219,26 @@ def _cmd_control_node(args: argparse.Namespace) -> int:
 def _cmd_view(args: argparse.Namespace) -> int:
     from dpaftg_ctrl.runtime import view
 
+    if args.rerun or args.save:
+        return _view_rerun(args)
     if args.recording:
         return view.show_recording(Path(args.recording), args.episode, args.plot)
     if not args.cell:
         raise SystemExit("dpaftg view: give --cell CONFIG (live) or --recording PATH (saved run)")
     return view.show_live(_load_cell(args.cell, args.overrides), args.connect, args.duration)
+
+
+def _view_rerun(args: argparse.Namespace) -> int:
+    try:
+        from dpaftg_ctrl.runtime import rerun_view
+    except ImportError as exc:
+        raise SystemExit(f"dpaftg view --rerun needs rerun-sdk ({exc}): pip install -e '.[rerun]'") from None
+    cell = _load_cell(args.cell, args.overrides) if args.cell else None
+    if args.recording:
+        return rerun_view.view_recording(Path(args.recording), args.episode, args.save, cell)
+    if cell is None:
+        raise SystemExit("dpaftg view: give --cell CONFIG (live) or --recording PATH (saved run)")
+    return rerun_view.view_live(cell, args.connect, args.duration, args.save)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -257,12 +272,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_set_argument(p)
     p.set_defaults(func=_cmd_control_node)
 
-    p = sub.add_parser("view", help="live view of a cell's telemetry, or a saved recording (headless)")
-    p.add_argument("--cell", help="cell YAML (live: subscribes to its telemetry)")
+    p = sub.add_parser("view", help="live view of a cell's telemetry, or a saved recording (headless), or in Rerun")
+    p.add_argument("--cell", help="cell YAML (live: subscribes to its telemetry; with --recording and --rerun: "
+                                  "the robots' placements)")
     p.add_argument("--connect", action="append", help="zenoh endpoint to connect to (live)")
     p.add_argument("--duration", type=float, default=None, help="live: stop after this many seconds")
     p.add_argument("--recording", help="zarr episode store (headless summary)")
     p.add_argument("--episode", help="episode name (default: the last complete one)")
     p.add_argument("--plot", help="write a PNG of joints, force, skill and events")
+    p.add_argument("--rerun", action="store_true", help="show it in the Rerun viewer (the 'rerun' extra): arms, "
+                   "wrench, cameras, time series, plan, shield, events (docs/rerun.md)")
+    p.add_argument("--save", metavar="FILE.rrd", help="write the Rerun recording to this file instead (headless)")
     add_set_argument(p)
     p.set_defaults(func=_cmd_view)

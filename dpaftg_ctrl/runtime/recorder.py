@@ -1,8 +1,9 @@
 """Writes a run into an episode (dpaftg_ctrl.recording): the streams and attributes the datasets read.
 
 Streams: ``control`` (each tick), ``wrench/<sensor>`` (native rate, from the sensors' ``drain()``), ``gripper/<name>``,
-``camera/<name>`` (frames the planner read), ``plan``, ``timing``. A failing write is counted and never stops
-the control loop (the robot matters more than its log).
+``camera/<name>`` (frames the planner read), ``plan``, ``timing``, ``shield`` (each tick: ``active``, a bit mask of
+the filter's active limits, bit i for the i-th name of the episode attribute ``shield_rows``). A failing write is
+counted and never stops the control loop (the robot matters more than its log).
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ class TickRecorder:
         self.gripper_order = gripper_order
         self._last_width = {name: float(gripper_max[name]) for name in gripper_order}
         self._last_wrench_stamp: dict[str, float] = {}
+        self._row_bits: dict[str, int] = {}  # shield row name -> bit, in order of first appearance
         self.errors = 0
 
     def _safe(self, fn: Any, *args: Any, **kw: Any) -> None:
@@ -105,6 +107,18 @@ class TickRecorder:
         for w in samples:
             self._safe(self.writer.append, f"wrench/{name}", w.stamp, force=w.force, torque=w.torque)
 
+    def shield(self, t: float, rows: tuple[str, ...]) -> None:
+        """The filter's active limits at this tick, as a bit mask over the names seen so far (63 at most)."""
+        mask = 0
+        for name in rows:
+            bit = self._row_bits.get(name)
+            if bit is None:
+                if len(self._row_bits) >= 63:
+                    continue
+                bit = self._row_bits[name] = len(self._row_bits)
+            mask |= 1 << bit
+        self._safe(self.writer.append, "shield", t, active=np.int64(mask))
+
     def timing(self, t: float, costs: Mapping[str, float]) -> None:
         self._safe(self.writer.append, "timing", t, **{k: float(v) for k, v in costs.items()})
 
@@ -117,4 +131,4 @@ class TickRecorder:
                    skill=int(skill), latency=float(latency))
 
     def close(self, **attrs: Any) -> None:
-        self._safe(self.writer.close, complete=True, **attrs)
+        self._safe(self.writer.close, complete=True, shield_rows=list(self._row_bits), **attrs)

@@ -57,6 +57,7 @@ class TickInfo:
     stopped: bool = False
     filter_active: bool = False
     costs: Mapping[str, float] = field(default_factory=dict)
+    shield_rows: tuple[str, ...] = ()  # the filter's active limits this tick (FilterResult.active)
 
 
 class ControlCore:
@@ -97,6 +98,7 @@ class ControlCore:
                                      capacity=max(2, req.history_steps * req.history_stride + 1))
         self._estop = threading.Event()
         self._estop_reason = ""
+        self._rows: tuple[str, ...] = ()  # the filter's active limits of the current tick
         self.events: list[SafetyEvent] = []
         self._event_counts: dict[SafetyEventKind, int] = {}
         self.suppressed_events = 0
@@ -198,6 +200,7 @@ class ControlCore:
         command = self._prev_cmd
         action: Action | None = None
         active = False
+        self._rows = ()
         if self._estop.is_set():
             self.safe_stop(SafetyEvent(now, SafetyEventKind.ESTOP, Severity.STOP, "bus", self._estop_reason))
         else:
@@ -237,11 +240,12 @@ class ControlCore:
         costs["command"] = t_r - t_c
         costs["control"] = t_r - t_a + sense_cost
         info = TickInfo(index, now, obs, action, command, slot, tuple(self.events[n_events:]),
-                        self.stopped is not None, active, costs)
+                        self.stopped is not None, active, costs, self._rows)
         if self.recorder is not None and action is not None:
             skill = slot.skill if slot is not None else -1
             self.recorder.control(now, obs, nominal=action.joint_velocities, command=command,
                                   gripper_cmd=action.gripper, phase=self._phase(slot), skill=skill)
+            self.recorder.shield(now, self._rows)
         t_t = _perf()
         costs["record"] = t_t - t_r
         if self.telemetry is not None:
@@ -311,6 +315,8 @@ class ControlCore:
                 self.safe_stop(event)
             else:
                 self.emit(event)
+        rows = getattr(result, "active", ())
+        self._rows = tuple(str(r) for r in rows) if isinstance(rows, tuple | list) else ()
         return command, bool(getattr(result, "active", False) or getattr(result, "modified", False))
 
     def _command(self, now: float, command: Mapping[str, np.ndarray], action: Action) -> None:
