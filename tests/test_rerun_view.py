@@ -149,3 +149,75 @@ def test_without_rerun_the_view_says_which_extra(monkeypatch, store):
     with pytest.raises(SystemExit, match=r"rerun-sdk .*\.\[rerun\]"):
         main(["view", "--recording", str(store), "--save", str(store.parent / "never.rrd")])
     assert not (store.parent / "never.rrd").exists()
+
+
+def test_live_telemetry_from_the_bus_is_saved(tmp_path):
+    """``dpaftg view --cell C --rerun --save F``: a control node's telemetry over zenoh (TCP loopback)."""
+    import threading
+    import time
+
+    from dpaftg_ctrl.bus.keys import Keys
+    from dpaftg_ctrl.bus.session import free_tcp_endpoint, open_session
+    from dpaftg_ctrl.bus.telemetry import ControlTelemetry
+    from dpaftg_ctrl.config import load_cell_config
+    from dpaftg_ctrl.runtime.rerun_view import LiveView
+    from dpaftg_ctrl.runtime.tick import TickInfo
+    from dpaftg_ctrl.types import (
+        FastObservation,
+        GripperState,
+        JointState,
+        SafetyEvent,
+        SafetyEventKind,
+        Severity,
+        Wrench,
+    )
+
+    cfg = load_cell_config(CELL)
+    endpoint = free_tcp_endpoint()
+    session = open_session(cfg.bus, listen=(endpoint,), connect=())
+    telemetry = ControlTelemetry(session, Keys(cfg.bus.key_prefix, cfg.name), list(ROBOTS), ["chisel_ft"], ["gripper"])
+    rrd = tmp_path / "live.rrd"
+    stop = threading.Event()
+    live = LiveView(cfg, str(rrd))
+    viewer = threading.Thread(target=live.run, args=([endpoint], 60.0, stop), daemon=True)
+    viewer.start()
+    sent = []
+    try:
+        time.sleep(0.8)  # the viewer's session connects and subscribes
+        for k in range(120):
+            t = k / 60
+            q = np.full(7, 0.01 * k)
+            js = JointState(t, q, np.zeros(7))
+            obs = FastObservation(t, {r: js for r in ROBOTS},
+                                  {"chisel_ft": Wrench(t, np.array([1.0, 2.0, 3.0 + k]), np.zeros(3))},
+                                  {"gripper": GripperState(t, 0.08)})
+            telemetry.publish_tick(TickInfo(k, t, obs, None, {r: np.zeros(7) for r in ROBOTS}, None,
+                                            filter_active=k % 2 == 0))
+            sent.append(t)
+            time.sleep(0.01)
+        telemetry.publish_event(SafetyEvent(2.0, SafetyEventKind.FORCE_ABORT, Severity.STOP, "safety_monitor",
+                                            "|F| 61.0 N above 60.0 N"))
+        assert telemetry.flush(5.0)
+        deadline = time.monotonic() + 20.0
+        while live.counts["events"] == 0 and time.monotonic() < deadline:  # the event crosses the bus
+            time.sleep(0.05)
+    finally:
+        stop.set()
+        viewer.join(10.0)
+        telemetry.close()
+        session.close()
+    assert not viewer.is_alive()
+    e = _read(rrd)
+    quats = _column(e["/world/chisel_arm/joints/iiwa_joint_2"], "Transform3D:quaternion")
+    assert len(quats) >= 10  # the first ticks may precede the subscription (a loaded machine: seconds)
+    fz = [v[0] for v in _column(e["/plots/wrench/chisel_ft/fz"], "Scalars:scalars")]
+    stamps = np.array(_column(e["/plots/wrench/chisel_ft/fz"], "time")) / 1e9
+    assert len(fz) >= 10 and np.allclose(fz, 3.0 + np.round(stamps * 60))  # each sample at its own stamp
+    assert _rows(e["/world/chisel_arm/wrench/chisel_ft"], "Arrows3D:vectors") == len(fz)
+    assert _rows(e["/planner/plan_age"], "Scalars:scalars") >= 10
+    active = [v[0] for v in _column(e["/shield/active"], "Scalars:scalars")]
+    assert set(active) == {0.0, 1.0}
+    assert "/events" in e, sorted(p for p in e if "geometries" not in p)
+    texts = _column(e["/events"], "TextLog:text")
+    assert [t[0] for t in texts] == ["force_abort safety_monitor: |F| 61.0 N above 60.0 N"]
+    assert _column(e["/events"], "TextLog:level") == [["ERROR"]]

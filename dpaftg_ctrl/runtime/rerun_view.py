@@ -28,7 +28,8 @@ import rerun as rr
 
 from dpaftg_ctrl.types import Severity
 
-__all__ = ["TIMELINE", "CellView", "close", "log_recording", "open_stream", "view_live", "view_recording"]
+__all__ = ["TIMELINE", "CellView", "LiveView", "close", "log_recording", "open_stream", "view_live",
+           "view_recording"]
 
 TIMELINE = "time"
 FORCE_SCALE = 0.01  # m of arrow per N
@@ -270,69 +271,89 @@ def view_recording(path: Path, episode: str | None, save: str | None, cell_cfg: 
 
 
 # -- live -------------------------------------------------------------------------------------------------
-def view_live(cfg: Any, connect: list[str] | None, duration: float | None, save: str | None) -> int:
-    """``dpaftg view --cell C --rerun [--save FILE.rrd]``: the cell's telemetry as it arrives."""
-    import threading
-    import time
+class LiveView:
+    """A cell's telemetry (``<prefix>/<cell>/**``) logged as it arrives; ``counts`` says what was logged."""
 
-    from dpaftg_ctrl.bus.codec import (
-        STATUS_FILTER_ACTIVE,
-        DecodeError,
-        EventMsg,
-        JointStateMsg,
-        StatusMsg,
-        WrenchMsg,
-        decode,
-    )
-    from dpaftg_ctrl.bus.keys import Keys
-    from dpaftg_ctrl.bus.session import open_session
+    def __init__(self, cfg: Any, save: str | None, *, spawn: bool = True) -> None:
+        import threading
 
-    robots, sensors = _robots_of({}, cfg)
-    rec = open_stream(save, spawn=save is None, name=f"{cfg.name} live")
-    view = CellView(rec, robots, sensors)
-    keys = Keys(cfg.bus.key_prefix, cfg.name)
-    lock = threading.Lock()
-    counts = {"joints": 0, "wrench": 0, "status": 0, "events": 0, "refused": 0}
+        robots, sensors = _robots_of({}, cfg)
+        self.cfg = cfg
+        self.rec = open_stream(save, spawn=spawn and save is None, name=f"{cfg.name} live")
+        self.view = CellView(self.rec, robots, sensors)
+        self.lock = threading.Lock()
+        self.closed = False
+        self.counts = {"joints": 0, "wrench": 0, "status": 0, "events": 0, "refused": 0, "late": 0}
 
-    def on_sample(sample: Any) -> None:
+    def on_sample(self, sample: Any, keys: Any) -> None:
+        from dpaftg_ctrl.bus.codec import (
+            STATUS_FILTER_ACTIVE,
+            DecodeError,
+            EventMsg,
+            JointStateMsg,
+            StatusMsg,
+            WrenchMsg,
+            decode,
+        )
+
         try:
             _topic, device = keys.topic(str(sample.key_expr))
             msg = decode(sample.payload.to_bytes())
         except (DecodeError, ValueError):
-            counts["refused"] += 1
+            self.counts["refused"] += 1
             return
-        with lock:  # one recording stream, callbacks from zenoh's threads
+        view, rec = self.view, self.rec
+        with self.lock:  # one recording stream, callbacks from zenoh's threads
+            if self.closed:
+                self.counts["late"] += 1
+                return
             if isinstance(msg, JointStateMsg):
                 view.joints_at(device, msg.stamp, msg.q)
-                counts["joints"] += 1
+                self.counts["joints"] += 1
             elif isinstance(msg, WrenchMsg):
                 view.wrench_at(device, msg.stamp, np.asarray(msg.wrench, dtype=np.float64))
-                counts["wrench"] += 1
+                self.counts["wrench"] += 1
             elif isinstance(msg, StatusMsg):
-                view.rec.set_time(TIMELINE, duration=msg.stamp)
-                view.rec.log("planner/skill", rr.Scalars(float(msg.skill)))
-                view.rec.log("planner/plan_age", rr.Scalars(float(msg.plan_age)))
-                view.rec.log("shield/active", rr.Scalars(float(bool(msg.flags & STATUS_FILTER_ACTIVE))))
-                counts["status"] += 1
+                rec.set_time(TIMELINE, duration=msg.stamp)
+                rec.log("planner/skill", rr.Scalars(float(msg.skill)))
+                rec.log("planner/plan_age", rr.Scalars(float(msg.plan_age)))
+                rec.log("shield/active", rr.Scalars(float(bool(msg.flags & STATUS_FILTER_ACTIVE))))
+                self.counts["status"] += 1
             elif isinstance(msg, EventMsg):
                 e = msg.event
                 view.event(e.stamp, Severity(e.severity).name, f"{e.kind.value} {e.source}: {e.message}")
-                counts["events"] += 1
+                self.counts["events"] += 1
 
-    overrides = {"listen": (), "connect": tuple(connect)} if connect else {}
-    session = open_session(cfg.bus, **overrides)
-    sub = session.declare_subscriber(keys.all, on_sample)
-    t0 = time.monotonic()
-    try:
-        while duration is None or time.monotonic() - t0 < duration:
-            time.sleep(0.1)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        sub.undeclare()
-        session.close()
-        with lock:
-            close(rec)
+    def run(self, connect: list[str] | None, duration: float | None, stop: Any = None) -> None:
+        """Subscribe for ``duration`` seconds (None: until Ctrl-C) or until ``stop`` (a threading.Event) is set;
+        then close the stream (samples arriving later are counted as ``late``)."""
+        import time
+
+        from dpaftg_ctrl.bus.keys import Keys
+        from dpaftg_ctrl.bus.session import open_session
+
+        keys = Keys(self.cfg.bus.key_prefix, self.cfg.name)
+        overrides = {"listen": (), "connect": tuple(connect)} if connect else {}
+        session = open_session(self.cfg.bus, **overrides)
+        sub = session.declare_subscriber(keys.all, lambda sample: self.on_sample(sample, keys))
+        t0 = time.monotonic()
+        try:
+            while (duration is None or time.monotonic() - t0 < duration) and not (stop is not None and stop.is_set()):
+                time.sleep(0.05)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            sub.undeclare()
+            session.close()
+            with self.lock:
+                self.closed = True
+                close(self.rec)
+
+
+def view_live(cfg: Any, connect: list[str] | None, duration: float | None, save: str | None) -> int:
+    """``dpaftg view --cell C --rerun [--save FILE.rrd]``: the cell's telemetry as it arrives."""
+    live = LiveView(cfg, save)
+    live.run(connect, duration)
     print(f"live view of cell '{cfg.name}' -> {save or 'the Rerun viewer'}: "
-          + ", ".join(f"{k} {v}" for k, v in counts.items()))
+          + ", ".join(f"{k} {v}" for k, v in live.counts.items()))
     return 0
