@@ -40,7 +40,7 @@ def test_tensorboard_log_beside_an_unchanged_training(tmp_path, capsys):
     write_toy_store(tmp_path / "store", episodes=4, windows=5, camera=True)
     (tmp_path / "p.yaml").write_text(SMALL)
     base = ["train", "--config", str(tmp_path / "p.yaml"), "--data", str(tmp_path / "store"), "--no-progress",
-            "--set", "vqvae.train.epochs=2", "--set", "planner.train.epochs=1"]
+            "--set", "vqvae.train.epochs=2", "--set", "planner.train.epochs=1", "--set", "motion.train.epochs=1"]
     assert main([*base, "--out", str(tmp_path / "plain")]) == 0
     assert main([*base, "--out", str(tmp_path / "logged"), "--log", "tensorboard"]) == 0
     capsys.readouterr()

@@ -198,7 +198,7 @@ class SheetSeparationEnv(gym.Env):
     def _end_episode(self) -> None:
         """Stop the arms of an episode left running (a reset mid-episode) and close its record."""
         episode, self._episode = self._episode, None
-        if episode is not None and not getattr(episode, "_settled", True):
+        if episode is not None and not episode.settled:
             episode.settle()
             episode.result()
 

@@ -206,6 +206,11 @@ class LockstepEpisode:
         self._settled = False
 
     @property
+    def settled(self) -> bool:
+        """Whether the arms were stopped and left to brake (``settle``)."""
+        return self._settled
+
+    @property
     def now(self) -> float:
         """The cell time of the next tick."""
         return self.t0 + self.k * self.runner.dt
