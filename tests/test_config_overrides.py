@@ -114,11 +114,11 @@ def test_commands_refuse_a_bad_override_naming_it(argv, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("command", ["run", "planner-node", "control-node"])
-def test_runtime_commands_refuse_a_bad_override_naming_it(command):
+def test_runtime_commands_refuse_a_bad_override_naming_it(command, capsys):
     from dpaftg_ctrl.cli import main
 
-    with pytest.raises(SystemExit, match=rf"--set {BAD}: safety\.acceleration_limit: "):
-        main([command, "--cell", str(CELL), "--policy", "expert", "--set", BAD])
+    assert main([command, "--cell", str(CELL), "--policy", "expert", "--set", BAD]) == 2  # bad input: exit 2
+    assert f"--set {BAD}: safety.acceleration_limit: " in capsys.readouterr().err
 
 
 def test_check_config_reports_the_overridden_values(capsys):
