@@ -178,16 +178,118 @@ def test_failure_table_reproduces_the_papers_table_5_with_causes(tables):
     assert dp["abort_causes"] == {"excessive_force": 5, "joint_limit": 1}
 
 
-def test_markdown_shows_the_numbers_as_the_paper_prints_them(tables):
+def test_markdown_shows_the_numbers_beside_the_papers_with_intervals(tables):
     _, _, t = tables
     md = render_markdown(t, refs={"square": 10.0}, cell="configs/cells/sim_pair.yaml", quick=False)
-    assert "| DPA-FTG | 15 | 100.0 | 100.0 | 2.73 | 0.85 | 27.7 |" in md
-    assert "| RDP | 15 | 100.0 | 33.3 | 1.33 | 0.89 | 44.7 |" in md
-    assert "| DP-Vanilla | 15 | 66.7 | 13.3 | 0.80 |" in md
-    assert "| Sq-1 | 0.86 | 3 | 26.0 | 0.90 | 1 | 50.0 |" in md
-    assert "| DPA-FTG | 7/10 | 2/10 | 1/10 | 0/10 | excessive_force 1 |" in md
-    assert "| DPA-FTG | 100.0 | 80.0 | 2.40 | 80.0 | 60.0 | 1.80 |" in md
+    # ours (percent [Wilson 95 %], mean ± std), then the paper's figure
+    assert "| DPA-FTG | 15 | 100.0 [79.6, 100.0] | 100.0 | 100.0 [79.6, 100.0] | 100.0 | 2.73 ± 0.46 | 2.73 |" in md
+    assert "| RDP | 15 | 100.0 [79.6, 100.0] | 100.0 | 33.3 [15.2, 58.3] | 33.3 | 1.33 ± 0.49 | 1.33 |" in md
+    assert "| DP-Vanilla | 15 | 66.7 [41.7, 84.8] | 66.7 | 13.3 [3.7, 37.9] | 13.3 | 0.80 ± 0.68 | 0.80 |" in md
+    assert "44.7 ± 6.2 | 44.7 |" in md  # RDP's peak force over its 15 completed trials
+    assert "0.72 ± 0.02 (n 10) | 0.72 |" in md  # DP-Vanilla's speed: over its 10 completed trials only
+    assert "| Sq-1 | 0.86 | 3 | 26.0 | 0.90 | 1 | 50.0 | 0.86 / 3 / 26 | 0.90 / 1 / 50 |" in md
+    assert "| DPA-FTG | 7/10 [40, 89]% | 7/10 | 2/10 [6, 51]% | 2/10 | 1/10 [2, 40]% | 1/10 |" in md
+    assert "| DPA-FTG | 5 | 100.0 [56.6, 100.0] | 100 | 80.0 [37.6, 96.4] | 80 | 2.40 ± 0.89 | 2.40 |" in md
+    for n in range(1, 6):
+        assert f"## Table {n}:" in md
     assert "||" not in md.replace("|---|", "")  # no stray pipes inside cells
+
+
+def test_every_rate_has_its_wilson_interval_and_every_mean_its_spread(tables):
+    _, _, t = tables
+    ours, rdp = (by_name(t["method_comparison"], n) for n in ("DPA-FTG", "RDP"))
+    assert ours["success_ci"] == pytest.approx([0.7961, 1.0], abs=1e-4)
+    assert rdp["success_ci"] == pytest.approx([0.1518, 0.5829], abs=1e-4)
+    assert ours["quality_std"] == pytest.approx(np.std([q for _, q, _ in OURS], ddof=1))
+    assert ours["peak_force_std_n"] == pytest.approx(np.std([f for _, _, f in OURS], ddof=1))
+    assert ours["speed_n"] == 15 and ours["completed"] == 15 and rdp["succeeded"] == 5
+    hexagon = t["generalization"]["rows"][0]["per_shape"]["hexagon"]
+    assert hexagon["success_ci"] == pytest.approx([0.3755, 0.9638], abs=1e-4)  # 4 of 5
+    f = {r["name"]: r for r in t["failure_outcomes"]}
+    assert f["DPA-FTG"]["ci"]["abort"] == pytest.approx([0.0179, 0.4042], abs=1e-4)  # 1 of 10
+
+
+def test_paired_comparison_counts_discordant_seeds(tables):
+    _, _, t = tables
+    pairs = {(p["set"], p["other"]): p for p in t["paired"]}
+    rdp = pairs[("in_distribution", "RDP")]
+    # DPA-FTG succeeds on all 15; RDP on 5 of the same seeds
+    assert (rdp["pairs"], rdp["both"], rdp["ours_only"], rdp["other_only"]) == (15, 5, 10, 0)
+    assert rdp["mcnemar_p"] == pytest.approx(2 / 2 ** 10)
+    zs = pairs[("zero_shot", "RDP")]
+    assert zs["pairs"] == 10 and zs["both"] + zs["ours_only"] == 7
+    assert pairs[("zero_shot", "w/o Task Selection")]["pairs"] == 0  # the ablation ran no zero-shot trials
+
+
+def test_results_json_has_the_issues_form_and_its_check_catches_faults(tables):
+    from dpaftg_ctrl.evaluation.results import build_results, validate_results
+
+    _, _, t = tables
+    doc = build_results(t)
+    assert validate_results(doc) == []
+    assert list(doc["methods"]) == ["DPA-FTG", "RDP", "DP-Vanilla", "w/o Task Selection"]
+    ours = doc["methods"]["DPA-FTG"]
+    assert set(ours) == {"in_distribution", "hexagon", "triangle"}
+    block = ours["in_distribution"]
+    assert {"completion", "success", "success_ci", "quality", "speed", "peak_force_n", "trials"} <= set(block)
+    assert (block["completion"], block["success"], block["trials"]) == (1.0, 1.0, 15)
+    assert block["success_ci"] == pytest.approx([0.7961, 1.0], abs=1e-4)
+    assert block["quality"] == pytest.approx(41 / 15, abs=1e-4)
+    assert block["peak_force_n"] == pytest.approx(np.mean([f for _, _, f in OURS]), abs=1e-3)  # 27.7
+    assert ours["triangle"]["success"] == 0.6 and ours["triangle"]["completion"] == 0.8
+    assert doc["methods"]["RDP"]["in_distribution"]["success"] == pytest.approx(1 / 3, abs=1e-6)
+    abl = doc["methods"]["w/o Task Selection"]["hexagon"]  # not run zero-shot: an empty block
+    assert abl["trials"] == 0 and abl["success"] is None and abl["success_ci"] is None
+    import copy
+
+    bad = copy.deepcopy(doc)
+    bad["methods"]["RDP"]["in_distribution"]["success"] = 33.3  # percent, not a fraction
+    del bad["methods"]["DP-Vanilla"]["triangle"]
+    bad["methods"]["DPA-FTG"]["hexagon"]["success_ci"] = [0.9, 1.0]  # does not hold 0.8
+    faults = validate_results(bad)
+    assert any("RDP.in_distribution.success" in f for f in faults)
+    assert any("DP-Vanilla.triangle: missing" in f for f in faults)
+    assert any("DPA-FTG.hexagon.success_ci" in f for f in faults)
+    assert validate_results({"methods": {"Ours": {}}})[0].startswith("methods: no entry 'DPA-FTG'")
+
+
+def test_agreement_with_the_paper_by_interval(tables):
+    from dpaftg_ctrl.evaluation.agreement import compare_with_paper
+
+    _, _, t = tables
+    agr = compare_with_paper(t)
+    assert agr["disagreements"] == 0  # the synthetic rows are the paper's own tables
+    orders = {(o["better"], o["worse"]): o["verdict"] for o in agr["orderings"]}
+    assert orders[("DPA-FTG", "RDP")] == "reproduced"  # [79.6, 100] vs [15.2, 58.3]
+    assert orders[("RDP", "DP w/ Force")] == "missing"  # no DP w/ Force entry in this protocol
+    assert orders[("DPA-FTG", "w/o Task Selection")] == "reproduced"
+    worse = dict(t)
+    worse["method_comparison"] = [dict(r) for r in t["method_comparison"]]
+    rdp = by_name(worse["method_comparison"], "RDP")
+    rdp.update(succeeded=15, success_pct=100.0, success_ci=[0.7961, 1.0])
+    agr2 = compare_with_paper(worse)
+    off = [c for c in agr2["rates"] if c["verdict"] != "consistent"]
+    assert [(c["name"], c["rate"], c["verdict"]) for c in off] == [("RDP", "Task Success", "above paper")]
+    assert {(o["better"], o["worse"]): o["verdict"] for o in agr2["orderings"]}[("DPA-FTG", "RDP")] == "tied"
+
+
+def test_the_papers_numbers_agree_with_themselves():
+    """The data module against the paper's own arithmetic: Table 1's means, Table 2 = Table 3's first row,
+    Table 4's rates of 5 trials against Table 5's counts of 10."""
+    from dpaftg_ctrl.evaluation import paper_tables as paper
+
+    for name, trials in paper.TABLE1.items():
+        assert len(trials) == 15
+        means = [np.mean([v[i] for v in trials.values()]) for i in range(3)]
+        assert [round(means[0], 2), round(means[1], 2), round(means[2], 1)] == list(paper.TABLE1_MEAN[name])
+    assert paper.TABLE2["DPA-FTG"] == paper.TABLE3["DPA-FTG"]
+    assert paper.TABLE2["DPA-FTG"][1] == 100.0 * sum(v[1] >= 2 for v in paper.TABLE1["DPA-FTG"].values()) / 15
+    assert paper.TABLE2["RDP"][1] == pytest.approx(100.0 * sum(v[1] >= 2 for v in paper.TABLE1["RDP"].values())
+                                                   / 15, abs=0.05)
+    for name, (succ, _unsafe, _abort) in paper.TABLE5.items():
+        hexagon, triangle = paper.TABLE4[name]["hexagon"], paper.TABLE4[name]["triangle"]
+        assert succ == round((hexagon[1] + triangle[1]) / 100 * 5)
+        assert sum(paper.TABLE5[name]) == 10
 
 
 def test_an_entry_without_trials_reads_na():
@@ -197,7 +299,7 @@ def test_an_entry_without_trials_reads_na():
     assert rdp["trials"] == 0 and rdp["success_pct"] is None and rdp["mean_peak_force_n"] is None
     assert all(line["rival"] is None for line in t["per_trial"]["rows"])
     md = render_markdown(t, refs={}, cell="c", quick=True)
-    assert "| RDP | 0 | NA | NA | NA | NA | NA |" in md
+    assert "| RDP | 0 | NA | 100.0 | NA | 33.3 | NA | 1.33 | NA | 0.89 | NA | 44.7 |" in md
 
 
 def test_protocol_trials_are_paired_across_entries_with_fixed_seeds():
@@ -243,13 +345,46 @@ def test_bad_protocols_are_refused_with_their_line():
         parse_protocol("name: empty\n")
 
 
-def test_the_shipped_protocols_are_valid_and_follow_the_paper():
+def test_the_shipped_protocols_are_valid_and_follow_the_issue():
+    """paper.yaml: the paper's entries with issue 11's trial counts (>= 7 per training shape, >= 20 per unseen
+    shape for DPA-FTG and RDP, >= 10 for the rest, every entry zero-shot), seeds paired across entries."""
     paper = load_protocol("configs/eval/paper.yaml")
     assert list(paper.methods) == ["DPA-FTG", "RDP", "DP w/ Force", "DP-Vanilla", "BC"]
     assert len(paper.ablations) == 4 and (paper.ours_name, paper.rival_name) == ("DPA-FTG", "RDP")
     trials = paper.trials()
-    assert sum(t.entry == "DPA-FTG" and t.set == "in_distribution" for t in trials) == 15
-    assert sum(t.entry == "DPA-FTG" and t.set == "zero_shot" for t in trials) == 10
-    assert len(trials) == 5 * 25 + 4 * 15 + 25  # methods, ablations (in distribution), the expert reference
+    count = {}
+    for t in trials:
+        count[(t.entry, t.set, t.shape)] = count.get((t.entry, t.set, t.shape), 0) + 1
+    for entry in paper.entries:
+        for shape in ("square", "circle", "octagon"):
+            assert count[(entry, "in_distribution", shape)] >= 7, entry
+        assert sum(count[(entry, "in_distribution", s)] for s in ("square", "circle", "octagon")) >= 21
+        for shape in ("hexagon", "triangle"):
+            assert count[(entry, "zero_shot", shape)] >= (20 if entry in ("DPA-FTG", "RDP") else 10), (entry, shape)
+    # paired: trial i on a shape has one seed, whatever the entry; more trials only add seeds
+    seeds: dict[tuple[str, str], dict[str, list[int]]] = {}
+    for t in trials:
+        seeds.setdefault((t.set, t.shape), {}).setdefault(t.entry, []).append(t.seed)
+    for (_, shape), per_entry in seeds.items():
+        longest = max(per_entry.values(), key=len)
+        assert longest == [paper.seed_of(shape, i) for i in range(len(longest))]
+        for entry_seeds in per_entry.values():
+            assert entry_seeds == longest[:len(entry_seeds)]
+    assert len(trials) == 9 * 21 + 2 * 40 + 7 * 20 + 21 + 20  # entries, and the expert as the speed reference
+    quick = paper.trials(quick=True)
+    assert {(t.set, t.shape) for t in quick} == {("in_distribution", "square"), ("zero_shot", "hexagon")}
+    assert len(quick) == 10 * 2  # one trial per shape: the --quick smoke run
     expert = load_protocol("configs/eval/expert.yaml")
-    assert expert.reference_entry_name() is None and len(expert.trials()) == 25
+    assert expert.reference_entry_name() is None and len(expert.trials()) == 21 + 20
+
+
+def test_entry_trials_must_name_entries():
+    with pytest.raises(ConfigError, match=r"entry_trials names \['Ghost'\]"):
+        parse_protocol("methods: {A: expert}\nzero_shot: {shapes: [hexagon], entry_trials: {Ghost: 20}}\n")
+    with pytest.raises(ConfigError, match="at least 1"):
+        parse_protocol("methods: {A: expert}\nzero_shot: {shapes: [hexagon], entry_trials: {A: 0}}\n")
+    p = parse_protocol("methods: {A: expert, B: expert}\nzero_shot: {shapes: [hexagon], trials_per_shape: 2, "
+                       "entry_trials: {A: 4}}\n")
+    zs = [t for t in p.trials() if t.set == "zero_shot"]
+    assert [t.seed for t in zs if t.entry == "A"] == [p.seed_of("hexagon", i) for i in range(4)]
+    assert [t.seed for t in zs if t.entry == "B"] == [p.seed_of("hexagon", i) for i in range(2)]

@@ -1,5 +1,6 @@
 """``dpaftg eval --quick`` end to end with the scripted expert in the simulated cell (a few simulated seconds
-per trial), resume and tables-only re-aggregation, a refused entry; ``dpaftg reproduce --dry-run``."""
+per trial): the report's files (results.json in the issue's form, trials.json, one file per trial), resume
+and tables-only re-aggregation, ``dpaftg report``, a refused entry; ``dpaftg reproduce --dry-run``."""
 
 from __future__ import annotations
 
@@ -27,9 +28,11 @@ def quick_run(tmp_path_factory):
 
 
 def test_quick_eval_writes_results_tables_and_plots(quick_run):
+    from dpaftg_ctrl.evaluation.results import validate_results
+
     root, _ = quick_run
     out = root / "out"
-    rows = json.loads((out / "results.json").read_text())
+    rows = json.loads((out / "trials.json").read_text())
     assert [(r["entry"], r["set"], r["shape"], r["seed"]) for r in rows] == [
         ("Expert", "in_distribution", "square", 100), ("Expert", "zero_shot", "hexagon", 1100)]
     for r in rows:
@@ -41,19 +44,52 @@ def test_quick_eval_writes_results_tables_and_plots(quick_run):
     assert tables["method_comparison"][0]["trials"] == 1
     assert tables["generalization"]["rows"][0]["per_shape"]["hexagon"]["trials"] == 1
     md = (out / "tables.md").read_text()
-    assert "## Overall in-distribution performance" in md and "| Expert | 1 |" in md
-    assert (out / "success.png").stat().st_size > 0 and (out / "peak_force.png").stat().st_size > 0
+    assert "## Table 2: overall in-distribution performance" in md and "| Expert | 1 |" in md
+    for name in ("success.png", "zero_shot.png", "peak_force.png"):
+        assert (out / name).stat().st_size > 0
+    results = json.loads((out / "results.json").read_text())
+    assert validate_results(results, shapes=("hexagon",), full_method="Expert") == []
+    block = results["methods"]["Expert"]["in_distribution"]
+    assert block["trials"] == 1 and block["success"] == float(rows[0]["success"])
+    assert results["methods"]["Expert"]["hexagon"]["trials"] == 1
+    prov = json.loads((out / "provenance.json").read_text())
+    (run,) = prov["eval_runs"]
+    assert run["command"].startswith("dpaftg eval --cell") and run["trials_run"] == 2 and run["wall_s"] > 0
+    assert "## How these numbers were made" in md and "dpaftg eval --cell" in md
+    # one file per trial, holding its row and what it was made with
+    files = sorted((out / "trials").rglob("*.json"))
+    assert len(files) == 2
+    doc = json.loads(files[0].read_text())
+    assert doc["row"] in rows and doc["fingerprint"]["policy"] == "expert"
 
 
-def test_resume_runs_nothing_again_and_tables_only_reaggregates(quick_run):
+def test_a_restart_runs_nothing_again_and_tables_only_reaggregates(quick_run):
     root, args = quick_run
     out = root / "out"
-    before = json.loads((out / "results.json").read_text())
-    assert main([*args, "--resume"]) == 0
-    assert json.loads((out / "results.json").read_text()) == before  # same rows, wall times included
+    before = json.loads((out / "trials.json").read_text())
+    assert main(args) == 0  # the same arguments again: every trial is taken from its file
+    assert json.loads((out / "trials.json").read_text()) == before  # same rows, wall times included
+    runs = json.loads((out / "eval_runs.json").read_text())
+    assert (runs[-1]["trials_run"], runs[-1]["trials_resumed"]) == (0, 2)
     (out / "tables.md").unlink()
     assert main([*args, "--tables-only"]) == 0
     assert (out / "tables.md").is_file()
+
+
+def test_report_writes_a_docs_results_style_directory(quick_run, tmp_path):
+    root, _ = quick_run
+    (tmp_path / "timings.json").write_text(json.dumps([{"stage": "collect", "step": "collect 3 demos",
+                                                         "minutes": 1.5, "rc": 0, "command": "dpaftg collect"}]))
+    (tmp_path / "notes.md").write_text("The simulated bonds are weaker than the real magnets.\n")
+    assert main(["report", "--eval", str(root / "out"), "--out", str(tmp_path / "results"), "--timings",
+                 str(tmp_path / "timings.json"), "--notes", str(tmp_path / "notes.md")]) == 0
+    res = tmp_path / "results"
+    for name in ("results.json", "trials.json", "tables.md", "tables.json", "provenance.json", "success.png"):
+        assert (res / name).is_file(), name
+    md = (res / "tables.md").read_text()
+    assert "weaker than the real magnets" in md and "| collect | collect 3 demos | 1.5 | 0 |" in md
+    assert json.loads((res / "trials.json").read_text()) == json.loads((root / "out" / "trials.json").read_text())
+    assert main(["report", "--eval", str(tmp_path / "nothing"), "--out", str(tmp_path / "r2")]) == 2
 
 
 def test_an_entry_that_cannot_be_loaded_is_refused_before_any_trial(tmp_path, capsys):
@@ -62,7 +98,7 @@ def test_an_entry_that_cannot_be_loaded_is_refused_before_any_trial(tmp_path, ca
                "--quiet"])
     assert rc == 2
     assert "Ghost" in capsys.readouterr().err
-    assert not (tmp_path / "out" / "results.json").exists()
+    assert not (tmp_path / "out").exists()  # nothing written
 
 
 def test_a_bad_protocol_is_refused_with_its_line(tmp_path, capsys):
@@ -98,7 +134,7 @@ def test_a_checkpoint_trained_for_another_cell_is_refused_before_any_trial(tmp_p
     assert rc == 2
     err = capsys.readouterr().err
     assert "entry 'BC'" in err and "does not match the policy's data" in err
-    assert not (tmp_path / "out" / "results.json").exists()
+    assert not (tmp_path / "out").exists()
 
 
 WALL = ("wall_s", "real_time_factor")
@@ -106,11 +142,11 @@ WALL = ("wall_s", "real_time_factor")
 
 def test_jobs_spread_trials_over_processes_with_the_results_of_one_job(quick_run):
     root, args = quick_run
-    one = json.loads((root / "out" / "results.json").read_text())
+    one = json.loads((root / "out" / "trials.json").read_text())
     out2 = root / "out_jobs2"
     args2 = [a if a != str(root / "out") else str(out2) for a in args]
     assert main([*args2, "--jobs", "2"]) == 0
-    two = json.loads((out2 / "results.json").read_text())
+    two = json.loads((out2 / "trials.json").read_text())
     strip = [{k: v for k, v in r.items() if k not in WALL} for r in one]
     assert [{k: v for k, v in r.items() if k not in WALL} for r in two] == strip
 
@@ -121,7 +157,7 @@ def test_a_trial_does_not_depend_on_the_trials_before_it(quick_run, tmp_path):
     from dpaftg_ctrl.evaluation.runner import EvalRunner
 
     root, _ = quick_run
-    one = json.loads((root / "out" / "results.json").read_text())
+    one = json.loads((root / "out" / "trials.json").read_text())
     runner = EvalRunner(load_protocol(root / "p.yaml"), "configs/cells/sim_pair.yaml", tmp_path, quick=True,
                         progress=False)
     hexagon = next(t for t in runner.trials if t.shape == "hexagon")
@@ -134,3 +170,41 @@ def test_jobs_must_be_positive(capsys):
     with pytest.raises(SystemExit):
         main(["eval", "--protocol", "configs/eval/paper.yaml", "--out", "x", "--jobs", "0"])
     assert "at least 1" in capsys.readouterr().err
+
+
+def test_a_killed_evaluation_restarts_at_the_first_unfinished_trial(quick_run, tmp_path, monkeypatch):
+    """Interrupted after its first trial, the same run again runs only the second; a trial file made with
+    other settings (here: another trial length) does not count as finished."""
+    from dpaftg_ctrl.evaluation.protocol import load_protocol
+    from dpaftg_ctrl.evaluation.runner import EvalRunner, trial_file
+
+    root, _ = quick_run
+    protocol = load_protocol(root / "p.yaml")
+    ran = []
+    real = EvalRunner.run_trial
+
+    def counting(self, trial, policy):
+        ran.append(trial.key)
+        return real(self, trial, policy)
+
+    monkeypatch.setattr(EvalRunner, "run_trial", counting)
+
+    def kill(trial, row):
+        raise KeyboardInterrupt
+
+    first = EvalRunner(protocol, "configs/cells/sim_pair.yaml", tmp_path, quick=True, progress=False,
+                       max_duration=0.5)
+    with pytest.raises(KeyboardInterrupt):
+        first.run(on_trial=kill)
+    assert len(ran) == 1 and trial_file(tmp_path, first.trials[0]).is_file()
+    assert not trial_file(tmp_path, first.trials[1]).exists()
+    assert not list(tmp_path.rglob("*.tmp"))  # written whole or not at all
+    again = EvalRunner(protocol, "configs/cells/sim_pair.yaml", tmp_path, quick=True, progress=False,
+                       max_duration=0.5)
+    rows = again.run()
+    assert ran == [first.trials[0].key, first.trials[1].key] and again.resumed == 1
+    assert [(r["shape"], r["seed"]) for r in rows] == [("square", 100), ("hexagon", 1100)]
+    longer = EvalRunner(protocol, "configs/cells/sim_pair.yaml", tmp_path, quick=True, progress=False,
+                        max_duration=0.6)
+    longer.run()
+    assert longer.resumed == 0 and len(ran) == 4  # other settings: stale files, both trials run again

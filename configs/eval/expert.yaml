@@ -4,8 +4,8 @@ name: expert
 seed: 100
 max_duration: 40.0
 planner_latency: 0.1
-in_distribution: {shapes: [square, circle, octagon], trials_per_shape: 5}
-zero_shot: {shapes: [hexagon, triangle], trials_per_shape: 5}
+in_distribution: {shapes: [square, circle, octagon], trials_per_shape: 7}
+zero_shot: {shapes: [hexagon, triangle], trials_per_shape: 10}
 methods:
   Expert: expert
 reference_policy: expert

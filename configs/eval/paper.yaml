@@ -6,8 +6,13 @@ seed: 100                       # trial seed = seed + 1000 * shape index + trial
 max_duration: 40.0              # simulated seconds; a trial still running then is "incomplete" (quality 0)
 planner_latency: 0.1            # s from observation to visible plan, the same for every method (deterministic);
                                 # null: the cell's runtime.planner_latency, else each plan's measured wall time
-in_distribution: {shapes: [square, circle, octagon], trials_per_shape: 5}     # 15 trials
-zero_shot: {shapes: [hexagon, triangle], trials_per_shape: 5}                 # 10 trials
+# The paper ran 5 trials per shape; issue 11 asks for more, so that the Wilson 95 % intervals can separate the
+# methods: >= 7 per training shape (21 per entry), >= 20 per unseen shape for DPA-FTG and RDP, >= 10 for the rest.
+in_distribution: {shapes: [square, circle, octagon], trials_per_shape: 7}     # 21 trials per entry
+zero_shot:                                                                    # 40 (DPA-FTG, RDP) or 20 trials
+  shapes: [hexagon, triangle]
+  trials_per_shape: 10
+  entry_trials: {DPA-FTG: 20, RDP: 20}
 methods:                        # Table 2 (and, run zero-shot, Tables 4 and 5)
   DPA-FTG: runs/dpaftg
   RDP: runs/rdp
@@ -22,7 +27,9 @@ ablations:                      # Table 3, below the full method
 full_method: DPA-FTG
 ours: DPA-FTG                   # per-trial table (Table 1): ours vs rival
 rival: RDP
-zero_shot_entries: null         # null: the methods
+zero_shot_entries:              # every method and ablation on the unseen shapes (results.json has both for all)
+  [DPA-FTG, RDP, DP w/ Force, DP-Vanilla, BC, w/o Task Selection, w/o Fast-Loop Force, w/o VQ Quantization,
+   w/o Weight Transfer]
 policy_options: {}              # entry -> options of its load_policy, e.g. {DPA-FTG: {ddim_steps: 8}}
 reference_times: {}             # T_human per shape in seconds; a shape without one takes the reference policy's
 reference_policy: expert        # the scripted expert stands in for the human demonstrator (run if no entry is it)

@@ -12,9 +12,13 @@ DEFAULT_CELL = "configs/cells/sim_pair.yaml"
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
+    import time
+
     from dpaftg_ctrl.config.errors import ConfigError
     from dpaftg_ctrl.evaluation.outputs import write_outputs
     from dpaftg_ctrl.evaluation.protocol import load_protocol
+    from dpaftg_ctrl.evaluation.provenance import append_run, command_line
+    from dpaftg_ctrl.evaluation.publish import RUNS_FILE, load_eval_dir, save_eval_config
     from dpaftg_ctrl.evaluation.runner import EvalRunner
 
     try:
@@ -24,26 +28,69 @@ def cmd_eval(args: argparse.Namespace) -> int:
         return 2
     cell = args.cell or protocol.cell or DEFAULT_CELL
     out = Path(args.out)
+    runs: list[dict] = []
     if args.tables_only:
-        path = out / "results.json"
-        if not path.is_file():
-            print(f"dpaftg eval: --tables-only needs {path}", file=sys.stderr)
+        try:
+            _, _, rows = load_eval_dir(out)
+        except (OSError, ValueError) as exc:
+            print(f"dpaftg eval: --tables-only: {exc}", file=sys.stderr)
             return 2
-        rows = json.loads(path.read_text())
+        if not rows:
+            print(f"dpaftg eval: --tables-only: no finished trials in {out}", file=sys.stderr)
+            return 2
+        runs = _runs(out / RUNS_FILE)
     else:
         runner = EvalRunner(protocol, cell, out, quick=args.quick, max_duration=args.max_duration,
-                            resume=args.resume, progress=not args.quiet, jobs=args.jobs)
+                            resume=not args.fresh, progress=not args.quiet, jobs=args.jobs)
+        start = time.monotonic()
         try:
+            runner.preflight()  # every entry loads, or nothing runs and nothing is written
+            out.mkdir(parents=True, exist_ok=True)
+            save_eval_config(out, protocol, cell=cell, quick=args.quick, max_duration=args.max_duration)
             rows = runner.run()
         except ValueError as exc:  # a policy that cannot be loaded: refused before any trial ran
             print(f"dpaftg eval: {exc}", file=sys.stderr)
             return 2
-    tables = write_outputs(rows, protocol, out, cell=cell, quick=args.quick)
+        runs = append_run(out / RUNS_FILE, {"command": command_line(args.argv), "wall_s":
+                                            round(time.monotonic() - start, 2), "trials": len(runner.trials),
+                                            "trials_run": len(runner.trials) - runner.resumed,
+                                            "trials_resumed": runner.resumed, "jobs": args.jobs})
+        if runner.resumed:
+            print(f"{runner.resumed} of {len(runner.trials)} trials taken from their files in {out / 'trials'}")
+    tables = write_outputs(rows, protocol, out, cell=cell, quick=args.quick, provenance={"eval_runs": runs})
     for r in tables["method_comparison"]:
-        print(f"{r['name']}: {r['trials']} trials, completion {_pct(r['completion_pct'])}, success "
-              f"{_pct(r['success_pct'])}, mean quality {_num(r['mean_quality'])}, mean peak force "
-              f"{_num(r['mean_peak_force_n'], 1)} N")
-    print(f"-> {out / 'tables.md'}")
+        print(f"{r['name']}: {r['trials']} trials, completion {_rate(r['completion_pct'], r['completion_ci'])}, "
+              f"success {_rate(r['success_pct'], r['success_ci'])}, mean quality {_num(r['mean_quality'])}, "
+              f"mean peak force {_num(r['mean_peak_force_n'], 1)} N")
+    print(f"-> {out / 'tables.md'}, {out / 'results.json'}")
+    return 0
+
+
+def _runs(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    data = json.loads(path.read_text())
+    return data if isinstance(data, list) else []
+
+
+def _rate(pct: float | None, ci: list[float] | None) -> str:
+    from dpaftg_ctrl.evaluation.report import fmt_rate
+
+    return fmt_rate(pct, ci) + ("%" if pct is not None else "")
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from dpaftg_ctrl.evaluation.publish import publish
+
+    try:
+        tables = publish(args.eval, args.out, timings=args.timings, notes=args.notes)
+    except (OSError, ValueError) as exc:
+        print(f"dpaftg report: {exc}", file=sys.stderr)
+        return 2
+    agr = tables["agreement"]
+    print(f"{len(tables['method_comparison'])} methods, {max(0, len(tables['ablations']) - 1)} ablations; "
+          f"{agr['disagreements']} of {len(agr['rates'])} rates outside the paper's figure by our intervals")
+    print(f"-> {Path(args.out) / 'tables.md'}, {Path(args.out) / 'results.json'}")
     return 0
 
 
@@ -57,10 +104,6 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _pct(v: float | None) -> str:
-    return "NA" if v is None else f"{v:.1f}%"
-
-
 def _num(v: float | None, digits: int = 2) -> str:
     return "NA" if v is None else f"{v:.{digits}f}"
 
@@ -69,7 +112,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from dpaftg_ctrl.evaluation.reproduce import reproduce
 
     return reproduce(Path(args.out), cell=args.cell, demos_per_shape=args.demos_per_shape, dry_run=args.dry_run,
-                     quick=args.quick, stages=args.stage)
+                     quick=args.quick, stages=args.stage, jobs=args.jobs, fresh=args.fresh)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -78,19 +121,32 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--protocol", required=True, help="protocol YAML, e.g. configs/eval/paper.yaml")
     p.add_argument("--out", required=True, help="directory for results.json, tables.md/json and the plots")
     p.add_argument("--quick", action="store_true", help="a small smoke run (the protocol's quick section)")
-    p.add_argument("--resume", action="store_true", help="keep the trials already in OUT/results.json")
-    p.add_argument("--tables-only", action="store_true", help="recompute the tables from OUT/results.json")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the finished trials in OUT/trials/ (the default; see --fresh)")
+    p.add_argument("--fresh", action="store_true", help="remove OUT/trials/ and run every trial again")
+    p.add_argument("--tables-only", action="store_true", help="recompute the tables from the trials in OUT")
     p.add_argument("--max-duration", type=float, default=None, help="override the simulated seconds per trial")
     p.add_argument("--jobs", type=_positive_int, default=1,
                    help="worker processes running trials side by side (the same results as --jobs 1)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_eval)
+    rp = sub.add_parser("report", help="an evaluation's report in docs/results/ form (tables vs the paper, "
+                                       "results.json, plots, provenance)")
+    rp.add_argument("--eval", required=True, help="the evaluation directory (`dpaftg eval --out`)")
+    rp.add_argument("--out", required=True, help="the report directory, e.g. docs/results")
+    rp.add_argument("--timings", default=None, help="`dpaftg reproduce`'s OUT/timings.json (per-stage times)")
+    rp.add_argument("--notes", default=None,
+                    help="Markdown: where and why the simulation differs from the paper (put in tables.md)")
+    rp.set_defaults(func=cmd_report)
     r = sub.add_parser("reproduce", help="collect demos, train DPA-FTG + ablations + baselines, evaluate")
     r.add_argument("--out", required=True, help="working directory (demos, runs, eval, timings.json)")
     r.add_argument("--cell", default=DEFAULT_CELL)
     r.add_argument("--demos-per-shape", type=int, default=17, help="17 x 3 shapes = the paper's 51 demos")
-    r.add_argument("--stage", action="append", choices=("collect", "train", "eval"),
+    r.add_argument("--stage", action="append", choices=("collect", "train", "eval", "report"),
                    help="run only these stages (repeatable); default all")
     r.add_argument("--quick", action="store_true", help="tiny epochs and a quick evaluation (smoke run)")
     r.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
+    r.add_argument("--jobs", type=_positive_int, default=2, help="worker processes of the eval stage")
+    r.add_argument("--fresh", action="store_true",
+                   help="run every stage again (default: a restart skips the finished stages and trials)")
     r.set_defaults(func=cmd_reproduce)

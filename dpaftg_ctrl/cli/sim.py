@@ -231,8 +231,11 @@ def cmd_collect(args: argparse.Namespace) -> int:
 
     shapes = [s.strip() for s in args.shapes.split(",") if s.strip()]
     store = EpisodeStore(args.out, mode="a")
+    # --resume: a (shape, seed) already recorded whole is not recorded again (an interrupted episode is left
+    # incomplete in the store, and readers skip it)
+    have = {(ep.attrs.get("shape"), ep.attrs.get("seed")) for ep in store} if args.resume else set()
     bar = tqdm(total=len(shapes) * args.episodes_per_shape, desc="demonstrations", unit="ep", disable=args.quiet)
-    kept = 0
+    kept = skipped = 0
     try:
         for shape in shapes:
             try:
@@ -246,6 +249,10 @@ def cmd_collect(args: argparse.Namespace) -> int:
             try:
                 for i in range(args.episodes_per_shape):
                     seed = args.seed + 1000 * shapes.index(shape) + i
+                    if (shape, seed) in have:
+                        skipped += 1
+                        bar.update(1)
+                        continue
                     writer = store.create_episode({"shape": shape, "seed": seed})
                     outcome = session.run(seed, args.max_duration, recorder=writer)
                     m = episode_metrics(outcome.record)
@@ -258,7 +265,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
                 session.close()
     finally:
         bar.close()
-    print(f"{kept} demonstrations -> {args.out}")
+    print(f"{kept} demonstrations -> {args.out}" + (f" ({skipped} already there)" if skipped else ""))
     return 0
 
 
@@ -291,5 +298,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--disturbance", type=float, default=0.0, metavar="RAD",
                    help="a random joint offset on the arms while demonstrating (DART): its std per joint, rad "
                         "(simulation.command_disturbance); the recorded actions stay the expert's")
+    c.add_argument("--resume", action="store_true",
+                   help="record only the (shape, seed) episodes the store lacks (a restart after an interruption)")
     c.add_argument("--quiet", action="store_true")
     c.set_defaults(func=cmd_collect)

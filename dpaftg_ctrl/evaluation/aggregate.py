@@ -5,6 +5,11 @@ Aggregation rules (the paper's Table 2 caption), through ``dpaftg_ctrl.metrics.s
 and Task Success over all trials (success = completed and quality >= 2); Mean Execution Quality over all trials
 with aborts (and incomplete trials) scored 0; Mean Execution Speed and Mean Peak ||F||max over completed
 trials only. An entry without trials (or without completed trials, for speed and force) reads None ("NA").
+
+Statistics (``dpaftg_ctrl.evaluation.stats``): every rate carries its Wilson 95 % interval (fractions), every
+mean its sample standard deviation and count over the same trials it averages. The trials are paired across
+entries (the same seeds, ``EvalProtocol.seed_of``); ``paired`` compares each entry with the full method on
+the trials both ran (discordant pairs and the exact McNemar p-value).
 """
 
 from __future__ import annotations
@@ -15,23 +20,33 @@ from typing import Any
 import numpy as np
 
 from dpaftg_ctrl.evaluation.protocol import EvalProtocol
+from dpaftg_ctrl.evaluation.stats import mcnemar_exact, rate, spread
 from dpaftg_ctrl.metrics import summarize
 
-__all__ = ["apply_speed_reference", "build_tables", "reference_times", "summary_row"]
+__all__ = ["apply_speed_reference", "build_tables", "paired_comparison", "reference_times", "summary_row"]
 
 Row = Mapping[str, Any]
 OUTCOMES = ("success", "unsafe_completion", "abort", "incomplete")
 
 
 def summary_row(rows: Sequence[Row]) -> dict[str, Any]:
-    """One line of the method / ablation table."""
+    """One line of the method / ablation table: the paper's figures (percent, means), each rate's Wilson 95 %
+    interval (fractions) and each mean's standard deviation and count."""
     if not rows:
         return {"trials": 0, "completion_pct": None, "success_pct": None, "mean_quality": None, "mean_speed": None,
-                "mean_peak_force_n": None}
+                "mean_peak_force_n": None, "completed": 0, "succeeded": 0, "completion_ci": None,
+                "success_ci": None, "quality_std": None, "speed_std": None, "speed_n": 0, "peak_force_std_n": None}
     s = summarize(rows)
+    done = [r for r in rows if r["completed"]]
+    completion, success = rate(r["completed"] for r in rows), rate(r["success"] for r in rows)
+    quality = spread(r["quality"] for r in rows)
+    speed = spread(r.get("speed") for r in done)
+    force = spread(r["peak_force_n"] for r in done)
     return {"trials": s["trials"], "completion_pct": 100.0 * s["completion"], "success_pct": 100.0 * s["success"],
             "mean_quality": s["mean_quality"], "mean_speed": s["mean_speed"],
-            "mean_peak_force_n": s["mean_peak_force_n"]}
+            "mean_peak_force_n": s["mean_peak_force_n"], "completed": completion["k"], "succeeded": success["k"],
+            "completion_ci": completion["ci"], "success_ci": success["ci"], "quality_std": quality["std"],
+            "speed_std": speed["std"], "speed_n": speed["n"], "peak_force_std_n": force["std"]}
 
 
 def reference_times(rows: Sequence[Row], protocol: EvalProtocol) -> dict[str, float]:
@@ -66,11 +81,6 @@ def _of(rows: Sequence[Row], entry: str, set_name: str, shape: str | None = None
             and (shape is None or r["shape"] == shape)]
 
 
-def _mean(values: Sequence[float | None]) -> float | None:
-    vals = [float(v) for v in values if v is not None]
-    return float(np.mean(vals)) if vals else None
-
-
 def _per_trial(rows: Sequence[Row], protocol: EvalProtocol, shapes: Sequence[str]) -> dict[str, Any]:
     ours, rival = protocol.ours_name, protocol.rival_name
     names = [ours] + ([rival] if rival else [])
@@ -89,7 +99,8 @@ def _per_trial(rows: Sequence[Row], protocol: EvalProtocol, shapes: Sequence[str
     for side, n in zip(("ours", "rival"), names, strict=False):
         s = summary_row(_of(rows, n, "in_distribution"))
         means[side] = {"speed": s["mean_speed"], "quality": s["mean_quality"],
-                       "peak_force_n": s["mean_peak_force_n"]}
+                       "peak_force_n": s["mean_peak_force_n"], "speed_std": s["speed_std"],
+                       "quality_std": s["quality_std"], "peak_force_std_n": s["peak_force_std_n"]}
     return {"ours": ours, "rival": rival, "rows": table_rows, "mean": means}
 
 
@@ -100,7 +111,22 @@ def _outcomes(rows: Sequence[Row]) -> dict[str, Any]:
             cause = r.get("abort_reason") or "unknown"
             causes[cause] = causes.get(cause, 0) + 1
     return {"trials": len(rows), **{k: sum(r["outcome"] == k for r in rows) for k in OUTCOMES},
+            "ci": {k: rate(r["outcome"] == k for r in rows)["ci"] for k in OUTCOMES},
             "abort_causes": dict(sorted(causes.items()))}
+
+
+def paired_comparison(rows: Sequence[Row], ours: str, other: str, set_name: str) -> dict[str, Any]:
+    """Task success of ``ours`` against ``other`` on the trials both ran (same set, shape and seed): the pairs,
+    the discordant ones and the exact McNemar p-value."""
+    a = {(r["shape"], r["seed"]): bool(r["success"]) for r in _of(rows, ours, set_name)}
+    b = {(r["shape"], r["seed"]): bool(r["success"]) for r in _of(rows, other, set_name)}
+    keys = sorted(set(a) & set(b), key=lambda k: (str(k[0]), k[1]))
+    both = sum(a[k] and b[k] for k in keys)
+    only_ours = sum(a[k] and not b[k] for k in keys)
+    only_other = sum(b[k] and not a[k] for k in keys)
+    return {"ours": ours, "other": other, "set": set_name, "pairs": len(keys), "both": both,
+            "ours_only": only_ours, "other_only": only_other, "neither": len(keys) - both - only_ours - only_other,
+            "mcnemar_p": mcnemar_exact(only_ours, only_other) if keys else None}
 
 
 def build_tables(rows: Sequence[Row], protocol: EvalProtocol, *, shapes: Mapping[str, Sequence[str]] | None = None
@@ -114,14 +140,15 @@ def build_tables(rows: Sequence[Row], protocol: EvalProtocol, *, shapes: Mapping
                  for n in [protocol.full_name, *protocol.ablations]] if protocol.ablations else []
     gen_rows = []
     for n in zs_names:
-        per_shape = {}
-        for shape in zs_shapes:
-            s = summary_row(_of(rows, n, "zero_shot", shape))
-            per_shape[shape] = {k: s[k] for k in ("trials", "completion_pct", "success_pct", "mean_quality")}
+        per_shape = {shape: summary_row(_of(rows, n, "zero_shot", shape)) for shape in zs_shapes}
         gen_rows.append({"name": n, "per_shape": per_shape})
     failures = [{"name": n, **_outcomes(_of(rows, n, "zero_shot"))} for n in zs_names]
     in_failures = [{"name": n, **_outcomes(_of(rows, n, "in_distribution"))} for n in protocol.entries]
-    return {"protocol": protocol.name, "shapes": {"in_distribution": in_shapes, "zero_shot": zs_shapes},
+    full = protocol.full_name
+    paired = [paired_comparison(rows, full, n, set_name) for set_name in ("in_distribution", "zero_shot")
+              for n in protocol.entries if n != full]
+    return {"protocol": protocol.name, "full_method": full,
+            "shapes": {"in_distribution": in_shapes, "zero_shot": zs_shapes},
             "method_comparison": methods, "per_trial": _per_trial(rows, protocol, in_shapes),
             "ablations": ablations, "generalization": {"shapes": zs_shapes, "rows": gen_rows},
-            "failure_outcomes": failures, "in_distribution_outcomes": in_failures}
+            "failure_outcomes": failures, "in_distribution_outcomes": in_failures, "paired": paired}

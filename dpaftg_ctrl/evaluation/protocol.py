@@ -25,6 +25,19 @@ SETS = ("in_distribution", "zero_shot")
 class ShapeSet(StrictModel):
     shapes: tuple[str, ...] = Field(min_length=1, description="built-in shape names or workpiece YAML files")
     trials_per_shape: int = Field(5, ge=1)
+    entry_trials: dict[str, int] = Field(default_factory=dict, description="entry -> its own trials per shape "
+                                         "(e.g. more for the two methods the comparison hinges on)")
+
+    @field_validator("entry_trials")
+    @classmethod
+    def _positive(cls, v: dict[str, int]) -> dict[str, int]:
+        bad = {k: n for k, n in v.items() if n < 1}
+        if bad:
+            raise ValueError(f"trials per shape must be at least 1: {bad}")
+        return v
+
+    def trials_of(self, entry: str) -> int:
+        return self.entry_trials.get(entry, self.trials_per_shape)
 
 
 class QualityConfig(StrictModel):
@@ -74,10 +87,11 @@ class EvalProtocol(StrictModel):
     seed: int = Field(100, description="base seed of the trials")
     max_duration: PositiveFloat = Field(40.0, description="simulated seconds before a trial counts as incomplete")
     planner_latency: PositiveFloat | None = Field(None, description="None: the cell's (or the measured) latency")
-    in_distribution: ShapeSet = Field(default_factory=lambda: ShapeSet(shapes=("square", "circle", "octagon")))
-    zero_shot: ShapeSet = Field(default_factory=lambda: ShapeSet(shapes=("hexagon", "triangle")))
     methods: dict[str, str] = Field(min_length=1, description="Table 2 rows: name -> checkpoint dir or 'expert'")
     ablations: dict[str, str] = Field(default_factory=dict, description="Table 3 rows below the full method")
+    # after the entries, so that their validators can check the names of entry_trials
+    in_distribution: ShapeSet = Field(default_factory=lambda: ShapeSet(shapes=("square", "circle", "octagon")))
+    zero_shot: ShapeSet = Field(default_factory=lambda: ShapeSet(shapes=("hexagon", "triangle")))
     full_method: str | None = Field(None, description="the method the ablations are of (first ablation row)")
     ours: str | None = Field(None, description="left side of the per-trial table (default: first method)")
     rival: str | None = Field(None, description="right side of the per-trial table (default: second method)")
@@ -96,6 +110,15 @@ class EvalProtocol(StrictModel):
         clash = sorted(set(v) & set(info.data.get("methods", {})))
         if clash:
             raise ValueError(f"entries named both as method and ablation: {clash}")
+        return v
+
+    @field_validator("in_distribution", "zero_shot")
+    @classmethod
+    def _trial_entries_known(cls, v: ShapeSet, info: ValidationInfo) -> ShapeSet:
+        entries = {**info.data.get("methods", {}), **info.data.get("ablations", {})}
+        unknown = [n for n in v.entry_trials if n not in entries]
+        if unknown:
+            raise ValueError(f"entry_trials names {unknown}, not entries of this protocol ({list(entries)})")
         return v
 
     @field_validator("full_method", "ours", "rival")
@@ -155,6 +178,7 @@ class EvalProtocol(StrictModel):
         return f"reference:{self.reference_policy}"
 
     def shape_sets(self, quick: bool = False) -> dict[str, tuple[tuple[str, ...], int]]:
+        """set -> (shapes, the default trials per shape)."""
         if quick:
             q = self.quick
             return {"in_distribution": (q.in_distribution, q.trials_per_shape), "zero_shot": (q.zero_shot,
@@ -162,27 +186,44 @@ class EvalProtocol(StrictModel):
         return {"in_distribution": (self.in_distribution.shapes, self.in_distribution.trials_per_shape),
                 "zero_shot": (self.zero_shot.shapes, self.zero_shot.trials_per_shape)}
 
+    def trials_per_shape(self, set_name: str, entry: str, quick: bool = False) -> int:
+        """The trials ``entry`` runs on each shape of ``set_name`` (``--quick``: the quick section's count)."""
+        if quick:
+            return self.quick.trials_per_shape
+        shape_set = self.in_distribution if set_name == "in_distribution" else self.zero_shot
+        return shape_set.trials_of(entry)
+
+    def all_shapes(self, quick: bool = False) -> list[str]:
+        """Every shape, in-distribution first: a shape's index here fixes its seeds."""
+        out: list[str] = []
+        for shapes, _ in self.shape_sets(quick).values():
+            out += [s for s in shapes if s not in out]
+        return out
+
+    def seed_of(self, shape: str, index: int, quick: bool = False) -> int:
+        """The seed of trial ``index`` on ``shape``, whatever the entry: the pairing of the comparison. An entry
+        with more trials on a shape runs further seeds; its first ones are those of every other entry."""
+        return self.seed + 1000 * self.all_shapes(quick).index(shape) + index
+
     def trials(self, quick: bool = False) -> list[Trial]:
         """Every trial of the protocol, entries in order (then a reference run if one is needed for the speed
-        metric); the same seeds for every entry."""
+        metric); the same seeds for every entry (trial i on a shape has seed ``seed_of(shape, i)``)."""
         sets = self.shape_sets(quick)
-        all_shapes: list[str] = []
-        for shapes, _ in sets.values():
-            all_shapes += [s for s in shapes if s not in all_shapes]
         zs_entries = set(self.zero_shot_entries if self.zero_shot_entries is not None else self.methods)
         ref = self.reference_entry_name()
         if ref is not None:
             zs_entries.add(ref)
         out: list[Trial] = []
         for entry in [*self.entries, *([ref] if ref else [])]:
-            for set_name, (shapes, n) in sets.items():
+            for set_name, (shapes, _) in sets.items():
                 if set_name == "zero_shot" and entry not in zs_entries:
                     continue
                 if ref is not None and entry == ref and all(s in self.reference_times for s in shapes):
                     continue
+                n = self.trials_per_shape(set_name, entry, quick)
                 for shape in shapes:
-                    base = self.seed + 1000 * all_shapes.index(shape)
-                    out += [Trial(entry=entry, set=set_name, shape=shape, index=i, seed=base + i) for i in range(n)]
+                    out += [Trial(entry=entry, set=set_name, shape=shape, index=i, seed=self.seed_of(shape, i, quick))
+                            for i in range(n)]
         return out
 
 

@@ -5,23 +5,42 @@
    four baselines (dp, dp_force, rdp, bc), each config written to OUT/configs/ first;
 3. eval: ``dpaftg eval`` with configs/eval/paper.yaml pointed at OUT/runs/.
 
-Every stage runs as its own process; OUT/timings.json holds the wall time of each (rewritten after each), and
-a failed stage stops the pipeline with its exit status. ``--quick`` trains one epoch per stage and evaluates
-with the protocol's quick section: a smoke run of the whole path, not a result.
+4. report: ``dpaftg report`` of the evaluation into OUT/report (docs/results/ form, with the stage times).
+
+Every step runs as its own process; OUT/timings.json logs each attempt (command, wall time, exit status), and
+a failed step stops the pipeline with its exit status. A restart with the same arguments resumes: a step that
+finished before (OUT/stages.json: exit 0, the same command, the same bytes of its input files, its output
+still there) is skipped; ``dpaftg collect --resume`` records only the demonstrations the store lacks, and
+``dpaftg eval`` skips every trial with a result file, so a killed collect or evaluation goes on where it
+stopped (a killed training step runs again from its start). ``fresh=True`` runs everything again.
+``--quick`` trains one epoch per stage and evaluates with the protocol's quick section: a smoke run of the
+whole path, not a result.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import shlex
+import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import yaml
 
-__all__ = ["ABLATIONS", "BASELINES", "plan_commands", "reproduce"]
+__all__ = ["ABLATIONS", "BASELINES", "Step", "plan_commands", "reproduce"]
+
+
+class Step(NamedTuple):
+    stage: str
+    label: str
+    argv: list[str]
+    inputs: tuple[Path, ...] = ()  # files whose bytes the step depends on (configs, the protocol)
+    outputs: tuple[Path, ...] = ()  # what a finished step leaves; a step whose output is gone runs again
+    always: bool = False  # run even when finished before (the report: cheap, and its inputs grow)
 
 POLICY_DIR = Path("configs/policies")
 PROTOCOL = Path("configs/eval/paper.yaml")
@@ -71,22 +90,43 @@ def write_protocol(out: Path) -> Path:
     return path
 
 
-def plan_commands(out: Path, *, cell: str, demos_per_shape: int, quick: bool) -> list[tuple[str, str, list[str]]]:
-    """(stage, label, argv) of every step, in order."""
+def plan_commands(out: Path, *, cell: str, demos_per_shape: int, quick: bool, jobs: int = 1,
+                  fresh: bool = False) -> list[Step]:
+    """Every step, in order."""
     dpaftg = [sys.executable, "-m", "dpaftg_ctrl"]
     demos = out / "demos.zarr"
-    steps: list[tuple[str, str, list[str]]] = [
-        ("collect", f"collect {demos_per_shape * len(TRAIN_SHAPES)} demos",
-         [*dpaftg, "collect", "--cell", cell, "--shapes", ",".join(TRAIN_SHAPES), "--episodes-per-shape",
-          str(demos_per_shape), "--out", str(demos), "--quiet"])]
+    steps = [Step("collect", f"collect {demos_per_shape * len(TRAIN_SHAPES)} demos",
+                  [*dpaftg, "collect", "--cell", cell, "--shapes", ",".join(TRAIN_SHAPES), "--episodes-per-shape",
+                   str(demos_per_shape), "--out", str(demos), "--quiet", "--resume"], outputs=(demos,))]
     configs = write_configs(out, quick)
     for name, path in configs.items():
-        steps.append(("train", f"train {name}", [*dpaftg, "train", "--config", str(path), "--data", str(demos),
-                                                 "--out", str(out / "runs" / name), "--no-progress"]))
+        run = out / "runs" / name
+        steps.append(Step("train", f"train {name}", [*dpaftg, "train", "--config", str(path), "--data", str(demos),
+                                                     "--out", str(run), "--no-progress"],
+                          inputs=(path,), outputs=(run / "config.json",)))
     protocol = write_protocol(out)
-    steps.append(("eval", "evaluate", [*dpaftg, "eval", "--cell", cell, "--protocol", str(protocol), "--out",
-                                       str(out / "eval"), *(["--quick"] if quick else [])]))
+    steps.append(Step("eval", "evaluate", [*dpaftg, "eval", "--cell", cell, "--protocol", str(protocol), "--out",
+                                           str(out / "eval"), "--jobs", str(jobs), "--quiet",
+                                           *(["--quick"] if quick else []), *(["--fresh"] if fresh else [])],
+                      inputs=(protocol,), outputs=(out / "eval" / "results.json",)))
+    steps.append(Step("report", "report", [*dpaftg, "report", "--eval", str(out / "eval"), "--out",
+                                           str(out / "report"), "--timings", str(out / "timings.json")],
+                      outputs=(out / "report" / "results.json",), always=True))
     return steps
+
+
+def _digest(paths: tuple[Path, ...]) -> str:
+    h = hashlib.sha256()
+    for p in paths:
+        h.update(str(p).encode())
+        h.update(p.read_bytes() if p.is_file() else b"<missing>")
+    return h.hexdigest()
+
+
+def _finished(step: Step, state: dict[str, Any]) -> bool:
+    rec = state.get(step.label)
+    return (not step.always and isinstance(rec, dict) and rec.get("rc") == 0 and rec.get("argv") == step.argv
+            and rec.get("inputs") == _digest(step.inputs) and all(p.exists() for p in step.outputs))
 
 
 def demos_have_cameras(demos: Path) -> bool:
@@ -103,14 +143,19 @@ def demos_have_cameras(demos: Path) -> bool:
 
 
 def reproduce(out: Path, *, cell: str, demos_per_shape: int = 17, dry_run: bool = False, quick: bool = False,
-              stages: list[str] | None = None) -> int:
+              stages: list[str] | None = None, jobs: int = 1, fresh: bool = False) -> int:
+    from dpaftg_ctrl.evaluation.runner import write_json
+
     out.mkdir(parents=True, exist_ok=True)
-    steps = [s for s in plan_commands(out, cell=cell, demos_per_shape=demos_per_shape, quick=quick)
-             if not stages or s[0] in stages]
-    timings_path = out / "timings.json"
+    steps = [s for s in plan_commands(out, cell=cell, demos_per_shape=demos_per_shape, quick=quick, jobs=jobs,
+                                      fresh=fresh)
+             if not stages or s.stage in stages]
+    timings_path, state_path = out / "timings.json", out / "stages.json"
     timings: list[dict[str, Any]] = json.loads(timings_path.read_text()) if timings_path.is_file() else []
+    state: dict[str, Any] = {} if fresh or not state_path.is_file() else json.loads(state_path.read_text())
     checked = False
-    for stage, label, argv in steps:
+    for step in steps:
+        stage, label, argv = step.stage, step.label, step.argv
         if stage == "train" and not checked and not dry_run:
             checked = True
             if not demos_have_cameras(out / "demos.zarr"):
@@ -119,15 +164,27 @@ def reproduce(out: Path, *, cell: str, demos_per_shape: int = 17, dry_run: bool 
                 write_configs(out, quick, cameras=False)
                 timings.append({"stage": "train", "step": "note", "note": "demonstrations without camera "
                                 "streams: policies trained without images"})
-        print(f"[{stage}] {label}: {' '.join(argv)}", flush=True)
+        command = shlex.join(argv)
+        if not dry_run and _finished(step, state):
+            print(f"[{stage}] {label}: finished before ({state_path.name}), skipped", flush=True)
+            continue
+        print(f"[{stage}] {label}: {command}", flush=True)
         if dry_run:
             continue
+        if stage == "collect" and fresh and (out / "demos.zarr").exists():
+            shutil.rmtree(out / "demos.zarr")  # --resume would keep the old demonstrations
         start = time.monotonic()
         rc = subprocess.run(argv, check=False).returncode
         minutes = (time.monotonic() - start) / 60.0
         timings.append({"stage": stage, "step": label, "minutes": round(minutes, 2), "rc": rc, "quick": quick,
-                        "when": time.strftime("%Y-%m-%d %H:%M:%S")})
-        timings_path.write_text(json.dumps(timings, indent=1))
+                        "when": time.strftime("%Y-%m-%d %H:%M:%S"), "command": command})
+        write_json(timings_path, timings)
+        if rc == 0:
+            state[label] = {"rc": 0, "argv": argv, "inputs": _digest(step.inputs), "minutes": round(minutes, 2),
+                            "when": time.strftime("%Y-%m-%d %H:%M:%S")}
+        else:
+            state.pop(label, None)
+        write_json(state_path, state)
         print(f"[{stage}] {label}: {minutes:.1f} min, exit {rc}", flush=True)
         if rc != 0:
             return rc

@@ -2,8 +2,11 @@
 ``SimSession`` over the LockstepRunner), scores each with ``dpaftg_ctrl.metrics`` and writes the results.
 
 Before any trial, every entry's policy is loaded once (a missing or mismatched checkpoint fails here, with
-nothing run). ``results.json`` is rewritten after every trial, so an interrupted run keeps what it finished;
-``resume=True`` skips the trials already in it.
+nothing run). Each finished trial is written at once to a file of its own, ``OUT/trials/<entry>/<set>-<shape>-
+<seed>.json`` (written to a temporary name and renamed, so a killed run leaves whole files or none): a run
+restarted with the same arguments (``resume=True``, the default) skips every trial whose file is there and was
+made by the same policy files and settings (``trial_fingerprint``: the checkpoint's bytes, the cell, the trial
+length, the planner latency, the quality thresholds); ``resume=False`` removes the old trial files first.
 
 Every trial runs in a session of its own (a fresh cell, its clock from zero, the policy reset with the trial's
 seed), so its result depends on nothing but the trial: that is what lets ``jobs=N`` spread the trials over N
@@ -12,22 +15,82 @@ worker processes and still give the rows of ``jobs=1``, in the same order.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import multiprocessing
 import os
+import re
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 from dpaftg_ctrl.evaluation.protocol import EvalProtocol, Trial
 
-__all__ = ["EvalRunner", "load_entry_policy", "write_json"]
+__all__ = ["EvalRunner", "load_entry_policy", "load_trial_rows", "trial_file", "write_json"]
+
+TRIALS_DIR = "trials"
 
 
 def write_json(path: Path, data: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
+    """Atomically: a temporary file in the same directory, then renamed over ``path``."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(data, indent=1, allow_nan=False))
     os.replace(tmp, path)
+
+
+def _slug(name: str) -> str:
+    """A file-system name for an entry: readable, plus a short hash so that distinct names never collide."""
+    text = re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_") or "entry"
+    return f"{text}-{hashlib.sha1(name.encode()).hexdigest()[:6]}"
+
+
+def trial_file(out: str | Path, trial: Trial) -> Path:
+    """Where a trial's result lives: one JSON file per trial."""
+    return Path(out) / TRIALS_DIR / _slug(trial.entry) / f"{trial.set}-{Path(trial.shape).stem}-{trial.seed}.json"
+
+
+def _checkpoint_dir(spec: str) -> Path | None:
+    """The checkpoint directory an entry loads: the path given, or the shipped checkpoint of a policy name."""
+    if Path(spec).is_dir():
+        return Path(spec)
+    import importlib
+
+    try:  # through its module name, as the registry reaches policies (the core imports no policy code)
+        shipped = importlib.import_module("dpaftg_ctrl.policies.shipped")
+    except ImportError:
+        return None
+    path = Path(shipped.SHIPPED_DIR) / spec
+    return path if (path / "config.json").is_file() else None
+
+
+def _files_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    for f in sorted(p for p in path.iterdir() if p.is_file() and p.suffix in (".json", ".safetensors")):
+        h.update(f.name.encode())
+        with f.open("rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()
+
+
+def load_trial_rows(out: str | Path, trials: Sequence[Trial],
+                    fingerprints: dict[str, dict[str, Any]] | None = None) -> dict[tuple[str, str, str, int], Any]:
+    """The rows of the trials that have a file under ``out`` (and, with ``fingerprints``, whose file was made
+    with the entry's fingerprint); unreadable files are ignored (the trial runs again)."""
+    rows = {}
+    for t in trials:
+        path = trial_file(out, t)
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        row = doc.get("row") if isinstance(doc, dict) else None
+        if not isinstance(row, dict) or (row.get("entry"), row.get("set"), row.get("shape"), row.get("seed")) != t.key:
+            continue
+        if fingerprints is not None and doc.get("fingerprint") != fingerprints.get(t.entry):
+            continue
+        rows[t.key] = row
+    return rows
 
 
 def load_entry_policy(spec: str, cell_cfg: Any, options: dict[str, Any]) -> Any:
@@ -43,7 +106,7 @@ def load_entry_policy(spec: str, cell_cfg: Any, options: dict[str, Any]) -> Any:
 
 class EvalRunner:
     def __init__(self, protocol: EvalProtocol, cell_path: str | Path, out: str | Path, *, quick: bool = False,
-                 max_duration: float | None = None, resume: bool = False, progress: bool = True,
+                 max_duration: float | None = None, resume: bool = True, progress: bool = True,
                  jobs: int = 1) -> None:
         if jobs < 1:
             raise ValueError(f"jobs must be at least 1, got {jobs}")
@@ -52,10 +115,28 @@ class EvalRunner:
         duration = protocol.quick.max_duration if quick else protocol.max_duration
         self.max_duration = float(max_duration) if max_duration is not None else float(duration)
         self.trials = protocol.trials(quick)
+        self.resumed = 0  # trials taken from their files by the last run()
+        self._policies: dict[str, Any] | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Sent to the spawned workers without the loaded policies: each worker loads its own."""
+        return {**self.__dict__, "_policies": None}
+
+    def trial_fingerprint(self, entry: str) -> dict[str, Any]:
+        """What a trial's result depends on besides its seed: a trial file with another fingerprint is stale."""
+        spec = self.protocol.spec_of(entry)
+        ckpt = _checkpoint_dir(spec)
+        return {"policy": spec, "checkpoint_sha256": _files_digest(ckpt) if ckpt is not None else None,
+                "policy_options": self.protocol.policy_options.get(entry, {}), "cell": self.cell_path,
+                "max_duration": self.max_duration, "planner_latency": self.protocol.planner_latency,
+                "quality": self.protocol.quality.model_dump()}
 
     def preflight(self) -> dict[str, Any]:
-        """Load every entry's policy once (None: built by name per session)."""
+        """Load every entry's policy once (None: built by name per session); kept for the run that follows."""
         from dpaftg_ctrl.config import load_cell_config
+
+        if self._policies is not None:
+            return self._policies
 
         cfg = load_cell_config(self.cell_path)
         if cfg.simulation is None:
@@ -67,6 +148,7 @@ class EvalRunner:
                 policies[entry] = load_entry_policy(spec, cfg, dict(self.protocol.policy_options.get(entry, {})))
             except (ValueError, KeyError, OSError) as exc:
                 raise ValueError(f"entry '{entry}' ({spec}): {exc}") from None
+        self._policies = policies
         return policies
 
     def _session(self, entry: str, shape: str, policy: Any) -> Any:
@@ -93,23 +175,28 @@ class EvalRunner:
         return row
 
     def run(self, on_trial: Callable[[Trial, dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
+        """Run the trials without a valid file (every trial with ``resume=False``); every trial's row, in the
+        protocol's order."""
+        import shutil
+
         from tqdm.auto import tqdm
 
         self.out.mkdir(parents=True, exist_ok=True)
-        results_path = self.out / "results.json"
-        rows: list[dict[str, Any]] = []
-        if self.resume and results_path.is_file():
-            keys = {t.key for t in self.trials}
-            rows = [r for r in json.loads(results_path.read_text())
-                    if (r.get("entry"), r.get("set"), r.get("shape"), r.get("seed")) in keys]
-        done = {(r["entry"], r["set"], r["shape"], r["seed"]) for r in rows}
+        fingerprints = {e: self.trial_fingerprint(e) for e in dict.fromkeys(t.entry for t in self.trials)}
+        if not self.resume and (self.out / TRIALS_DIR).is_dir():
+            shutil.rmtree(self.out / TRIALS_DIR)
+        done = load_trial_rows(self.out, self.trials, fingerprints) if self.resume else {}
+        rows: list[dict[str, Any]] = list(done.values())
         todo = [t for t in self.trials if t.key not in done]
-        bar = tqdm(total=len(self.trials), initial=len(self.trials) - len(todo), desc="eval", unit="trial",
+        self.resumed = len(done)
+        bar = tqdm(total=len(self.trials), initial=len(done), desc="eval", unit="trial",
                    disable=not self.progress, dynamic_ncols=True)
         try:
             for trial, row in self._rows(todo):
+                path = trial_file(self.out, trial)
+                path.parent.mkdir(parents=True, exist_ok=True)
+                write_json(path, {"row": row, "fingerprint": fingerprints[trial.entry]})
                 rows.append(row)
-                write_json(results_path, order_rows(rows, self.trials))
                 bar.update(1)
                 bar.set_postfix(entry=trial.entry, trial=f"{trial.set}/{trial.label}", outcome=row["outcome"])
                 if on_trial is not None:
