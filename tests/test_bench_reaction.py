@@ -143,3 +143,17 @@ def test_bench_reaction_runs_the_shipped_checkpoint(tmp_path):
 def test_bench_reaction_refuses_an_unknown_policy_before_anything_runs(capsys):
     assert main(["bench", "reaction", "--policy", "Ghost=no_such_policy", "--seeds", "1"]) == 2
     assert "Ghost (no_such_policy)" in capsys.readouterr().err
+
+
+def test_the_acceptance_line_compares_the_full_method_with_its_open_loop_rivals():
+    from dpaftg_ctrl.bench.reaction import acceptance
+
+    def method(name, median):
+        return {"name": name, "injected": {"reaction_ticks": {"median": median}}}
+
+    report = {"methods": [method("DPA-FTG", 1.0), method("RDP", 3.0), method("DP-Vanilla", float("inf"))]}
+    acc = acceptance(report)
+    assert acc["at_most_two_ticks"] is True
+    assert acc["below"] == {"RDP": True, "DP w/ Force": None, "DP-Vanilla": True}
+    assert acceptance({"methods": [method("DPA-FTG", 3.0), method("RDP", 2.0)]})["below"]["RDP"] is False
+    assert acceptance({"methods": []})["at_most_two_ticks"] is None

@@ -201,6 +201,10 @@ class ReactionBench:
         return out
 
 
+def _num(v: float | None) -> str:
+    return "NA" if v is None else ("> window" if math.isinf(v) else f"{v:g}")
+
+
 def _r(v: float | None, digits: int = 3) -> float | None:
     return None if v is None else round(float(v), digits)
 
@@ -236,6 +240,19 @@ def render_table(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def acceptance(report: dict[str, Any], full: str = "DPA-FTG", rivals: tuple[str, ...] = ("RDP", "DP w/ Force",
+                                                                                         "DP-Vanilla")
+               ) -> dict[str, Any]:
+    """Issue 11's line: the full method's median reaction to an injected step is at most two control ticks and
+    below each open-loop rival's in the same run (None where a method or its figure is missing)."""
+    med = {m["name"]: m["injected"]["reaction_ticks"]["median"] for m in report["methods"]}
+    ours = med.get(full)
+    out: dict[str, Any] = {"method": full, "median_ticks": ours,
+                           "at_most_two_ticks": None if ours is None else bool(ours <= 2)}
+    out["below"] = {r: (None if ours is None or med.get(r) is None else bool(ours < med[r])) for r in rivals}
+    return out
+
+
 def cmd_bench_reaction(args: argparse.Namespace) -> int:
     from dpaftg_ctrl.config import load_cell_config
     from dpaftg_ctrl.config.errors import ConfigError
@@ -261,9 +278,12 @@ def cmd_bench_reaction(args: argparse.Namespace) -> int:
             "seed": args.seed, "shapes": args.shapes, "planner_latency_s": args.planner_latency,
             "sensor": bench.sensor, "max_duration_s": args.max_duration},
         "skipped": skipped, "methods": []}
+    from dpaftg_ctrl.evaluation.runner import one_torch_thread
+
     for name, policy in loaded.items():
         t0 = time.perf_counter()
-        m = bench.measure(name, methods[name], policy)
+        with one_torch_thread():  # simulated time is what is measured; one thread keeps the runs cheap
+            m = bench.measure(name, methods[name], policy)
         m["wall_s"] = round(time.perf_counter() - t0, 2)
         report["methods"].append(m)
         inj = m["injected"]
@@ -274,19 +294,29 @@ def cmd_bench_reaction(args: argparse.Namespace) -> int:
           f"than {args.threshold:g} rad/s (0 = the tick that first saw the transient; 1 tick = "
           f"{bench.dt * 1000:.1f} ms); window {bench.window} ticks; injected step {args.step:g} N.")
     print(render_table(report))
+    report["acceptance"] = acc = acceptance(report)
+    below = ", ".join(f"{r} {'yes' if v else 'no' if v is not None else 'NA'}" for r, v in acc["below"].items())
+    two = acc["at_most_two_ticks"]
+    print(f"{acc['method']}: median reaction {_num(acc['median_ticks'])} ticks to an injected step; at most two: "
+          f"{'NA' if two is None else 'yes' if two else 'no'}; below: {below}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(report, indent=1, default=_json_default))
+        Path(args.json).write_text(json.dumps(_finite(report), indent=1, allow_nan=False))
         print(f"-> {args.json}")
     return 0
 
 
-def _json_default(v: Any) -> Any:
-    if isinstance(v, float) and math.isinf(v):
-        return None
+def _finite(v: Any) -> Any:
+    """JSON has no infinity: "no reaction within the window" is written as null (the count says how many)."""
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_finite(x) for x in v]
     if isinstance(v, np.generic):
-        return v.item()
-    raise TypeError(f"not JSON: {type(v).__name__}")
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
 
 
 def register(sub: argparse._SubParsersAction) -> None:

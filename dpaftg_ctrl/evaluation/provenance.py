@@ -72,6 +72,9 @@ def append_run(path: Path, record: dict[str, Any]) -> list[dict[str, Any]]:
 def render_provenance(prov: dict[str, Any]) -> list[str]:
     """The Markdown lines of the provenance section."""
     lines = []
+    counts = prov.get("trials") or {}
+    if counts and counts.get("found", 0) < counts.get("expected", 0):
+        lines += [f"**Incomplete evaluation: {counts['found']} of {counts['expected']} trials finished.**", ""]
     git = prov.get("git") or {}
     if git.get("commit"):
         lines.append(f"Commit `{git['commit']}`" + (" (with uncommitted changes)" if git.get("dirty") else "")

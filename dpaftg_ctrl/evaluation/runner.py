@@ -15,6 +15,7 @@ worker processes and still give the rows of ``jobs=1``, in the same order.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import multiprocessing
@@ -26,7 +27,7 @@ from typing import Any
 
 from dpaftg_ctrl.evaluation.protocol import EvalProtocol, Trial
 
-__all__ = ["EvalRunner", "load_entry_policy", "load_trial_rows", "trial_file", "write_json"]
+__all__ = ["EvalRunner", "load_entry_policy", "load_trial_rows", "one_torch_thread", "trial_file", "write_json"]
 
 TRIALS_DIR = "trials"
 
@@ -36,6 +37,26 @@ def write_json(path: Path, data: Any) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(data, indent=1, allow_nan=False))
     os.replace(tmp, path)
+
+
+@contextlib.contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """torch on one intra-op thread for the block (where torch is installed), as in every worker of ``jobs=N``.
+
+    Why: the trials of ``jobs=1`` then compute exactly as those of ``jobs=N`` (a parallel reduction may sum in
+    another order), and on a loaded 2-core machine two spinning OpenMP threads made the learned planner ~14x
+    dearer per CPU second (measured: 86 s against 6 s of CPU for 6 simulated seconds of the shipped DPA-FTG)."""
+    try:
+        import torch
+    except ImportError:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def _slug(name: str) -> str:
@@ -218,8 +239,9 @@ class EvalRunner:
             return
         if self.jobs == 1 or len(todo) == 1:
             policies = self.preflight()
-            for trial in todo:
-                yield trial, self.run_trial(trial, policies[trial.entry])
+            with one_torch_thread():
+                for trial in todo:
+                    yield trial, self.run_trial(trial, policies[trial.entry])
             return
         self.preflight()  # a bad entry is refused here, before any worker starts
         # spawn, not fork: each worker builds its own PyBullet client and torch state from scratch
