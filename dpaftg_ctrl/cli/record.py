@@ -68,8 +68,8 @@ def emulate_fri_hand_guided(config: Any, stack: contextlib.ExitStack, workdir: P
 
 
 def _session_states(cell: Any) -> dict[str, str]:
-    return {name: str(r.health().detail.get("session_state")) for name, r in cell.robots.items()
-            if "session_state" in r.health().detail}
+    details = {name: r.health().detail for name, r in cell.robots.items()}
+    return {name: str(d["session_state"]) for name, d in details.items() if "session_state" in d}
 
 
 def _commanding(cell: Any) -> str | None:
