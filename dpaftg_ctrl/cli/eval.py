@@ -51,6 +51,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
         except ValueError as exc:  # a policy that cannot be loaded: refused before any trial ran
             print(f"dpaftg eval: {exc}", file=sys.stderr)
             return 2
+        except KeyboardInterrupt:  # the finished trials are in their files; log the attempt, then stop
+            append_run(out / RUNS_FILE, {"command": command_line(args.argv), "wall_s":
+                                         round(time.monotonic() - start, 2), "trials": len(runner.trials),
+                                         "trials_resumed": runner.resumed, "jobs": args.jobs, "interrupted": True})
+            raise
         runs = append_run(out / RUNS_FILE, {"command": command_line(args.argv), "wall_s":
                                             round(time.monotonic() - start, 2), "trials": len(runner.trials),
                                             "trials_run": len(runner.trials) - runner.resumed,

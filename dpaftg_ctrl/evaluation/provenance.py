@@ -95,7 +95,8 @@ def render_provenance(prov: dict[str, Any]) -> list[str]:
                   "|---|---|:-:|:-:|:-:|:-:|---|"]
         for r in runs:
             commit = (r.get("commit") or "")[:10] + ("+dirty" if r.get("dirty") else "")
+            ran = "interrupted" if r.get("interrupted") else r.get("trials_run", "")
             lines.append(f"| {r.get('when', '')} | {commit} | {round(r.get('wall_s', 0.0) / 60.0, 2)} | "
-                         f"{r.get('trials_run', '')} | {r.get('trials_resumed', '')} | {r.get('jobs', '')} | "
+                         f"{ran} | {r.get('trials_resumed', '')} | {r.get('jobs', '')} | "
                          f"`{r.get('command', '')}` |")
     return lines or ["(no provenance recorded)"]

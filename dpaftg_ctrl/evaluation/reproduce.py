@@ -174,7 +174,14 @@ def reproduce(out: Path, *, cell: str, demos_per_shape: int = 17, dry_run: bool 
         if stage == "collect" and fresh and (out / "demos.zarr").exists():
             shutil.rmtree(out / "demos.zarr")  # --resume would keep the old demonstrations
         start = time.monotonic()
-        rc = subprocess.run(argv, check=False).returncode
+        try:
+            rc = subprocess.run(argv, check=False).returncode
+        except KeyboardInterrupt:  # logged as an attempt (exit 130), then the pipeline stops
+            timings.append({"stage": stage, "step": label, "minutes": round((time.monotonic() - start) / 60.0, 2),
+                            "rc": 130, "quick": quick, "when": time.strftime("%Y-%m-%d %H:%M:%S"),
+                            "command": command, "interrupted": True})
+            write_json(timings_path, timings)
+            raise
         minutes = (time.monotonic() - start) / 60.0
         timings.append({"stage": stage, "step": label, "minutes": round(minutes, 2), "rc": rc, "quick": quick,
                         "when": time.strftime("%Y-%m-%d %H:%M:%S"), "command": command})
