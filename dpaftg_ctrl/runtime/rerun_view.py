@@ -253,17 +253,11 @@ def _log_events(view: CellView, ep: Any, counts: dict[str, int]) -> None:
 
 def view_recording(path: Path, episode: str | None, save: str | None, cell_cfg: Any = None) -> int:
     """``dpaftg view --recording STORE --rerun [--save FILE.rrd]``."""
-    from dpaftg_ctrl.recording import EpisodeStore
+    from dpaftg_ctrl.runtime.view import recorded_episode
 
-    store = EpisodeStore(path, mode="r")
-    names = store.episodes()
-    if not names:
-        raise SystemExit(f"dpaftg view: no complete episode in {path}")
-    name = episode or names[-1]
-    if name not in names:
-        raise SystemExit(f"dpaftg view: no complete episode '{name}' in {path} (have {names})")
+    name, ep = recorded_episode(path, episode)
     rec = open_stream(save, spawn=save is None, name=name)
-    counts = log_recording(rec, store.read(name), cell_cfg)
+    counts = log_recording(rec, ep, cell_cfg)
     close(rec)
     where = save if save is not None else "the Rerun viewer"
     print(f"{path} {name} -> {where}: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))

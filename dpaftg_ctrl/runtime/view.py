@@ -27,7 +27,7 @@ from dpaftg_ctrl.bus.codec import (
 )
 from dpaftg_ctrl.bus.keys import Keys
 
-__all__ = ["LiveState", "show_live", "show_recording"]
+__all__ = ["LiveState", "recorded_episode", "show_live", "show_recording"]
 
 
 class LiveState:
@@ -104,7 +104,8 @@ def show_live(cfg: Any, connect: list[str] | None, duration: float | None, perio
     return 0
 
 
-def show_recording(path: Path, episode: str | None, plot: str | None) -> int:
+def recorded_episode(path: Path, episode: str | None) -> tuple[str, Any]:
+    """The named complete episode of a store, or its newest one (what ``dpaftg view --recording`` shows)."""
     from dpaftg_ctrl.recording import EpisodeStore
 
     store = EpisodeStore(path, mode="r")
@@ -114,7 +115,11 @@ def show_recording(path: Path, episode: str | None, plot: str | None) -> int:
     name = episode or names[-1]
     if name not in names:
         raise SystemExit(f"dpaftg view: no complete episode '{name}' in {path} (have {names})")
-    ep = store.read(name)
+    return name, store.read(name)
+
+
+def show_recording(path: Path, episode: str | None, plot: str | None) -> int:
+    name, ep = recorded_episode(path, episode)
     attrs = ep.attrs
     print(f"{path} {name}: cell {attrs.get('cell')} policy {attrs.get('policy')} seed {attrs.get('seed')}")
     for stream in ep.streams:

@@ -108,7 +108,6 @@ class SingleLatentUnet:
         with torch.no_grad():
             emb = unet.step_embed(torch.arange(steps))
         feats = _np(emb)
-        self.cond_dim = None
         self.down: list[tuple[_FilmBlock, _FilmBlock, tuple[np.ndarray, np.ndarray] | None]] = []
         for res1, res2, down in unet.down:
             pool = None
