@@ -11,6 +11,18 @@ from typing import Any
 __all__ = ["plot_bars"]
 
 
+def _save(fig: Any, ax: Any, title: str, path: Path) -> Path:
+    """Legend, title, layout, file, and the figure closed: how every plot here ends."""
+    import matplotlib.pyplot as plt
+
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def _val(r: Mapping[str, Any], k: str) -> float:
     return float("nan") if r.get(k) is None else float(r[k])
 
@@ -49,12 +61,7 @@ def plot_bars(tables: Mapping[str, Any], out: Path, *, excellent_force: float, u
     ax.set_ylabel("% of trials (Wilson 95 % CI)")
     ax.set_ylim(0, 105)
     ax.set_xticks(x, names, rotation=20, ha="right", fontsize=8)
-    ax.legend(fontsize=8)
-    ax.set_title("In-distribution completion and success")
-    fig.tight_layout()
-    paths.append(out / "success.png")
-    fig.savefig(paths[-1])
-    plt.close(fig)
+    paths.append(_save(fig, ax, "In-distribution completion and success", out / "success.png"))
 
     gen = tables["generalization"]
     shapes = list(gen["shapes"])
@@ -70,12 +77,7 @@ def plot_bars(tables: Mapping[str, Any], out: Path, *, excellent_force: float, u
         ax.set_ylabel("Task Success, % (Wilson 95 % CI)")
         ax.set_ylim(0, 105)
         ax.set_xticks(xs, [r["name"] for r in zs], rotation=20, ha="right", fontsize=8)
-        ax.legend(fontsize=8)
-        ax.set_title("Zero-shot task success per unseen shape")
-        fig.tight_layout()
-        paths.append(out / "zero_shot.png")
-        fig.savefig(paths[-1])
-        plt.close(fig)
+        paths.append(_save(fig, ax, "Zero-shot task success per unseen shape", out / "zero_shot.png"))
 
     fig, ax = plt.subplots(figsize=(width, 3.6), dpi=120)
     ax.bar(x, [_val(r, "mean_peak_force_n") for r in rows], 0.6, color="#e6550d",
@@ -84,10 +86,5 @@ def plot_bars(tables: Mapping[str, Any], out: Path, *, excellent_force: float, u
     ax.axhline(unsafe_force, color="#de2d26", ls="--", lw=1, label=f"{unsafe_force:g} N (unsafe at or above)")
     ax.set_ylabel("mean peak ||F||max ± std (N), completed")
     ax.set_xticks(x, names, rotation=20, ha="right", fontsize=8)
-    ax.legend(fontsize=8)
-    ax.set_title("In-distribution peak chisel force")
-    fig.tight_layout()
-    paths.append(out / "peak_force.png")
-    fig.savefig(paths[-1])
-    plt.close(fig)
+    paths.append(_save(fig, ax, "In-distribution peak chisel force", out / "peak_force.png"))
     return paths
