@@ -52,7 +52,9 @@ def test_streams_the_load_in_si_units_at_the_sensor_rate(emulator):
         assert health.errors["lost"] == 0 and sensor.dropped() == 0
         assert 800 < health.detail["rate_hz"] < 1200
         assert health.detail["calibration"] == emulator.xml_url
-    assert emulator.requests[0] == 0x0002 and emulator.requests[-1] == 0x0000  # start ... stop
+    # The stop request is a UDP datagram: the emulator's thread may read it a moment after close() returns.
+    assert emulator.requests[0] == 0x0002
+    assert wait_until(lambda: emulator.requests[-1] == 0x0000)  # ... stop
 
 
 def test_yaml_override_replaces_the_calibration(emulator):
