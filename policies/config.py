@@ -116,6 +116,10 @@ class MotionConfig(StrictModel):
     hidden_reset: Literal["plan", "episode"] = Field(
         "plan", description="start each new plan from the decoder's initial state, or carry h across plans")
     sequence_windows: int = Field(2, ge=1, description="windows per training sequence (hidden_reset: episode)")
+    drift_weight: float = Field(
+        0.0, ge=0.0, description="weight of the error in each plan window's mean action (where the window takes "
+        "the arm), added to the per-step MSE: the chisel's insertion is a slow drift under a fast oscillation, "
+        "which a per-step loss barely sees")
     train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=20, batch_size=256, lr=5e-4))
 
 

@@ -22,7 +22,7 @@ from dpaftg_ctrl.policies.model import DpaftgModel
 from dpaftg_ctrl.policies.training.trainer import StageResult, train_loop
 from dpaftg_ctrl.policies.vqvae import codebook_usage
 
-__all__ = ["STAGES", "StageData", "train_motion", "train_planner", "train_vqvae", "window_latents"]
+__all__ = ["STAGES", "StageData", "motion_loss", "train_motion", "train_planner", "train_vqvae", "window_latents"]
 
 STAGES = ("vqvae", "planner", "motion")
 
@@ -167,6 +167,18 @@ def _motion_set(model: DpaftgModel, data: StageData, cfg: DpaftgConfig, episodes
     return ws, z_steps, torch.cat(parts, dim=-1)
 
 
+def motion_loss(pred: torch.Tensor, target: torch.Tensor, horizon: int, drift_weight: float
+                ) -> dict[str, torch.Tensor]:
+    """Per-step MSE, plus ``drift_weight`` times the MSE of each plan window's mean action (N, W H, A)."""
+    step = F.mse_loss(pred, target)
+    if drift_weight <= 0.0:
+        return {"loss": step}
+    n, length, dim = pred.shape
+    windows = (n, length // horizon, horizon, dim)
+    drift = F.mse_loss(pred.reshape(windows).mean(dim=2), target.reshape(windows).mean(dim=2))
+    return {"loss": step + drift_weight * drift, "step": step.detach(), "drift": drift.detach()}
+
+
 def train_motion(model: DpaftgModel, data: StageData, cfg: DpaftgConfig, device: torch.device,
                  gen: torch.Generator, *, state_dir: Path | None, resume: bool, progress: bool
                  ) -> tuple[StageResult, dict[str, Any]]:
@@ -183,7 +195,7 @@ def train_motion(model: DpaftgModel, data: StageData, cfg: DpaftgConfig, device:
 
         def step(idx: torch.Tensor) -> dict[str, torch.Tensor]:
             pred, _ = motion(_to(z[idx], device), _to(fast[idx], device))
-            return {"loss": F.mse_loss(pred, _to(ws.act[idx], device))}
+            return motion_loss(pred, _to(ws.act[idx], device), cfg.data.horizon, cfg.motion.drift_weight)
         return step
 
     result = train_loop("motion", motion, motion.parameters(), step_on("train"), len(sets["train"][0]),
