@@ -14,14 +14,27 @@ Lifecycle
     none has arrived yet since ``connect()``. Two calls without new data return the same object. Samples are
     immutable and time-stamped on the cell clock (``stamp``), plus the device's own time (``device_stamp``).
 
+Every sample (capture)
+    ``read()`` is for a control loop, which wants the newest sample only; a recorder that polled it would keep
+    whatever its polls happen to catch (under load, a fraction of a 200 Hz or 1 kHz stream). So every device
+    also hands over every sample it produces: after ``start_capture()`` the thread that receives the samples
+    (or the simulator's step) puts each one, as it arrives, into a bounded, lock-protected queue
+    (:class:`SampleQueue`), and ``drain()`` returns what arrived since the previous call, oldest first, each
+    sample with its own ``stamp``, none twice. A full queue drops its oldest sample and counts it in
+    ``health().errors["capture_overflow"]`` (never silently); ``stop_capture()`` (and ``close()``) stops
+    keeping them. ``drain()`` on a device that is not capturing starts the capture and returns ``[]``. A driver
+    whose samples arrive in another process (FRI's reply loop) keeps the queue where they arrive and
+    implements ``_start_capture`` / ``_drain`` with the same rules; its losses go to the same counter.
+
 Commands
     ``command_*`` validate their argument (shape, finiteness, bounds) and raise ``ValueError`` without
     commanding anything when it is bad. ``stop()`` brings the device to a controlled stop (a robot ramps its
     velocity to zero within its acceleration limits, a gripper holds) and is always safe to call.
 
 Threads
-    ``read()`` and ``health()`` are thread-safe and may be called from any thread. ``command_*`` and
-    ``stop()`` are meant for one controlling thread; ``stop()`` may also be called from any thread (e-stop).
+    ``read()``, ``drain()`` and ``health()`` are thread-safe and may be called from any thread (``drain()`` by
+    one consumer: a sample goes to whoever drains first). ``command_*`` and ``stop()`` are meant for one
+    controlling thread; ``stop()`` may also be called from any thread (e-stop).
 
 Health
     ``health()`` reports whether the device is connected, the age of the newest sample on the cell clock,
@@ -32,6 +45,7 @@ from __future__ import annotations
 
 import abc
 import threading
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
@@ -52,6 +66,7 @@ __all__ = [
     "Gripper",
     "LatestSample",
     "Robot",
+    "SampleQueue",
 ]
 
 
@@ -125,10 +140,81 @@ class LatestSample(Generic[T]):
             self._value = None
 
 
+def _capacity(n: int) -> int:
+    if int(n) != n or n < 1:
+        raise ValueError(f"a capture queue's capacity must be a whole number >= 1, got {n}")
+    return int(n)
+
+
+class SampleQueue(Generic[T]):
+    """Every sample a device produced while it captures: a bounded FIFO, lock-protected, filled by the thread
+    that receives the samples (``put``) and emptied by a recorder (``drain``).
+
+    Closed (the default) it keeps nothing, so a device nobody records costs one check per sample. When full, a
+    new sample drops the oldest one and counts it in ``overflowed``; ``lost(n)`` counts samples a driver knows
+    it lost before they reached the queue (a ring in shared memory overwritten, say)."""
+
+    def __init__(self, capacity: int) -> None:
+        self.default_capacity = self.capacity = _capacity(capacity)
+        self._lock = threading.Lock()
+        self._items: deque[T] = deque()
+        self._open = False
+        self._overflowed = 0
+
+    @property
+    def active(self) -> bool:
+        return self._open
+
+    def open(self, capacity: int | None = None) -> None:
+        """Keep every sample from now on, at most ``capacity`` (default: the queue's own) at a time; what was
+        kept before is dropped, uncounted (it is no episode's)."""
+        with self._lock:
+            self.capacity = self.default_capacity if capacity is None else _capacity(capacity)
+            self._items.clear()
+            self._open = True
+
+    def close(self) -> None:
+        with self._lock:
+            self._items.clear()
+            self._open = False
+
+    def put(self, sample: T) -> None:
+        if not self._open:  # unlocked fast path: a stale answer only delays the first kept sample
+            return
+        with self._lock:
+            if not self._open:
+                return
+            if len(self._items) >= self.capacity:
+                self._items.popleft()
+                self._overflowed += 1
+            self._items.append(sample)
+
+    def drain(self) -> list[T]:
+        """Every sample kept since the previous call, oldest first."""
+        with self._lock:
+            out = list(self._items)
+            self._items.clear()
+            return out
+
+    def lost(self, n: int) -> None:
+        if n > 0:
+            with self._lock:
+                self._overflowed += int(n)
+
+    @property
+    def overflowed(self) -> int:
+        """Samples dropped since the device was made (a full queue, or lost on their way to it)."""
+        with self._lock:
+            return self._overflowed
+
+
 class Device(abc.ABC):
-    """Common lifecycle of every device. Subclasses implement ``_open``, ``_close`` and the reads."""
+    """Common lifecycle of every device. Subclasses implement ``_open``, ``_close`` and the reads, and put every
+    sample they publish into ``self.samples`` (or implement ``_start_capture`` / ``_drain`` themselves)."""
 
     kind: str = "device"
+    # samples the capture queue holds: seconds of the device's stream that a recorder may fall behind by
+    sample_capacity: int = 4096
 
     def __init__(self, name: str, clock: Clock) -> None:
         self.name = name
@@ -136,6 +222,7 @@ class Device(abc.ABC):
         self._connected = False
         self._lifecycle_lock = threading.Lock()
         self.errors = ErrorCounters()
+        self.samples: SampleQueue[Any] = SampleQueue(self.sample_capacity)
 
     # -- lifecycle --------------------------------------------------------------------------------
     def connect(self) -> None:
@@ -151,6 +238,7 @@ class Device(abc.ABC):
                 return
             self._connected = False
             self._close()
+            self.stop_capture()
 
     @property
     def connected(self) -> bool:
@@ -173,6 +261,40 @@ class Device(abc.ABC):
     @abc.abstractmethod
     def _close(self) -> None: ...
 
+    # -- capture: every sample, for a recorder -----------------------------------------------------
+    @property
+    def capturing(self) -> bool:
+        return self.samples.active
+
+    def start_capture(self, capacity: int | None = None) -> None:
+        """Keep every sample from now on, for ``drain()`` (what was kept before is dropped); ``capacity``: the
+        most samples kept between two drains (default ``sample_capacity``; beyond, the oldest are dropped and
+        counted)."""
+        self._require_connected()
+        self._start_capture(capacity)
+
+    def stop_capture(self) -> None:
+        """Stop keeping samples (safe on a closed device)."""
+        self._stop_capture()
+
+    def drain(self) -> list[Any]:
+        """Every sample since the previous ``drain()`` (or ``start_capture()``), oldest first, each once. On a
+        device that is not capturing: starts the capture and returns ``[]``."""
+        self._require_connected()
+        if not self.capturing:
+            self._start_capture(None)
+            return []
+        return self._drain()
+
+    def _start_capture(self, capacity: int | None) -> None:
+        self.samples.open(capacity)
+
+    def _stop_capture(self) -> None:
+        self.samples.close()
+
+    def _drain(self) -> list[Any]:
+        return self.samples.drain()
+
     # -- health -----------------------------------------------------------------------------------
     def _latest_stamp(self) -> float | None:
         """Stamp of the newest sample, for the age in ``health()``. Override when ``read`` is costly."""
@@ -191,13 +313,15 @@ class Device(abc.ABC):
     def health(self) -> DeviceHealth:
         stamp = self._latest_stamp() if self._connected else None
         age = None if stamp is None else max(0.0, self.clock.now() - stamp)
-        return DeviceHealth(self._connected, age, self.errors.snapshot(), self._state(), self._detail())
+        errors = {**self.errors.snapshot(), "capture_overflow": self.samples.overflowed}
+        return DeviceHealth(self._connected, age, errors, self._state(), self._detail())
 
 
 class Robot(Device):
     """A joint-velocity-commanded arm. ``dof`` joints, limits from the robot model."""
 
     kind = "robot"
+    sample_capacity = 8192  # 8 s at FRI's fastest send period (1 ms)
 
     def __init__(self, name: str, clock: Clock, dof: int, velocity_limits: np.ndarray) -> None:
         super().__init__(name, clock)
@@ -241,28 +365,16 @@ class Robot(Device):
 class ForceSensor(Device):
     """A 6-axis force/torque sensor. ``tare()`` zeroes the current reading (software bias).
 
-    ``drain()`` returns every sample received since its previous call, oldest first, so that a recorder can
-    keep the sensor's native rate (1 kHz) while the control loop reads only the newest. Drivers with a
-    receive thread keep a bounded queue (``_drain``); the default returns the newest sample when it is new.
+    ``drain()`` (every device's) keeps the sensor's native rate (1 kHz) for a recorder while the control loop
+    reads only the newest sample.
     """
 
     kind = "force_sensor"
-    _last_drained: float | None = None
+    sample_capacity = 8192  # 8 s at 1 kHz
 
     def read(self) -> Wrench | None:
         self._require_connected()
         return self._read()
-
-    def drain(self) -> list[Wrench]:
-        self._require_connected()
-        return self._drain()
-
-    def _drain(self) -> list[Wrench]:
-        sample = self._read()
-        if sample is None or sample.stamp == self._last_drained:
-            return []
-        self._last_drained = sample.stamp
-        return [sample]
 
     def _peek(self) -> Any:
         return self._read()
@@ -282,6 +394,7 @@ class Camera(Device):
     """A colour (optionally depth) camera. ``read()`` returns the newest frame, never waits for one."""
 
     kind = "camera"
+    sample_capacity = 64  # 2 s at 30 fps (a 640x480 colour frame is 0.9 MB)
 
     def __init__(self, name: str, clock: Clock, width: int, height: int) -> None:
         super().__init__(name, clock)

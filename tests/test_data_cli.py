@@ -27,7 +27,10 @@ def store(tmp_path):
         w.append("wrench/ft", k / 1000, force=np.array([np.sin(k / 50), 0.0, -1.0]), torque=np.zeros(3))
     for k in range(10):
         w.append("camera/cam", k / 5, color=np.full((12, 16, 3), 20 * k, dtype=np.uint8))
-    w.close()
+    # what dpaftg record keeps: per stream the samples a full capture queue dropped, the devices' counters
+    w.close(recording={"streams": {"wrench/ft": {"rows": 2000, "overflow": 0},
+                                   "camera/cam": {"rows": 10, "overflow": 3}},
+                       "devices": {"cam": {"start": {"frames": 100}, "end": {"frames": 113}}}})
     w2 = s.create_episode({"robot_order": ["a"], "dofs": [2], "control_hz": 60})
     w2.append("joints/a", 0.0, q=np.zeros(2), device_t=10.0)
     w2.append("joints/a", 0.005, q=np.zeros(2), device_t=10.005)
@@ -41,6 +44,7 @@ def test_info_reports_episodes_rates_gaps_and_the_incomplete_one(store, tmp_path
     text = capsys.readouterr().out
     assert "2 episodes (1 complete, 1 incomplete)" in text and "shapes square" in text
     assert "episode_000001  INCOMPLETE" in text
+    assert "recorded 10 of 13 delivered; 3 LOST (capture queue full)" in text
     info = json.loads(out.read_text())
     e0 = info["episode_info"][0]
     ctrl, ft, cam = e0["streams"]["control"], e0["streams"]["wrench/ft"], e0["streams"]["camera/cam"]
@@ -48,6 +52,7 @@ def test_info_reports_episodes_rates_gaps_and_the_incomplete_one(store, tmp_path
     assert ctrl["gap_at_s"] == [pytest.approx(49 / 60, abs=1e-4)]
     assert ft["rate_hz"] == pytest.approx(1000.0) and ft["gaps"] == 0
     assert cam["rate_hz"] == pytest.approx(5.0) and e0["duration_s"] == pytest.approx(119 / 60)
+    assert (cam["lost"], ft["lost"]) == (3, 0) and "LOST" not in text.split("wrench/ft")[1].split("\n")[0]
     assert info["episode_info"][1]["streams"]["joints/a"]["clock"] == "device"
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dpaftg_ctrl.drivers.fri import channel as ch_mod
-from dpaftg_ctrl.drivers.fri.channel import COUNTERS, EVENT_SLOT_BYTES, EVENT_SLOTS, RING, Channel
+from dpaftg_ctrl.drivers.fri.channel import COUNTERS, EVENT_SLOT_BYTES, EVENT_SLOTS, RING, SAMPLE_RING, Channel
 
 
 @pytest.fixture(params=[True, False], ids=["memfd", "anonymous"])
@@ -63,6 +63,41 @@ def test_reply_rings_keep_the_newest_in_order(ch):
         ch.record_reply(i * 1e-6, 0.0)
     p, _ = ch.ring_values()
     assert p.size == RING and p[0] == pytest.approx(5e-6) and p[-1] == pytest.approx((RING + 4) * 1e-6)
+
+
+def _push(ch, i):
+    ch.push_sample(float(i), 1e6 + i * 0.005, np.full(7, i), np.full(7, -i), None if i % 2 else np.full(7, 2.0 * i))
+
+
+def test_the_sample_ring_hands_over_every_joint_state_once(ch):
+    assert ch.sample_count == 0
+    rows, lost, nxt = ch.read_samples(0)
+    assert rows.shape == (0, 3 + 3 * 7) and lost == 0 and nxt == 0
+    for i in range(5):
+        _push(ch, i)
+    rows, lost, nxt = ch.read_samples(0)
+    assert lost == 0 and nxt == 5 and rows[:, ch_mod.SA_RX].tolist() == [0, 1, 2, 3, 4]
+    assert np.all(rows[:, 3:10] == np.arange(5)[:, None]) and np.all(rows[:, 10:17] == -np.arange(5)[:, None])
+    assert rows[:, ch_mod.SA_HAS_TAU].tolist() == [1, 0, 1, 0, 1] and np.all(rows[4, 17:] == 8.0)
+    assert ch.read_samples(nxt)[0].size == 0  # nothing new: nothing twice
+    for i in range(5, 8):
+        _push(ch, i)
+    rows, lost, nxt = ch.read_samples(nxt)
+    assert rows[:, 0].tolist() == [5, 6, 7] and lost == 0 and nxt == 8
+
+
+def test_a_reader_a_ring_behind_counts_what_was_overwritten(ch):
+    for i in range(SAMPLE_RING + 100):
+        _push(ch, i)
+    rows, lost, nxt = ch.read_samples(0)
+    # the oldest kept is the newest RING - 1 (the writer may be filling slot n - RING): the rest are lost, counted
+    assert len(rows) == SAMPLE_RING - 1 and lost == 101 and nxt == SAMPLE_RING + 100
+    assert rows[0, 0] == 101 and rows[-1, 0] == SAMPLE_RING + 99
+    assert np.all(np.diff(rows[:, 0]) == 1)
+    for i in range(SAMPLE_RING + 100, SAMPLE_RING + 110):
+        _push(ch, i)
+    rows, lost, nxt = ch.read_samples(nxt, limit=4)  # a capture queue of 4: the newest 4, 6 counted lost
+    assert rows[:, 0].tolist() == list(range(SAMPLE_RING + 106, SAMPLE_RING + 110)) and lost == 6
 
 
 def test_event_ring_overflow_is_counted_and_long_events_are_cut(ch):

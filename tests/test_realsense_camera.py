@@ -59,7 +59,10 @@ def test_playback_delivers_the_recorded_pixels_stamps_and_depth(recording):
 def test_a_silent_stream_is_reconnected(recording):
     with make_camera(recording, playback_repeat=False, frame_timeout=0.2) as cam:
         assert collect(cam, 0.6)  # the recording ends after 0.4 s ...
-        assert cam.health().errors["reconnects"] >= 1  # ... the driver restarted it
+        end = time.monotonic() + 5.0  # ... the driver restarts it 0.2 s later (later on a loaded machine)
+        while cam.health().errors["reconnects"] < 1 and time.monotonic() < end:
+            time.sleep(0.01)
+        assert cam.health().errors["reconnects"] >= 1
         before = cam.read().stamp
         time.sleep(0.1)
         assert cam.read().stamp > before

@@ -1,10 +1,10 @@
 """``dpaftg record`` against the device emulators: hand-guided arms (FRI monitoring only), every stream native.
 
 The cell is the lab cell with 64x48 camera images (the emulated RealSense clips are made at the configured
-size; full-size frames would only slow the test). Rates are not asserted against their nominal values (the
-emulators share this machine's cores): each stream is checked against what its device delivered, by the
-device's own counters, and FRI's samples by the controller's own time stamps (`dpaftg data info` prints the
-rates).
+size; full-size frames would only slow the test). Each stream is checked against what its device delivered
+(the device's own counters), FRI's samples by the controller's own time stamps, and, on a machine kept busy
+by other processes, every stream's row count against its configured rate x the episode's span (`dpaftg data
+info` prints the rates).
 """
 
 from __future__ import annotations
@@ -129,6 +129,56 @@ def test_a_button_started_episode_is_complete_with_every_stream_native(cell, tmp
     assert ctrl["wrench"].shape[1] == 6 and ctrl["gripper_cmd"].shape[1] == 1 and set(ctrl["phase"]) == {-1}
 
 
+# Every stream at its rate (issue 15), on a machine whose every core is kept busy by another process: the
+# rows of each stream within RATE_TOLERANCE of its configured rate x the episode's span, plus EDGE_SAMPLES (a
+# sample in flight at either end). Counted, not timed: the drivers hand over every sample through their
+# capture queues, so a recording thread that falls behind loses nothing; the emulators keep their schedules
+# (hardware has clocks of its own). Measured on a 2-core machine with 2 busy processes (docs/lab-
+# demonstrations.md): every stream within 1.5 % of rate x span, no sample lost.
+RATE_TOLERANCE = 0.05
+EDGE_SAMPLES = 3
+LOAD_S = 4.0
+
+
+def test_every_stream_is_recorded_at_its_rate_on_a_loaded_machine(cell, tmp_path, capsys):
+    store = tmp_path / "store"
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 2)]
+    try:
+        rc = main(["record", "--cell", str(cell), "--emulate", "--out", str(store), "--start", "now",
+                   "--duration", str(LOAD_S), "--episodes", "1"])
+    finally:
+        for b in burners:
+            b.kill()
+            b.wait(10)
+    out = capsys.readouterr().out
+    assert rc == 0 and "episode_000000: complete" in out and "LOST" not in out, out
+    ep = EpisodeStore(store, mode="r").read("episode_000000")
+    rec = ep.attrs["recording"]
+    span = rec["duration_s"]
+    assert span >= LOAD_S
+    rates = ep.attrs["configured_rates_hz"]
+    assert sorted(rates) == [s for s in STREAMS if s != "control"]
+    assert rates["joints/chisel_arm"] == 200 and rates["wrench/chisel_ft"] == 1000
+    assert rates["camera/global_left"] == 30 and rates["gripper/gripper"] == 100
+    report = {}
+    for stream, rate in rates.items():
+        rows = len(ep[stream]["t"])
+        expected = rate * span
+        report[stream] = f"{rows} rows, {rows / expected:.3f} of {rate:g} Hz x {span:.3f} s"
+        assert abs(rows - expected) <= RATE_TOLERANCE * expected + EDGE_SAMPLES, report
+        assert rec["streams"][stream]["overflow"] == 0, stream
+        assert np.all(np.diff(ep[stream]["t"]) >= 0), stream
+    print(report)
+    devices = rec["devices"]
+    for arm in ("chisel_arm", "gripper_arm"):
+        # every message of the controller, by its own clock: 5 ms apart, none missing, none twice
+        np.testing.assert_allclose(np.diff(ep[f"joints/{arm}"]["device_t"]), 0.005, atol=1e-6)
+        received = devices[arm]["end"]["received"] - devices[arm]["start"]["received"]
+        assert abs(len(ep[f"joints/{arm}"]["t"]) - received) <= 2
+    received = devices["chisel_ft"]["end"]["received"] - devices["chisel_ft"]["start"]["received"]
+    assert abs(len(ep["wrench/chisel_ft"]["t"]) - received) <= 2
+
+
 def test_keys_start_and_stop_and_a_kill_leaves_a_readable_store(cell, tmp_path):
     store = tmp_path / "store"
     proc = subprocess.Popen([sys.executable, "-m", "dpaftg_ctrl", "record", "--cell", str(cell), "--emulate",
@@ -169,6 +219,8 @@ def test_keys_start_and_stop_and_a_kill_leaves_a_readable_store(cell, tmp_path):
     w = ep["wrench/chisel_ft"]
     assert len(w["t"]) > 0 and np.all(np.isfinite(w["force"]))
     assert "joints/chisel_arm" in ep.streams and "control" not in ep.streams
+    j = ep["joints/chisel_arm"]  # drained up to the kill: the controller's messages, each once, 5 ms apart
+    assert len(j["t"]) > 0 and np.allclose(np.diff(j["device_t"]), 0.005, atol=1e-6)
     assert s.read("episode_000000").attrs["status"] == "complete"
 
 
@@ -195,3 +247,68 @@ def test_a_commanding_fri_session_is_refused():
 def test_a_simulated_cell_is_refused(capsys):
     assert main(["record", "--cell", "configs/cells/sim_pair.yaml", "--out", "/nonexistent/x"]) == 2
     assert "simulated cell" in capsys.readouterr().err
+
+
+def test_samples_a_full_capture_queue_dropped_are_counted_and_printed(capsys):
+    """A recorder that fell further behind than a device's capture queue holds: the samples dropped are in the
+    episode's summary and on the terminal, never silently missing."""
+    from types import SimpleNamespace
+
+    from dpaftg_ctrl.cli.record import _finish
+    from dpaftg_ctrl.clock import SimClock
+    from dpaftg_ctrl.devices import Robot
+    from dpaftg_ctrl.recording.native import NativeRecorder
+    from dpaftg_ctrl.types import JointState
+
+    class Arm(Robot):
+        sample_capacity = 4
+
+        def _open(self) -> None: ...
+
+        def _close(self) -> None: ...
+
+        def _read(self):
+            return None
+
+        def _command_velocity(self, qd) -> None: ...
+
+        def _stop(self) -> None: ...
+
+    class Writer:
+        name = "episode_000000"
+
+        def __init__(self) -> None:
+            self.rows: dict[str, list] = {}
+            self.attrs: dict = {}
+
+        def append(self, stream, t, **fields):
+            self.rows.setdefault(stream, []).append(t)
+
+        def add_event(self, event): ...
+
+        def set_attrs(self, **kw):
+            self.attrs.update(kw)
+
+        def flush(self, wait=True): ...
+
+        def close(self, complete=True, **kw):
+            self.attrs.update(kw, complete=complete)
+
+    clock = SimClock()
+    arm = Arm("arm", clock, 7, np.ones(7))
+    cell = SimpleNamespace(robots={"arm": arm}, force_sensors={}, cameras={}, grippers={}, clock=clock,
+                           config=SimpleNamespace(rates=SimpleNamespace(control_hz=60.0)), devices=lambda: [arm])
+    arm.connect()
+    writer = Writer()
+    rec = NativeRecorder(cell, writer, drain_hz=0.01)  # drains once at the start, then not for 100 s
+    rec.start()
+    for k in range(10):
+        clock.advance(0.01)
+        arm.samples.put(JointState(clock.now(), np.full(7, k * 1e-3), np.zeros(7)))  # the receive thread's put
+    _finish(rec, complete=True)
+    summary = writer.attrs["recording"]
+    assert summary["streams"]["joints/arm"] == {"rows": 4, "rate_hz": pytest.approx(100.0), "overflow": 6}
+    assert writer.attrs["complete"] and len(writer.rows["joints/arm"]) == 4
+    assert summary["devices"]["arm"]["end"]["capture_overflow"] == 6
+    assert "joints/arm 4 @ 100.0 Hz (LOST 6: capture queue full)" in capsys.readouterr().out
+    assert not arm.capturing  # the episode's end stops the capture

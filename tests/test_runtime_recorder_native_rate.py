@@ -42,6 +42,7 @@ class Writer:
 def test_every_drained_sample_is_recorded_once():
     sensor = QueueSensor()
     sensor.connect()
+    sensor.start_capture()
     writer = Writer()
     rec = TickRecorder(writer, ["arm"], ["ft"], [], {}, sensors={"ft": sensor})
     joints = {"arm": JointState(0.0, np.zeros(7), np.zeros(7))}
@@ -55,10 +56,13 @@ def test_every_drained_sample_is_recorded_once():
     assert len(writer.rows["control"]) == 3
 
 
-def test_default_drain_returns_only_new_samples():
+def test_default_drain_returns_every_captured_sample_once():
     sensor = QueueSensor()
     sensor.connect()
-    sensor._drain = ForceSensor._drain.__get__(sensor)  # the interface's default
-    sensor.queue = [Wrench.from_vector(0.1, np.zeros(6))]
-    assert len(sensor.drain()) == 1
+    sensor._drain = ForceSensor._drain.__get__(sensor)  # the interface's default: the capture queue
+    sensor.samples.put(Wrench.from_vector(0.0, np.zeros(6)))  # before the capture: not kept
+    assert sensor.drain() == [] and sensor.capturing  # the first drain starts the capture
+    for k in range(3):
+        sensor.samples.put(Wrench.from_vector(0.1 * (k + 1), np.zeros(6)))  # what a receive thread does
+    assert [w.stamp for w in sensor.drain()] == [0.1, 0.2, 0.30000000000000004]
     assert sensor.drain() == []

@@ -136,6 +136,7 @@ class MemSensor(ForceSensor):
     def step(self, dt: float) -> None:
         noise = self.world.rng.normal(0, 0.1, 6)
         self.latest.put(Wrench.from_vector(self.clock.now(), self.load + noise))
+        self.samples.put(self.latest.get())  # every sample, for drain() (the recorder's native-rate stream)
 
     def _read(self) -> Wrench | None:
         return self.latest.get()

@@ -8,7 +8,9 @@ on a pipe; ``q`` quits), by the gripper's button (``--button-can-id``), or with 
 ``--duration``. The store is the collect format (docs/lab-demonstrations.md; dpaftg_ctrl.recording.native).
 
 ``--emulate`` records against the emulators of ``dpaftg check-hw --emulate`` instead, the FRI emulators
-hand-guided along a slow motion of every joint (``emulate_fri_hand_guided``).
+hand-guided along a slow motion of every joint (``emulate_fri_hand_guided``); every emulator keeps its rate
+on its own schedule (a stall of its thread is made up for, as hardware with its own clock would), so that
+the recorded sample counts measure the drivers and the recorder.
 
 Exit status: 0 done; 1 a device failed; 2 refused (config, simulated cell, commanding session); 130 stopped by
 Ctrl-C or SIGTERM (an episode in progress is kept, marked incomplete).
@@ -60,8 +62,11 @@ def emulate_fri_hand_guided(config: Any, stack: contextlib.ExitStack, workdir: P
 
     q0 = config.initial_q if config.initial_q is not None else GUIDED_POSTURE
     port = _free_udp_port()
+    # catch_up_s: a stall of the emulator's thread (a loaded host) delays its cycles, it does not drop them,
+    # as the controller's real-time clock would not: the recorded rate is then the driver's and the recorder's
     emu = _resolve(FRI_EMULATOR)(("127.0.0.1", port), version=config.fri_version,
-                                 send_period_ms=config.send_period_ms, initial_q=q0, stage_cycles=3)
+                                 send_period_ms=config.send_period_ms, initial_q=q0, stage_cycles=3,
+                                 catch_up_s=1.0)
     emu.hand_guide(guided_motion(q0, seed=config.port))
     stack.enter_context(emu)
     return config.model_copy(update={"bind_host": "127.0.0.1", "port": port, "controller_host": "127.0.0.1"})
@@ -103,6 +108,8 @@ def _episode_attrs(cfg: Any, args: argparse.Namespace) -> dict[str, Any]:
         native[f"wrench/{s.name}"] = getattr(s, "rate_hz", None)
     for c in cfg.cameras:
         native[f"camera/{c.name}"] = getattr(c, "fps", None)
+    for g in cfg.grippers:
+        native[f"gripper/{g.name}"] = getattr(g, "encoder_rate_hz", None)
     return {
         "cell": cfg.name, "policy": "hand-guided", "seed": 0, "shape": args.shape, "operator": args.operator,
         "notes": args.notes, "source": "hand-guided", "robot_order": [r.name for r in cfg.robots],
@@ -260,7 +267,8 @@ def _session(cell: Any, cfg: Any, args: argparse.Namespace, keys: Any, button: A
 def _finish(rec: Any, complete: bool, **attrs: Any) -> None:
     name = rec.writer.name
     summary = rec.finish(complete=complete, **attrs)
-    rates = ", ".join(f"{s} {v['rows']} @ {v['rate_hz']:.1f} Hz" if v["rate_hz"] else f"{s} {v['rows']}"
+    rates = ", ".join((f"{s} {v['rows']} @ {v['rate_hz']:.1f} Hz" if v["rate_hz"] else f"{s} {v['rows']}")
+                      + (f" (LOST {v['overflow']}: capture queue full)" if v.get("overflow") else "")
                       for s, v in summary["streams"].items())
     state = "complete" if complete and "incomplete_reason" not in summary else "INCOMPLETE"
     print(f"{name}: {state}; {rates}", flush=True)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import json
 import sys
 import tempfile
@@ -111,8 +112,15 @@ def _run_cell(cfg: Any, commands: Any, mode: str, seed: int, speed: float) -> An
 
     duration = commands.duration / speed + 2.0 / cfg.rates.control_hz
     cell = Cell.from_config(cfg)
-    with cell:
+    with cell, contextlib.ExitStack() as stack:
         if not cfg.is_simulated:
+            # the runner collects and freezes the heap right before its first tick: a full collection here
+            # (0.15-0.2 s with torch and pybullet loaded) holds every driver's receive thread back, and the first
+            # tick found the F/T sample stale (a stop at tick 0). Collected and frozen now, before the wait for
+            # fresh samples, the runner's own collection has little left to do.
+            gc.collect()
+            gc.freeze()
+            stack.callback(gc.unfreeze)
             _wait_ready(cell, READY_TIMEOUT_S)
         if cfg.is_simulated:
             from dpaftg_ctrl.runtime.lockstep import LockstepRunner

@@ -2,10 +2,11 @@
 
 ``store_info``: per episode its status (complete, or why not), source, shape, operator, duration, and per
 stream the rows, the median rate, the span and the gaps (intervals longer than 1.5 median periods); for a
-hand-guided recording also how many of the samples its device delivered were recorded. ``plot_episode``: the
-joints of every arm, the chisel wrench with the task's phases shaded in the colours of the expert's force plot
-(the paper's five phases: approach, chiseling, gripper approach, chisel and peel, separation) where the
-episode is labelled, and a strip of camera frames; matplotlib with the Agg backend (no display needed).
+hand-guided recording also how many of the samples its device delivered were recorded, and how many a full
+capture queue dropped, if any. ``plot_episode``: the joints of every arm, the chisel wrench with the task's
+phases shaded in the colours of the expert's force plot (the paper's five phases: approach, chiseling, gripper
+approach, chisel and peel, separation) where the episode is labelled, and a strip of camera frames; matplotlib
+with the Agg backend (no display needed).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ __all__ = ["PHASE_COLORS", "episode_info", "plot_episode", "store_info"]
 # dpaftg sim's force_profile.png
 PHASE_COLORS = ("#dddddd", "#ffe0b0", "#c8e6ff", "#ffd0d8", "#d8f5d0")
 # a stream's device counter of delivered samples (dpaftg record keeps the devices' counters)
-_DELIVERED = {"joints": "received", "wrench": "received", "camera": "frames"}
+_DELIVERED = {"joints": "received", "wrench": "received", "camera": "frames", "gripper": "samples"}
 
 
 def episode_info(store: Any, name: str) -> dict[str, Any]:
@@ -31,12 +32,15 @@ def episode_info(store: Any, name: str) -> dict[str, Any]:
     a = ep.attrs
     streams = stream_rates(ep)
     devices = (a.get("recording") or {}).get("devices", {})
+    recorded = (a.get("recording") or {}).get("streams", {})
     for stream, row in streams.items():
         kind, _, dev = stream.partition("/")
         counter = _DELIVERED.get(kind)
         c = devices.get(dev)
         if counter and c and counter in c.get("end", {}) and counter in c.get("start", {}):
             row["delivered"] = int(c["end"][counter] - c["start"][counter])
+        if "overflow" in recorded.get(stream, {}):
+            row["lost"] = int(recorded[stream]["overflow"])  # dropped by a full capture queue
     spans = [r["end_s"] for r in streams.values() if "end_s" in r]
     duration = (streams["control"]["end_s"] - streams["control"]["start_s"]) if "control" in streams else (
         max(spans) - min(r["start_s"] for r in streams.values() if "start_s" in r) if spans else 0.0)
@@ -78,6 +82,8 @@ def format_info(info: dict[str, Any]) -> list[str]:
             elif "gaps" in r:
                 gaps = ", no gaps"
             got = f"; recorded {r['rows']} of {r['delivered']} delivered" if "delivered" in r else ""
+            if r.get("lost"):
+                got += f"; {r['lost']} LOST (capture queue full)"
             lines.append(f"    {stream:<24} {r['rows']:7d} rows {rate}  {span}{gaps}{got}")
     return lines
 

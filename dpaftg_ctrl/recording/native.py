@@ -2,19 +2,25 @@
 
 The hand-guided recording (``dpaftg record``, docs/lab-demonstrations.md): the arms move under the
 controller's own hand-guiding mode and FRI only monitors, so this recorder never calls ``command_velocity``,
-``stop`` or ``command`` on anything. One thread polls the devices (``poll_hz``, above every device's rate) and
-is the episode's only writer (EpisodeWriter is single-producer):
+``stop`` or ``command`` on anything. It does not poll: :meth:`NativeRecorder.start` starts every device's
+capture (dpaftg_ctrl.devices: each sample, as its driver receives it, goes into the device's bounded sample
+queue), and one thread drains the queues (``drain_hz``; the queues hold seconds, so the thread may fall far
+behind under load and still lose nothing) and is the episode's only writer (EpisodeWriter is
+single-producer):
 
-- ``joints/<robot>``: every distinct JointState (``q``, ``qd``, ``tau`` (NaN where not reported), ``device_t``,
-  the controller's own time stamp, NaN where none), at the robot's send rate (FRI: 200 Hz at 5 ms);
-- ``wrench/<sensor>``: every sample ``drain()`` returns (the F/T sensor's native rate);
-- ``camera/<name>``: every new frame's ``color`` (the camera's frame rate);
-- ``gripper/<name>``: every distinct GripperState (``width``, ``force``, ``grasped``);
+- ``joints/<robot>``: every JointState (``q``, ``qd``, ``tau`` (NaN where not reported), ``device_t``, the
+  controller's own time stamp, NaN where none), at the robot's send rate (FRI: 200 Hz at 5 ms);
+- ``wrench/<sensor>``: every F/T sample (the sensor's native rate);
+- ``camera/<name>``: every frame's ``color`` (the camera's frame rate);
+- ``gripper/<name>``: every GripperState (``width``, ``force``, ``grasped``; the ODrive's encoder rate);
 - the robots' events (``drain_events``: FRI session changes, quality) as the episode's events.
 
-Times are the samples' host stamps on the cell clock, less the episode's start (``clock_origin_s``). Rows are
-handed to storage every ``flush_s``, so a kill loses at most that much; the episode stays ``complete: false``
-(``status: recording``) until :meth:`finish` derives the ``control`` stream the datasets read and closes it.
+Each row is the sample's own host stamp on the cell clock, less the episode's start (``clock_origin_s``).
+Samples a full queue had to drop are counted by the device (``capture_overflow``) and reported per stream
+(``recording.streams.<stream>.overflow``, printed by ``dpaftg record`` and ``dpaftg data info``), never
+dropped silently. Rows are handed to storage every ``flush_s``, so a kill loses at most that much; the
+episode stays ``complete: false`` (``status: recording``) until :meth:`finish` derives the ``control`` stream
+the datasets read and closes it.
 
 ``control`` (the collect format, at the cell's control rate, on the span every robot covers): ``q`` interpolated
 from the joint streams, ``qd`` its difference, ``action`` = ``command`` = the joint-velocity commands that take
@@ -22,8 +28,9 @@ the arm from ``q[k]`` to ``q[k+1]`` (zero at the last tick), ``gripper_cmd`` the
 newest F/T sample at each tick, ``phase`` = ``skill`` = -1 (unlabelled).
 
 The devices' own counters (``health()``: samples received, commands sent, ...) are kept at the start and the
-end (``recording.devices``), so that a reader can tell the samples a device delivered from those recorded,
-and see that no position command left for an arm while it was guided.
+end (``recording.devices``), with the span from start to stop (``recording.duration_s``), so that a reader
+can tell the samples a device delivered from those recorded, and see that no position command left for an
+arm while it was guided.
 """
 
 from __future__ import annotations
@@ -32,12 +39,14 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 __all__ = ["NativeRecorder", "StreamCount", "stream_rates"]
+
+OVERFLOW = "capture_overflow"  # the device contract's counter of samples a full capture queue dropped
 
 
 @dataclass
@@ -57,46 +66,43 @@ class StreamCount:
         return (self.rows - 1) / (self.last - self.first) if self.rows > 1 and self.last > self.first else None
 
 
-@dataclass
-class _Poll:
-    """Bookkeeping of the poller thread."""
-
-    last: dict[str, Any] = field(default_factory=dict)
-    counts: dict[str, StreamCount] = field(default_factory=dict)
-    errors: dict[str, int] = field(default_factory=dict)
-
-
 class NativeRecorder:
     """Records a connected ``cell`` into ``writer`` (an EpisodeWriter) from :meth:`start` to :meth:`finish`."""
 
-    def __init__(self, cell: Any, writer: Any, *, poll_hz: float = 1000.0, flush_s: float = 0.5,
+    def __init__(self, cell: Any, writer: Any, *, drain_hz: float = 100.0, flush_s: float = 0.5,
                  on_poll: Callable[[], None] | None = None) -> None:
-        """``on_poll``: called once per poll on the recording thread (a trigger watching a device)."""
+        """``on_poll``: called once per drain on the recording thread (a trigger watching a device)."""
         self.cell = cell
         self.writer = writer
-        self.period = 1.0 / poll_hz
+        self.period = 1.0 / drain_hz
         self.flush_s = flush_s
         self.on_poll = on_poll
         self.t0 = math.nan
-        self._poll = _Poll()
+        self._counts: dict[str, StreamCount] = {}
+        self._errors: dict[str, int] = {}
         self._halt = threading.Event()
         self._thread: threading.Thread | None = None
         self._counters_start: dict[str, dict[str, float]] = {}
-        self._backlog: dict[str, list[Any]] = {}
         self.error: BaseException | None = None
         self._joints: dict[str, list[tuple[float, np.ndarray]]] = {r: [] for r in cell.robots}
         self._wrench: dict[str, list[tuple[float, np.ndarray]]] = {s: [] for s in cell.force_sensors}
         self._width: dict[str, list[tuple[float, float]]] = {g: [] for g in cell.grippers}
+        self._streams = ([(f"joints/{n}", d, self._joint_row) for n, d in cell.robots.items()]
+                         + [(f"wrench/{n}", d, self._wrench_row) for n, d in cell.force_sensors.items()]
+                         + [(f"camera/{n}", d, self._frame_row) for n, d in cell.cameras.items()]
+                         + [(f"gripper/{n}", d, self._gripper_row) for n, d in cell.grippers.items()])
 
     @property
     def counts(self) -> dict[str, StreamCount]:
-        return dict(self._poll.counts)
+        return dict(self._counts)
 
     def start(self) -> None:
+        # the capture first, then the origin: a sample stamped before it is no part of this episode; each
+        # device's counters are read after its capture started, so that "delivered" (counters) and
+        # "recorded" (rows) cover the same samples
+        for _, dev, _ in self._streams:
+            dev.start_capture()
         self.t0 = self.cell.clock.now()
-        # the backlog from before the start is not this episode's; each sensor's counters are read right after
-        # its drain, so that "delivered" (counters) and "recorded" (rows) cover the same samples
-        self._backlog = {n: [w for w in s.drain() if w.stamp >= self.t0] for n, s in self.cell.force_sensors.items()}
         self._counters_start = self._counters()
         self.writer.set_attrs(clock_origin_s=self.t0, status="recording")
         self._thread = threading.Thread(target=self._run, name="dpaftg-record", daemon=True)
@@ -110,7 +116,7 @@ class NativeRecorder:
                 self.poll_once()
                 if self.on_poll is not None:
                     self.on_poll()
-                if t_poll >= next_flush:  # the slow work twice a second, not every poll
+                if t_poll >= next_flush:  # the slow work twice a second, not every drain
                     self._events()
                     self.writer.flush(wait=False)
                     next_flush = t_poll + self.flush_s
@@ -121,39 +127,37 @@ class NativeRecorder:
             self.error = exc
 
     def poll_once(self) -> None:
-        """Read every device once and append what is new (the recording thread, or a test driving it)."""
-        cell, poll, w, t0 = self.cell, self._poll, self.writer, self.t0
-        for name, robot in cell.robots.items():
-            s = self._new(f"joints/{name}", robot.read)
-            if s is not None:
-                tau = s.tau if s.tau is not None else np.full(len(s.q), np.nan)
-                dev = math.nan if s.device_stamp is None else float(s.device_stamp)
-                w.append(f"joints/{name}", s.stamp - t0, q=s.q, qd=s.qd, tau=tau, device_t=dev)
-                self._joints[name].append((s.stamp - t0, np.array(s.q)))
-                poll.counts.setdefault(f"joints/{name}", StreamCount()).add(s.stamp - t0)
-        for name, sensor in cell.force_sensors.items():
+        """Drain every device once and append its samples (the recording thread, or a test driving it)."""
+        t0 = self.t0
+        for stream, dev, row in self._streams:
             try:
-                samples = self._backlog.pop(name, []) + sensor.drain()
+                samples = dev.drain()
             except Exception:
-                poll.errors[f"wrench/{name}"] = poll.errors.get(f"wrench/{name}", 0) + 1
+                self._errors[stream] = self._errors.get(stream, 0) + 1
                 continue
             for s in samples:
                 if s.stamp < t0:
                     continue
-                w.append(f"wrench/{name}", s.stamp - t0, force=s.force, torque=s.torque)
-                self._wrench[name].append((s.stamp - t0, s.as_vector()))
-                poll.counts.setdefault(f"wrench/{name}", StreamCount()).add(s.stamp - t0)
-        for name, cam in cell.cameras.items():
-            f = self._new(f"camera/{name}", cam.read)
-            if f is not None:
-                w.append(f"camera/{name}", f.stamp - t0, color=f.color)
-                poll.counts.setdefault(f"camera/{name}", StreamCount()).add(f.stamp - t0)
-        for name, grip in cell.grippers.items():
-            g = self._new(f"gripper/{name}", grip.read)
-            if g is not None:
-                w.append(f"gripper/{name}", g.stamp - t0, width=g.width, force=g.force, grasped=bool(g.grasped))
-                self._width[name].append((g.stamp - t0, g.width))
-                poll.counts.setdefault(f"gripper/{name}", StreamCount()).add(g.stamp - t0)
+                t = s.stamp - t0
+                row(stream, dev.name, t, s)
+                self._counts.setdefault(stream, StreamCount()).add(t)
+
+    def _joint_row(self, stream: str, name: str, t: float, s: Any) -> None:
+        tau = s.tau if s.tau is not None else np.full(len(s.q), np.nan)
+        dev = math.nan if s.device_stamp is None else float(s.device_stamp)
+        self.writer.append(stream, t, q=s.q, qd=s.qd, tau=tau, device_t=dev)
+        self._joints[name].append((t, np.array(s.q)))
+
+    def _wrench_row(self, stream: str, name: str, t: float, s: Any) -> None:
+        self.writer.append(stream, t, force=s.force, torque=s.torque)
+        self._wrench[name].append((t, s.as_vector()))
+
+    def _frame_row(self, stream: str, name: str, t: float, f: Any) -> None:
+        self.writer.append(stream, t, color=f.color)
+
+    def _gripper_row(self, stream: str, name: str, t: float, g: Any) -> None:
+        self.writer.append(stream, t, width=g.width, force=g.force, grasped=bool(g.grasped))
+        self._width[name].append((t, g.width))
 
     def _events(self) -> None:
         for robot in self.cell.robots.values():
@@ -162,23 +166,9 @@ class NativeRecorder:
                 for ev in drain():
                     self.writer.add_event({**ev.to_dict(), "stamp": ev.stamp - self.t0})
 
-    def _new(self, stream: str, read: Callable[[], Any]) -> Any:
-        """The device's newest sample if it is one this episode has not seen (and not from before its start)."""
-        try:
-            s = read()
-        except Exception:
-            self._poll.errors[stream] = self._poll.errors.get(stream, 0) + 1
-            return None
-        if s is None or s.stamp < self.t0:
-            return None
-        last = self._poll.last.get(stream)
-        if last is not None and (s is last or s.stamp == last.stamp):
-            return None
-        self._poll.last[stream] = s
-        return s
-
     def stop(self) -> None:
-        """Stop polling (the episode stays open); raises what the recording thread raised."""
+        """Stop draining (the episode stays open, the devices keep capturing); raises what the recording
+        thread raised."""
         self._halt.set()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
@@ -188,12 +178,22 @@ class NativeRecorder:
 
     def finish(self, complete: bool = True, **attrs: Any) -> dict[str, Any]:
         """Stop, derive ``control`` (when complete and every robot has samples) and close the episode."""
-        self.stop()
-        self.poll_once()  # what arrived since the thread's last poll
+        try:
+            self.stop()
+            duration = self.cell.clock.now() - self.t0
+            self.poll_once()  # what arrived since the thread's last drain
+        finally:
+            for _, dev, _ in self._streams:
+                dev.stop_capture()
         self._events()
         end = self._counters()
-        summary = {"streams": {k: {"rows": c.rows, "rate_hz": c.rate_hz} for k, c in sorted(self.counts.items())},
-                   "read_errors": dict(self._poll.errors),
+        streams: dict[str, dict[str, Any]] = {}
+        for stream, dev, _ in self._streams:
+            c = self._counts.get(stream, StreamCount())
+            lost = end.get(dev.name, {}).get(OVERFLOW, 0) - self._counters_start.get(dev.name, {}).get(OVERFLOW, 0)
+            streams[stream] = {"rows": c.rows, "rate_hz": c.rate_hz, "overflow": int(lost)}
+        summary = {"duration_s": duration, "streams": dict(sorted(streams.items())),
+                   "read_errors": dict(self._errors),
                    "devices": {n: {"start": self._counters_start.get(n, {}), "end": c} for n, c in end.items()}}
         if complete:
             why = self._write_control()

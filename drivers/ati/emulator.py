@@ -41,9 +41,15 @@ class AtiRdtEmulator:
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0, rate_hz: float = 1000.0, *,
                  counts_per_force: float = 1_000_000.0, counts_per_torque: float = 1_000_000.0,
-                 serve_xml: bool = True, http_port: int = 0, noise: float = 0.0, seed: int = 0) -> None:
+                 serve_xml: bool = True, http_port: int = 0, noise: float = 0.0, seed: int = 0,
+                 max_catch_up_s: float | None = None) -> None:
+        """``max_catch_up_s``: a stall of the emulator's thread up to this long (default 20 periods) is made
+        up for at once (the records it owed, in a burst, as a sensor with its own clock would have sent them);
+        a longer one is skipped (counted in ``skipped``), not burst."""
         self.host = host
         self.rate_hz = float(rate_hz)
+        self.max_catch_up_s = 20.0 / self.rate_hz if max_catch_up_s is None else float(max_catch_up_s)
+        self.skipped = 0  # records not sent because the emulator itself stalled longer than max_catch_up_s
         self.counts_per_force = counts_per_force
         self.counts_per_torque = counts_per_torque
         self.noise = noise
@@ -221,7 +227,8 @@ class AtiRdtEmulator:
             if now < next_t:
                 time.sleep(min(next_t - now, 0.05))
                 continue
-            if now - next_t > 20 * period:  # fell far behind (machine stalled): resynchronise, do not burst
+            if now - next_t > self.max_catch_up_s:  # fell far behind (machine stalled): resynchronise
+                self.skipped += int((now - next_t) / period)
                 next_t = now
             next_t += period
             with self._lock:
@@ -285,7 +292,9 @@ if __name__ == "__main__":
 
 def emulate_device(config: Any, stack: contextlib.ExitStack, workdir: Path) -> Any:
     """Start an emulator for ``config`` (an AtiNetFtConfig) on loopback; return the config pointing at it."""
-    emu = stack.enter_context(AtiRdtEmulator("127.0.0.1", 0, config.rate_hz, noise=0.02))
+    # a loaded host stalls the emulator's thread for tens of ms: it makes up for up to 1 s, like a sensor
+    # with a clock of its own (dpaftg record's sample counts, check-hw's rates)
+    emu = stack.enter_context(AtiRdtEmulator("127.0.0.1", 0, config.rate_hz, noise=0.02, max_catch_up_s=1.0))
     emu.set_load([0.5, -0.3, 4.0, 0.01, 0.02, -0.01])
     return config.model_copy(update={"host": "127.0.0.1", "port": emu.port, "bind_host": "127.0.0.1",
                                      "calibration_xml": emu.xml_url, "counts_per_force": None,

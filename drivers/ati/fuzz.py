@@ -60,6 +60,7 @@ class RdtTarget(FuzzTarget):
         sensor = AtiNetFtSensor(self.config, DeviceContext(SimClock()))
         sensor._calibration = Calibration(COUNTS_PER_N, COUNTS_PER_NM, "fuzz")
         sensor._sensor_ip = SENSOR_IP
+        sensor.samples.open()  # every published wrench kept, to be checked
         return sensor
 
     def generate(self, mut: Mutator) -> Case:
@@ -94,7 +95,6 @@ class RdtTarget(FuzzTarget):
         refused: RdtDecodeError | None = None
         for k, (source, data) in enumerate(datagrams):
             before = sensor.errors.snapshot()
-            published = len(sensor._native)
             sensor.handle_datagram(data, source, float(k) * 1e-3)
             after = sensor.errors.snapshot()
             records = len(data) // RECORD_SIZE if data and len(data) % RECORD_SIZE == 0 else 0
@@ -110,7 +110,7 @@ class RdtTarget(FuzzTarget):
                                            == before.get("malformed", 0) + before.get("foreign", 0) + 1):
                 raise FuzzCheckError(f"a datagram of {len(data)} bytes from {source} landed in {landed} "
                                      f"counters, expected {expected or 'malformed/foreign'}")
-            for wrench in list(sensor._native)[published:]:
+            for wrench in sensor.samples.drain():
                 values = np.concatenate([wrench.force, wrench.torque])
                 if not np.all(np.isfinite(values)) or np.abs(values).max() > self.bound:
                     raise FuzzCheckError(f"the driver published the wrench {values}")

@@ -2,7 +2,8 @@
 
 One receive thread per sensor reads RDT datagrams as they come (>= 1 kHz), checks their source and size,
 tracks ``rdt_sequence`` for loss, reordering and duplicates, converts counts to N and N m with the
-calibration, subtracts the software bias and publishes the newest :class:`~dpaftg_ctrl.types.Wrench`.
+calibration, subtracts the software bias and publishes the newest :class:`~dpaftg_ctrl.types.Wrench` (and,
+while a recorder captures, every one into the device's sample queue, for ``drain()``).
 A record whose status word has the error bit set is counted and not published: the stream then goes stale
 and the safety monitor stops the cell, rather than acting on a reading the sensor itself disowns.
 When records stop for ``restart_after`` seconds the start request is sent again (the sensor may have
@@ -36,8 +37,6 @@ DROP_COUNTERS = ("late", "duplicate", "implausible", "malformed", "foreign", "st
 TARE_WINDOW = 32  # raw samples averaged by a software tare
 
 
-NATIVE_QUEUE = 4096  # samples kept for drain(): 4 s at 1 kHz
-
 
 class AtiNetFtSensor(ForceSensor):
     def __init__(self, config: AtiNetFtConfig, context: DeviceContext) -> None:
@@ -46,7 +45,6 @@ class AtiNetFtSensor(ForceSensor):
         for name in COUNTERS:
             self.errors.inc(name, 0)
         self._latest: LatestSample[Wrench] = LatestSample()
-        self._native: deque[Wrench] = deque(maxlen=NATIVE_QUEUE)  # every sample, for drain()
         self._meter = StreamMeter()
         self._tracker = SequenceTracker(config.max_sequence_gap)
         self._recent_raw: deque[np.ndarray] = deque(maxlen=TARE_WINDOW)
@@ -180,7 +178,7 @@ class AtiNetFtSensor(ForceSensor):
             bias = self._bias
         wrench = Wrench.from_vector(now, raw - bias, frame=self.config.frame)
         self._latest.put(wrench)
-        self._native.append(wrench)
+        self.samples.put(wrench)
         self.errors.inc("received")
         self._meter.record(now)
         self._first_record.set()
@@ -196,13 +194,6 @@ class AtiNetFtSensor(ForceSensor):
     # -- ForceSensor --------------------------------------------------------------------------------
     def _read(self) -> Wrench | None:
         return self._latest.get()
-
-    def _drain(self) -> list[Wrench]:
-        out = []
-        with contextlib.suppress(IndexError):  # deque.popleft is atomic; the receive thread only appends
-            while True:
-                out.append(self._native.popleft())
-        return out
 
     def _latest_stamp(self) -> float | None:
         sample = self._latest.get()

@@ -33,6 +33,9 @@ class CanGripperConfig(GripperConfig):
     node_id: int = Field(0, ge=0, le=63)
     calibration: WidthCalibration = Field(default_factory=WidthCalibration)
     heartbeat_timeout: PositiveFloat = Field(0.25, description="missing heartbeat after this (s)")
+    encoder_rate_hz: PositiveFloat = Field(
+        100.0, description="rate of the node's cyclic encoder estimates, one GripperState each (set on the "
+                           "ODrive: axis0.config.can.encoder_msg_rate_ms = 1000 / this)")
     current_limit: PositiveFloat = Field(10.0, description="motor current limit (A)")
     grasp_current: PositiveFloat = Field(3.0, description="|Iq| above which an object is held (A)")
     force_per_amp: PositiveFloat = Field(8.0, description="jaw force per ampere of Iq (N/A), from a force gauge")

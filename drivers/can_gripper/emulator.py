@@ -50,8 +50,13 @@ class OdriveEmulator:
     def __init__(self, channel: str = "dpaftg-can", node_id: int = 0, interface: str = "virtual", *,
                  heartbeat_period: float = 0.1, feedback_period: float = 0.01, tick: float = 0.002,
                  position: float = 0.0, closing_direction: float = -1.0, position_gain: float = 25.0,
-                 contact_gain: float = 2.0) -> None:
+                 contact_gain: float = 2.0, max_catch_up_s: float = 1.0) -> None:
+        """The cyclic messages keep their rates on a fixed schedule (as the ODrive's own timers): a stall of
+        the emulator's thread up to ``max_catch_up_s`` is made up for at once, a longer one skipped
+        (``skipped`` feedback cycles)."""
         self.node_id = node_id
+        self.max_catch_up_s = float(max_catch_up_s)
+        self.skipped = 0
         self.heartbeat_period = heartbeat_period
         self.feedback_period = feedback_period
         self.tick = tick
@@ -207,13 +212,22 @@ class OdriveEmulator:
                 hb = Heartbeat(self.axis_error, int(self.axis_state), 0, abs(self.input_pos - self.pos) < 1e-3)
                 fb = (EncoderEstimates(self.pos, self.vel), Iq(self.iq, self.iq))
             if now >= next_hb:
-                next_hb = now + self.heartbeat_period
+                next_hb = self._next(next_hb, self.heartbeat_period, now)
                 if hb_on and not muted:
                     self._send(hb)
             if now >= next_fb:
-                next_fb = now + self.feedback_period
+                next_fb = self._next(next_fb, self.feedback_period, now, count=True)
                 if not muted:
                     self._send(*fb)
+
+    def _next(self, due: float, period: float, now: float, count: bool = False) -> float:
+        """The next due time of a cyclic message sent now for ``due``: one period on, or from now after a
+        stall longer than max_catch_up_s."""
+        if now - due > self.max_catch_up_s:
+            if count:
+                self.skipped += int((now - due) / period)
+            return now + period
+        return due + period
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -242,6 +256,7 @@ def emulate_device(config: Any, stack: contextlib.ExitStack, workdir: Path) -> A
     """Start an in-process ODrive emulator on a virtual bus for ``config``; return the config using that bus."""
     channel = f"dpaftg-emulated-{config.name}"
     emu = stack.enter_context(OdriveEmulator(channel, config.node_id, "virtual",
+                                             feedback_period=1.0 / config.encoder_rate_hz,
                                              position=config.calibration.open_position))
     emu.closing_direction = math.copysign(1.0, config.calibration.closed_position - config.calibration.open_position)
     return config.model_copy(update={"interface": "virtual", "channel": channel})

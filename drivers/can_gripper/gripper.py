@@ -3,9 +3,10 @@
 ``connect()`` opens the bus, waits for the node's heartbeat and encoder estimates, clears old errors, sets
 limits and position control, holds the current position and arms the axis (closed loop); it fails with a
 clear :class:`DeviceError` if the node does not arm within ``connect_timeout``. One receive thread decodes
-every frame: heartbeats (axis state and error), encoder estimates (published as a GripperState) and Iq (grip
-force). Frames of other nodes, requests, unhandled commands, malformed and error frames are counted, never
-raised. Commands are refused (DeviceError) while the heartbeat is missing or the axis is faulted or not armed.
+every frame: heartbeats (axis state and error), encoder estimates (published as a GripperState, and into the
+sample queue while a recorder captures) and Iq (grip force). Frames of other nodes, requests, unhandled
+commands, malformed and error frames are counted, never raised. Commands are refused (DeviceError) while the
+heartbeat is missing or the axis is faulted or not armed.
 """
 
 from __future__ import annotations
@@ -261,7 +262,9 @@ class CanGripper(Gripper):
         stalled_short = (target is not None and width - target > cfg.grasp_position_error
                          and abs(speed) < cfg.stall_speed and now - target_at > 0.1)
         grasped = armed and (abs(iq) >= cfg.grasp_current or stalled_short)
-        self._latest.put(GripperState(now, width, speed, force, grasped))
+        state = GripperState(now, width, speed, force, grasped)
+        self._latest.put(state)
+        self.samples.put(state)  # every state, for a recorder (drain)
         self._meter.record(now)
 
     # -- state ------------------------------------------------------------------------------------

@@ -13,6 +13,10 @@ regions:
   retry on a torn read.
 * counters (reply side, one writer each): the driver's error counters and reply statistics.
 * two rings of float64 (reply side): per reply, the decode-to-send time and the kernel-receive-to-send time.
+* the sample ring (reply side): every measured joint state, one slot per monitoring message (receive time,
+  controller time, q, qd, tau), so that a recorder gets each of them (``KukaFriRobot.drain``), not just the
+  newest. The writer fills a slot, then bumps the count; the reader copies the slots it has not seen and
+  counts those the writer may have overwritten meanwhile as lost (a reader more than a ring behind).
 * an event ring (reply side): JSON-encoded safety events in fixed slots (rare: state changes, quality, watchdog).
 
 The seqlocks rely on x86-64's store and load ordering (stores are not reordered with stores, loads not with
@@ -45,8 +49,8 @@ STAT_COUNTERS = ("received", "replies_sent", "position_commands_sent", "late_rep
 COUNTERS = ERROR_COUNTERS + STAT_COUNTERS
 
 # uint64 slots
-_U_CMD_VER, _U_STATE_VER, _U_EVENTS, _U_RING, _U_READY, _U_STOP, _U_SCHED, _U_PID = range(8)
-_U_COUNTERS = 8
+_U_CMD_VER, _U_STATE_VER, _U_EVENTS, _U_RING, _U_READY, _U_STOP, _U_SCHED, _U_PID, _U_SAMPLES = range(9)
+_U_COUNTERS = 9
 # control words
 READY_NOT_YET, READY_RUNNING, READY_EXITED = 0, 1, 2
 MODE_NONE, MODE_VELOCITY, MODE_STOP = 0, 1, 2
@@ -59,6 +63,9 @@ SCHED_FIFO_OK, SCHED_FIFO_DENIED, AFFINITY_OK, AFFINITY_DENIED, GC_FROZEN = 1, 2
 EVENT_SLOTS = 256
 EVENT_SLOT_BYTES = 1024
 RING = 1 << 17  # 131072 replies: 131 s at 1 ms
+SAMPLE_RING = 1 << 13  # 8192 joint states: 8 s at 1 ms, 41 s at 5 ms
+# a sample slot: [rx_time, device_time, has_tau, q, qd, tau]
+SA_RX, SA_DEVICE_TIME, SA_HAS_TAU = range(3)
 _EVENT_LEN = struct.Struct("<I")
 _SEQLOCK_TRIES = 2_000  # a state write takes ~20 us; past this the reader keeps its cached sample
 
@@ -96,8 +103,17 @@ class Layout:
         return start, start + 2 * RING
 
     @property
+    def sample_width(self) -> int:
+        return 3 + 3 * self.dof
+
+    @property
+    def sample_ring(self) -> tuple[int, int]:
+        start = self.rings[1]
+        return start, start + SAMPLE_RING * self.sample_width
+
+    @property
     def n_float(self) -> int:
-        return self.rings[1]
+        return self.sample_ring[1]
 
     @property
     def n_u64(self) -> int:
@@ -136,6 +152,8 @@ class Channel:
         r0, _ = lay.rings
         self.processing_ring = self.f[r0:r0 + RING]
         self.turnaround_ring = self.f[r0 + RING:r0 + 2 * RING]
+        q0, q1 = lay.sample_ring
+        self.sample_slots = self.f[q0:q1].reshape(SAMPLE_RING, lay.sample_width)
         self.counters = self.u[_U_COUNTERS:_U_COUNTERS + len(COUNTERS)]
         self._counter_index = {name: i for i, name in enumerate(COUNTERS)}
         self._events_read = 0
@@ -160,7 +178,8 @@ class Channel:
         self._cmd_seen = 0
 
     def close(self) -> None:
-        for name in ("u", "f", "events", "cmd", "state", "processing_ring", "turnaround_ring", "counters"):
+        for name in ("u", "f", "events", "cmd", "state", "processing_ring", "turnaround_ring", "sample_slots",
+                     "counters"):
             self.__dict__.pop(name, None)
         with contextlib.suppress(BufferError):  # a view still held somewhere: the map goes with the last one
             self._map.close()
@@ -272,6 +291,42 @@ class Channel:
         i = n % RING
         return (np.concatenate([self.processing_ring[i:], self.processing_ring[:i]]),
                 np.concatenate([self.turnaround_ring[i:], self.turnaround_ring[:i]]))
+
+    # -- joint samples (reply side writes, control side drains) ---------------------------------------
+    def push_sample(self, rx: float, device_time: float, q: np.ndarray, qd: np.ndarray,
+                    tau: np.ndarray | None) -> None:
+        """Reply side: one measured state into the next slot, then the count (readers see whole slots only)."""
+        i = int(self.u[_U_SAMPLES])
+        slot = self.sample_slots[i % SAMPLE_RING]
+        d = self.dof
+        slot[SA_RX] = rx
+        slot[SA_DEVICE_TIME] = device_time
+        slot[SA_HAS_TAU] = 0.0 if tau is None else 1.0
+        slot[3:3 + d] = q
+        slot[3 + d:3 + 2 * d] = qd
+        if tau is not None:
+            slot[3 + 2 * d:3 + 3 * d] = tau
+        self.u[_U_SAMPLES] = i + 1
+
+    @property
+    def sample_count(self) -> int:
+        """Joint states written so far (the index the next one gets)."""
+        return int(self.u[_U_SAMPLES])
+
+    def read_samples(self, start: int, limit: int | None = None) -> tuple[np.ndarray, int, int]:
+        """Control side: (the slots from index ``start`` on, oldest first, as rows, the newest ``limit`` at
+        most; how many of those were lost (beyond the limit, or overwritten before or while they were copied);
+        the index to read from next time)."""
+        n = self.sample_count
+        window = SAMPLE_RING - 1 if limit is None else max(1, min(int(limit), SAMPLE_RING - 1))
+        first = max(start, n - window)  # slot n - RING is the one the writer may be filling now
+        if first >= n:
+            return np.zeros((0, self.layout.sample_width)), max(0, n - start), n
+        idx = np.arange(first, n) % SAMPLE_RING
+        rows = self.sample_slots[idx]  # fancy indexing: a copy
+        after = self.sample_count
+        torn = min(n - first, max(0, after - SAMPLE_RING + 1 - first))  # overwritten while we copied
+        return rows[torn:], (first - start) + torn, n
 
     # -- events ---------------------------------------------------------------------------------------
     def push_event(self, record: dict[str, Any]) -> None:

@@ -117,6 +117,7 @@ class EmulatorLog:
     velocity_violations: int = 0
     position_commands: int = 0
     overruns: int = 0  # cycles the emulator itself started late by more than a period
+    caught_up: int = 0  # cycles sent late (catch_up_s) rather than skipped
     live_late: int = 0  # replies the live quality counted as not in time (nominal send + window)
     period_s: float = 0.005
     receive_multiplier: int = 1
@@ -210,7 +211,12 @@ class FriControllerEmulator:
     def __init__(self, client_address: tuple[str, int], *, version: str = "1", send_period_ms: float = 5.0,
                  receive_multiplier: int = 1, bind: tuple[str, int] = ("127.0.0.1", 0),
                  initial_q: np.ndarray | None = None, stage_cycles: int = 10, time_constant_s: float = 0.01,
-                 seed: int = 0) -> None:
+                 seed: int = 0, catch_up_s: float = 0.0) -> None:
+        """``catch_up_s``: 0 (the default) starts a cycle late by more than a period afresh (an overrun: the
+        cycles in between are never sent); above 0, cycles up to that late are still sent, each with its own
+        controller time stamp and joint state, as a controller with a real-time clock would have sent them
+        (``log.caught_up``; a stall longer than that is an overrun). The live quality judges each reply from
+        the message's actual send, so the emulator's own lateness is not the client's."""
         traits(version)  # validates
         if receive_multiplier < 1:
             raise ValueError("receive_multiplier must be >= 1")
@@ -219,6 +225,7 @@ class FriControllerEmulator:
         self.period_s = send_period_ms * 1e-3
         self.send_period_ms = send_period_ms
         self.receive_multiplier = receive_multiplier
+        self.catch_up_s = float(catch_up_s)
         self.stage_cycles = stage_cycles
         self.time_constant_s = time_constant_s
         self.dof = 7
@@ -333,14 +340,17 @@ class FriControllerEmulator:
             self._wait_until(next_t)
             now = time.perf_counter()
             with self._lock:
-                if now - next_t > self.period_s:
+                late = now - next_t > self.period_s
+                if late and now - next_t <= self.catch_up_s:
+                    self.log.caught_up += 1  # sent now, stamped and moved as of its own cycle
+                elif late:
                     self.log.overruns += 1
                     next_t = now
                 self._drain_replies()  # replies the kernel holds were received before this cycle: judge them first
                 self._expire(time.time())
-                self._step_model()
+                self._step_model(next_t)
                 self._advance_session()
-                self._send_monitoring(next_t)
+                self._send_monitoring(next_t, sent=now if late else None)
             next_t += self.period_s
 
     def _wait_until(self, deadline: float) -> None:
@@ -395,9 +405,10 @@ class FriControllerEmulator:
             self._pending.pop(seq)
             self._answered.append(False)
 
-    def _step_model(self) -> None:
+    def _step_model(self, cycle_t: float | None = None) -> None:
         if self._guide is not None and self.state != SessionState.COMMANDING_ACTIVE:
-            q = np.asarray(self._guide(time.perf_counter() - self._guide_t0), dtype=np.float64)
+            t = time.perf_counter() if cycle_t is None or not self.catch_up_s else cycle_t
+            q = np.asarray(self._guide(max(0.0, t - self._guide_t0)), dtype=np.float64)
             self._external_tau = 20.0 * (q - self.q) / self.period_s  # the push that moves a damped arm, N m
             self.q = q
             self.q_target = q.copy()
@@ -475,8 +486,11 @@ class FriControllerEmulator:
                              max(0.0, 1.0 - err / 0.05) if commanding else 0.0) if commanding else
             IpoData(tuple(ipo), None, None, None))
 
-    def _send_monitoring(self, now: float) -> None:
+    def _send_monitoring(self, now: float, sent: float | None = None) -> None:
+        """The cycle at ``now`` (its nominal time); ``sent``: when a caught-up cycle actually goes out."""
         msg = self._monitoring_message(now)
+        if sent is not None:
+            now = sent  # judged, delayed and logged from its actual send
         datagram = pack_datagram(encode_monitoring(msg, self.version, self.dof), self.version)
         log = self.log
         log.sent += 1

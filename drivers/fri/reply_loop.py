@@ -4,7 +4,8 @@ It owns the UDP socket, the :class:`~dpaftg_ctrl.drivers.fri.session.FriSession`
 :class:`~dpaftg_ctrl.drivers.fri.session.CommandIntegrator` (so the watchdog and the COMMANDING_ACTIVE rule
 live with the code that sends), and talks to ``KukaFriRobot`` only through a
 :class:`~dpaftg_ctrl.drivers.fri.channel.Channel`: it reads the newest velocity command (with its stamp) from it
-and writes the newest measured state, the session's health, counters, reply timings and events into it.
+and writes the newest measured state, every measured state (the sample ring), the session's health, counters,
+reply timings and events into it.
 
 Per datagram: ``recvmsg`` (with the kernel's receive stamp) -> host filter -> decode -> newest command ->
 ``session.handle`` -> encode (a template, :mod:`~dpaftg_ctrl.drivers.fri.fastpath`) -> ``sendto`` -> only then
@@ -260,6 +261,7 @@ class ReplyLoop:
         integ = self.integrator
         ch = self.ch
         st = ch.state
+        tau, t_sample = None, math.nan
         ch.begin_state()
         try:
             self._health_scalars(st, now)
@@ -282,11 +284,14 @@ class ReplyLoop:
                 if tau is not None:
                     st[self._tau] = tau
                 st[ch_mod.ST_RX] = t_rx
-                st[ch_mod.ST_DEVICE_TIME] = math.nan if t_dev is None else t_dev
+                t_sample = math.nan if t_dev is None else t_dev
+                st[ch_mod.ST_DEVICE_TIME] = t_sample
                 self._joint_count += 1
                 st[ch_mod.ST_JOINTS] = self._joint_count
         finally:
             ch.end_state()
+        if q is not None:  # every sample, not just the newest: the recorder drains them (KukaFriRobot.drain)
+            ch.push_sample(t_rx, t_sample, st[self._q], st[self._qd], None if tau is None else st[self._tau])
 
 
 # -- the reply process ---------------------------------------------------------------------------------

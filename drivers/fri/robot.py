@@ -6,10 +6,12 @@ session, the command integrator and its watchdog: by default in a process of its
 process``: its own interpreter and GIL, SCHED_FIFO where permitted), else in a thread of this process
 (``reply_loop: thread``). Either way this object only exchanges data with it through a shared-memory
 :class:`~dpaftg_ctrl.drivers.fri.channel.Channel`: ``command_velocity`` writes the newest joint-velocity target
-and its stamp, ``read`` / ``health`` / ``drain_events`` read the newest state, counters and events. Nothing a
-datagram contains can raise out of the loop: every fault is counted by name in ``health().errors``. Only the
-configured ``controller_host`` is answered (a datagram from any other sender is dropped and counted as
-``foreign_sender``), and the port is never shared with another socket (no ``SO_REUSEADDR``).
+and its stamp, ``read`` / ``health`` / ``drain_events`` read the newest state, counters and events, and
+``drain`` every measured state since the capture started (the channel's sample ring: the device contract's
+sample queue, kept where the samples arrive; samples overwritten before a drain count as
+``capture_overflow``). Nothing a datagram contains can raise out of the loop: every fault is counted by name in
+``health().errors``. Only the configured ``controller_host`` is answered (a datagram from any other sender is
+dropped and counted as ``foreign_sender``), and the port is never shared with another socket (no ``SO_REUSEADDR``).
 """
 
 from __future__ import annotations
@@ -111,6 +113,8 @@ class KukaFriRobot(Robot):
         self._last_cmd_stamp: float | None = None
         self._extra_events: list[SafetyEvent] = []
         self._loop_dead_reported = False
+        self._capture_next = 0  # the sample ring's index drain() reads from next
+        self._perf_offset: float | None = None  # cell clock - perf_counter, measured once per connection
 
     # -- lifecycle ------------------------------------------------------------------------------------
     @property
@@ -150,6 +154,7 @@ class KukaFriRobot(Robot):
         sock = self._bind()
         self._address = sock.getsockname()[:2]
         self._cache_joints, self._cache_sample = -1.0, None
+        self._perf_offset = None
         self._last_cmd_stamp = None
         self._loop_dead_reported = False
         try:
@@ -248,13 +253,49 @@ class KukaFriRobot(Robot):
             if not n > 0 or n == self._cache_joints:
                 return self._cache_sample
             sl = ch.layout.slices
-            stamp = self.clock.now() - max(0.0, time.perf_counter() - float(st[ch_mod.ST_RX]))
+            stamp = self._cell_time(float(st[ch_mod.ST_RX]))
             dev = float(st[ch_mod.ST_DEVICE_TIME])
             tau = st[sl["tau"]] if st[ch_mod.ST_HAS_TAU] == 1.0 else None
             self._cache_sample = JointState(stamp, st[sl["q"]], st[sl["qd"]], tau,
                                             None if math.isnan(dev) else dev)
             self._cache_joints = n
             return self._cache_sample
+
+    def _cell_time(self, perf: float) -> float:
+        """A reply-loop time (``time.perf_counter``, CLOCK_MONOTONIC in both processes) on the cell clock, by
+        one offset per connection: read() and drain() give one sample the same stamp, and consecutive samples
+        keep the spacing of their arrivals."""
+        off = self._perf_offset
+        if off is None:
+            before = time.perf_counter()
+            now = self.clock.now()
+            off = self._perf_offset = now - (before + time.perf_counter()) / 2
+        return perf + off
+
+    def _start_capture(self, capacity: int | None) -> None:
+        ch = self._channel
+        with self._read_lock:
+            self._capture_next = 0 if ch is None else ch.sample_count
+            # the flag, the capacity and the overflow count; the samples stay in the channel's ring
+            self.samples.open(capacity)
+
+    def _drain(self) -> list[JointState]:
+        ch = self._channel
+        if ch is None:
+            return []
+        with self._read_lock:
+            rows, lost, self._capture_next = ch.read_samples(self._capture_next, self.samples.capacity)
+            self.samples.lost(lost)
+            if not len(rows):
+                return []
+        d = self.dof
+        out = []
+        for r in rows:
+            dev = float(r[ch_mod.SA_DEVICE_TIME])
+            out.append(JointState(self._cell_time(float(r[ch_mod.SA_RX])), r[3:3 + d],
+                                  r[3 + d:3 + 2 * d], r[3 + 2 * d:3 + 3 * d] if r[ch_mod.SA_HAS_TAU] == 1.0 else None,
+                                  None if math.isnan(dev) else dev))
+        return out
 
     def _command_velocity(self, qd: np.ndarray) -> None:
         self._write_command(ch_mod.MODE_VELOCITY, np.asarray(qd, dtype=np.float64))

@@ -2,7 +2,8 @@
 
 One capture thread per camera waits on its own pipeline, copies colour (RGB8) and, when configured, depth
 (Z16, aligned to colour) into a :class:`Frame` stamped with the host receive time on the cell clock and
-the device time stamp (global time domain: the camera's clock mapped onto the host's). D415s are set to
+the device time stamp (global time domain: the camera's clock mapped onto the host's), published as the
+newest frame and, while a recorder captures, into the sample queue (``drain()``). D415s are set to
 their hardware sync role (master / slave). When no frame arrives for ``frame_timeout`` the pipeline is
 restarted, with a doubling back-off while the camera stays away. pyrealsense2 is imported only here, at
 connect time; a ``playback_file`` (a recording made by librealsense's recorder) replaces the device.
@@ -202,6 +203,7 @@ class RealsenseCamera(Camera):
             return
         latency = None if self.config.playback_file else global_latency(ts, host_unix, is_global)
         self._latest.put(frame)
+        self.samples.put(frame)  # every frame, for a recorder (drain)
         self.errors.inc("frames")
         self._meter.record(now, latency)
         self._policy.frame(now)

@@ -85,9 +85,15 @@ def record_synthetic(path: str | Path, width: int, height: int, fps: float, fram
     return path
 
 
+CLIP_S = 2.0  # the emulated camera's clip: a loop of N frames plays at fps x N / (N - 1) (+1.7 % at 2 s)
+
+
 def emulate_device(config: Any, stack: contextlib.ExitStack, workdir: Path) -> Any:
-    """Record a synthetic clip at ``config``'s size and rate; return the config playing it in a loop."""
-    frames = max(10, int(config.fps // 2))
-    path = record_synthetic(Path(workdir) / f"{config.name}.db3", config.width, config.height, config.fps, frames,
-                            depth=config.depth)
+    """Record a synthetic clip at ``config``'s size and rate (once per size, rate and depth in ``workdir``: the
+    cameras of a cell share it); return the config playing it in a loop."""
+    frames = max(10, round(config.fps * CLIP_S))
+    depth = "_depth" if config.depth else ""
+    path = Path(workdir) / f"synthetic_{config.width}x{config.height}_{config.fps:g}fps{depth}.db3"
+    if not path.is_file():
+        record_synthetic(path, config.width, config.height, config.fps, frames, depth=config.depth)
     return config.model_copy(update={"playback_file": str(path), "playback_repeat": True})

@@ -2,7 +2,10 @@
 
 Samples are made lazily from the world's state of the newest physics step (one object per step, so two reads
 without a step return the same object); a device reports nothing until the world has stepped after its
-``connect()``. Cameras render only when read, and at most once per physics step.
+``connect()``. Cameras render only when read, and at most once per physics step. While a recorder captures,
+every sample made goes to the device's sample queue (robots and grippers make one per control tick, at the
+world's sampling; cameras one per render); the F/T sensor drains its native rate from the world's per-step
+log instead.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ class _WorldDevice:
         if self._cache_step != key:
             self._cache = make()
             self._cache_step = key
+            self.samples.put(self._cache)  # type: ignore[attr-defined]
         return self._cache
 
     # A real device measures on its own clock whether or not anyone reads; so do these (cameras excepted:
@@ -185,12 +189,21 @@ class PybulletForceSensor(_WorldDevice, ForceSensor):
     def _tare(self) -> None:
         self.offset = self.chisel.sensor_frame() + self.bias
 
-    def drain(self) -> list[Wrench]:
-        """Every sample since the last call (native rate), from the world's per-step log."""
-        self._require_connected()
+    def _start_capture(self, capacity: int | None) -> None:
+        self._drained_step = self.world.step_count
+        self.samples.open(capacity)  # the flag, capacity and overflow count: the samples are the world's log
+
+    def _drain(self) -> list[Wrench]:
+        """Every sample since the last call (native rate), from the world's per-step log; steps the log no
+        longer holds (a drain more than its length late) count as ``capture_overflow``."""
         rot = self.chisel.rotation()
         history = self.chisel.history
         out = []
+        if history:
+            oldest = history[0][0]
+            a, b, d = self._drained_step + 1, min(oldest, self.world.step_count + 1), self.decimation
+            if b > a:  # the sample steps (multiples of the decimation) in [a, b)
+                self.samples.lost((b - 1) // d - (a - 1) // d)
         for step, sample in history:
             if step <= self._drained_step or step % self.decimation:
                 continue
@@ -199,6 +212,9 @@ class PybulletForceSensor(_WorldDevice, ForceSensor):
             out.append(self._make(sensor, self.world.time_at(step)))
         if history:
             self._drained_step = max(self._drained_step, history[-1][0])
+        if len(out) > self.samples.capacity:
+            self.samples.lost(len(out) - self.samples.capacity)
+            out = out[-self.samples.capacity:]
         return out
 
 

@@ -1,4 +1,7 @@
-"""In-memory reference implementations of the four interfaces (tests only: they exercise the suite)."""
+"""In-memory reference implementations of the four interfaces (tests only: they exercise the suite).
+
+Each publishes a sample per step: the newest for ``read()``, and into the capture queue (``self.samples``) for
+``drain()``, as a driver's receive thread does."""
 
 from __future__ import annotations
 
@@ -29,6 +32,7 @@ class MemoryRobot(Robot):
         self.q = self.q + self.qd * dt
         if self.connected:
             self.latest.put(JointState(self.clock.now(), self.q, self.qd))
+            self.samples.put(self.latest.get())
 
     def _read(self):
         return self.latest.get()
@@ -56,6 +60,7 @@ class MemoryForceSensor(ForceSensor):
     def step(self, dt: float) -> None:
         if self.connected:
             self.latest.put(Wrench.from_vector(self.clock.now(), self.load - self.bias))
+            self.samples.put(self.latest.get())
 
     def _read(self):
         return self.latest.get()
@@ -82,6 +87,7 @@ class MemoryCamera(Camera):
             img = np.full((self.height, self.width, 3), self.n % 255, dtype=np.uint8)
             self.latest.put(Frame(self.clock.now(), img, Intrinsics(self.width, self.height, 30, 30, 16, 12),
                                   frame_number=self.n))
+            self.samples.put(self.latest.get())
 
     def _read(self):
         return self.latest.get()
@@ -104,6 +110,7 @@ class MemoryGripper(Gripper):
         self.width += float(np.clip(self.target - self.width, -0.1 * dt, 0.1 * dt))
         if self.connected:
             self.latest.put(GripperState(self.clock.now(), self.width))
+            self.samples.put(self.latest.get())
 
     def _read(self):
         return self.latest.get()

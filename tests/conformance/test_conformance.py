@@ -152,3 +152,94 @@ def test_gripper_refuses_bad_commands_and_moves(gripper_harness: Harness):
             h.advance(1 / 60)
         assert abs(dev.read().width - target) < 0.1 * dev.max_width
         dev.stop()
+
+
+# -- capture: every sample, for a recorder (devices.py "Every sample") ---------------------------------------
+
+STAMP_TOL = 1e-6  # a driver may rebuild a sample for drain() (FRI: from its shared ring): same stamp, to rounding
+
+
+def _distinct_reads(h: Harness, n: int, timeout: float = 3.0, step: float = 0.01) -> dict[float, object]:
+    """Advance until ``read()`` has shown ``n`` distinct samples (by stamp); fail after ``timeout`` s."""
+    seen: dict[float, object] = {}
+    t = 0.0
+    while len(seen) < n:
+        if t > timeout:
+            raise AssertionError(f"{h.device.name}: {len(seen)} distinct samples within {timeout} s, wanted {n}")
+        h.advance(step)
+        t += step
+        s = h.device.read()
+        if s is not None:
+            seen.setdefault(s.stamp, s)
+    return seen
+
+
+def test_capture_needs_a_connected_device(any_harness: Harness):
+    dev = any_harness.device
+    with pytest.raises(DeviceNotConnectedError):
+        dev.start_capture()
+    with pytest.raises(DeviceNotConnectedError):
+        dev.drain()
+    dev.stop_capture()  # safe on a closed device
+    assert not dev.capturing
+
+
+def test_drain_hands_over_every_sample_once_in_order(any_harness: Harness):
+    """Every sample the device produced while capturing, oldest first, none twice, each with its own stamp:
+    at least every distinct sample that the newest-sample reads saw meanwhile (a recorder polling read()
+    keeps only those), and nothing dropped."""
+    h = any_harness
+    with h.device as dev:
+        wait_for_sample(h)
+        dev.start_capture()
+        assert dev.capturing
+        drained: list = []
+        seen = {}
+        for i in range(25):
+            h.advance(0.01)
+            s = dev.read()
+            if s is not None:
+                seen.setdefault(s.stamp, s)
+            if i % 3 == 2:
+                drained += dev.drain()
+        drained += dev.drain()
+        expected = next(t for base, t in SAMPLE_TYPES.items() if isinstance(dev, base))
+        assert len(drained) >= 2 and all(isinstance(s, expected) for s in drained)
+        stamps = np.array([s.stamp for s in drained])
+        assert np.all(np.diff(stamps) > 0), "drain() gave a sample twice or out of order"
+        read_after = [t for t in seen if t >= stamps[0] - STAMP_TOL and t <= stamps[-1] + STAMP_TOL]
+        missing = [t for t in read_after if np.abs(stamps - t).min() > STAMP_TOL]
+        assert not missing, f"samples read() showed but drain() never gave: {missing}"
+        assert len(drained) >= len(read_after)
+        assert dev.health().errors["capture_overflow"] == 0
+
+
+def test_a_full_capture_queue_counts_what_it_drops(any_harness: Harness):
+    h = any_harness
+    with h.device as dev:
+        wait_for_sample(h)
+        before = dev.health().errors["capture_overflow"]
+        assert isinstance(before, int)
+        dev.start_capture(capacity=2)
+        seen = _distinct_reads(h, 6)  # the first may be from before the capture: 5 at least were captured
+        got = dev.drain()
+        lost = dev.health().errors["capture_overflow"] - before
+        assert 1 <= len(got) <= 2
+        assert lost >= 3, f"{lost} samples counted as dropped by a queue of 2 that was given >= 5"
+        assert got[-1].stamp >= max(seen) - STAMP_TOL, "the queue kept older samples than the newest"
+
+
+def test_stop_capture_keeps_nothing_and_drain_starts_it_again(any_harness: Harness):
+    h = any_harness
+    with h.device as dev:
+        wait_for_sample(h)
+        dev.start_capture()
+        dev.stop_capture()
+        assert not dev.capturing
+        before = max(_distinct_reads(h, 2))
+        assert dev.drain() == [], "samples kept while not capturing"
+        assert dev.capturing  # drain() on a device not capturing starts it
+        _distinct_reads(h, 3)
+        got = dev.drain()
+        assert got and all(s.stamp > before - STAMP_TOL for s in got), "a sample from before the capture"
+    assert not dev.capturing  # close() ends the capture
