@@ -149,6 +149,9 @@ def lab_small(tmp_path_factory) -> Path:
     cfg = yaml.safe_load(Path(LAB).read_text())
     for cam in cfg["cameras"]:
         cam.update(width=64, height=48)
+    # the emulators share two cores with pytest (and, in the --hardware test, its process): a pause of theirs
+    # over the lab's 50 ms would stop the replay as stale, which is right on hardware but not what is tested here
+    cfg["safety"].update(stale_joint_s=0.2, stale_force_s=0.2)
     path = tmp_path_factory.mktemp("cell") / "lab_small.yaml"
     path.write_text(yaml.safe_dump(cfg))
     return path

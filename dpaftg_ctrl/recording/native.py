@@ -97,13 +97,14 @@ class NativeRecorder:
         return dict(self._counts)
 
     def start(self) -> None:
-        # the capture first, then the origin: a sample stamped before it is no part of this episode; each
-        # device's counters are read after its capture started, so that "delivered" (counters) and
-        # "recorded" (rows) cover the same samples
+        # the capture first, then the counters, then the origin: a sample stamped before the origin is no
+        # part of this episode. Reading the counters before the origin means a sample that arrives while
+        # they are read (health() of every device: tens of ms on a loaded machine) is counted as delivered
+        # and dropped as early, never recorded without being counted: recorded <= delivered holds
         for _, dev, _ in self._streams:
             dev.start_capture()
-        self.t0 = self.cell.clock.now()
         self._counters_start = self._counters()
+        self.t0 = self.cell.clock.now()
         self.writer.set_attrs(clock_origin_s=self.t0, status="recording")
         self._thread = threading.Thread(target=self._run, name="dpaftg-record", daemon=True)
         self._thread.start()
