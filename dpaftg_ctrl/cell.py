@@ -13,14 +13,14 @@ from typing import Any
 
 from dpaftg_ctrl.clock import Clock, SimClock, WallClock
 from dpaftg_ctrl.config.cell import CellConfig
-from dpaftg_ctrl.devices import Camera, Device, ForceSensor, Gripper, Robot
-from dpaftg_ctrl.registry import KINDS, DeviceContext, Registry, default_registry
+from dpaftg_ctrl.config.devices import DEVICE_SECTIONS, KINDS
+from dpaftg_ctrl.devices import Camera, Device, DeviceContext, ForceSensor, Gripper, Robot
+from dpaftg_ctrl.registry import Registry, default_registry
 
 __all__ = ["Cell", "CellError"]
 
 log = logging.getLogger(__name__)
 
-_SECTIONS = (("robot", "robots"), ("force_sensor", "force_sensors"), ("camera", "cameras"), ("gripper", "grippers"))
 _BASES: dict[str, type[Device]] = {"robot": Robot, "force_sensor": ForceSensor, "camera": Camera, "gripper": Gripper}
 
 
@@ -51,7 +51,7 @@ class Cell:
         registry = registry or default_registry()
         if clock is None:
             clock = SimClock() if cfg.is_simulated else WallClock()
-        context = DeviceContext(clock=clock, cell=cfg)
+        context = DeviceContext(clock=clock, cfg=cfg)
         wanted = set(kinds)
         unknown = wanted - set(KINDS)
         if unknown:
@@ -59,7 +59,7 @@ class Cell:
         devices: dict[str, dict[str, Device]] = {}
         built: list[Device] = []
         try:
-            for kind, section in _SECTIONS:
+            for section, kind in DEVICE_SECTIONS.items():
                 if kind not in wanted:
                     continue
                 devices[kind] = {}

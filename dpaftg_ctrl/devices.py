@@ -32,18 +32,23 @@ from __future__ import annotations
 
 import abc
 import threading
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Generic, TypeVar
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 import numpy as np
 
 from dpaftg_ctrl.clock import Clock
 from dpaftg_ctrl.types import Frame, GripperCommand, GripperState, JointState, Wrench, as_vector
 
+if TYPE_CHECKING:
+    from dpaftg_ctrl.config.cell import CellConfig
+    from dpaftg_ctrl.world import WorldHooks
+
 __all__ = [
     "Camera",
     "Device",
+    "DeviceContext",
     "DeviceError",
     "DeviceHealth",
     "DeviceNotConnectedError",
@@ -53,6 +58,34 @@ __all__ = [
     "LatestSample",
     "Robot",
 ]
+
+
+@dataclass
+class DeviceContext:
+    """What a driver factory gets besides its own config: the clock, the cell's config, shared resources.
+
+    ``shared(key, build)`` returns one object per key for the whole cell (the PyBullet world that all sim
+    devices live in, a CAN bus shared by several nodes); the cell closes each at the end. A simulated world
+    offers the runtime its hooks with ``offer_world`` (one world per cell).
+    """
+
+    clock: Clock
+    cfg: CellConfig | None = None
+    resources: dict[str, Any] = field(default_factory=dict)
+    world: WorldHooks | None = None
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def shared(self, key: str, build: Callable[[], Any]) -> Any:
+        with self._lock:
+            if key not in self.resources:
+                self.resources[key] = build()
+            return self.resources[key]
+
+    def offer_world(self, hooks: WorldHooks) -> None:
+        """Register the simulated world's hooks; a second, different world in one cell is refused."""
+        if self.world is not None and self.world is not hooks:
+            raise ValueError("a cell has one simulated world; another one offered its hooks")
+        self.world = hooks
 
 
 class DeviceError(RuntimeError):

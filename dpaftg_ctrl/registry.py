@@ -8,26 +8,25 @@ callable returning either. A config file only ever names a registered type, neve
 
 from __future__ import annotations
 
-import importlib
 import json
 import threading
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any
+
+from dpaftg_ctrl.config.devices import KINDS, Kind
+from dpaftg_ctrl.devices import DeviceContext
+from dpaftg_ctrl.refs import resolve
 
 if TYPE_CHECKING:
-    from dpaftg_ctrl.clock import Clock
-    from dpaftg_ctrl.config.cell import CellConfig
     from dpaftg_ctrl.config.devices import DeviceConfig
     from dpaftg_ctrl.devices import Device
 
-__all__ = ["ENTRY_POINT_GROUP", "LIMIT_ENTRY_POINT_GROUP", "DeviceContext", "DriverSpec", "Registry",
-           "default_registry", "limit_class", "limit_types"]
+__all__ = ["ENTRY_POINT_GROUP", "LIMIT_ENTRY_POINT_GROUP", "DriverSpec", "Registry", "default_registry",
+           "limit_class", "limit_types"]
 
-Kind = Literal["robot", "force_sensor", "camera", "gripper"]
-KINDS: tuple[Kind, ...] = ("robot", "force_sensor", "camera", "gripper")
 ENTRY_POINT_GROUP = "dpaftg.drivers"
 
 
@@ -43,16 +42,6 @@ class DriverSpec:
     config: str | type
     factory: str | Callable[..., Any]
     description: str = ""
-
-
-def _resolve(ref: str | Any) -> Any:
-    if not isinstance(ref, str):
-        return ref
-    module, _, attr = ref.partition(":")
-    obj = importlib.import_module(module)
-    for part in attr.split("."):
-        obj = getattr(obj, part)
-    return obj
 
 
 _SIM = "dpaftg_ctrl.drivers.sim"
@@ -75,26 +64,6 @@ BUILTIN_DRIVERS: tuple[DriverSpec, ...] = (
                "dpaftg_ctrl.drivers.can_gripper.gripper:CanGripper",
                "parallel gripper on an ODrive over CAN (CANSimple)"),
 )
-
-
-@dataclass
-class DeviceContext:
-    """What a driver factory gets besides its own config: the clock, the whole cell, shared resources.
-
-    ``shared(key, build)`` returns one object per key for the whole cell (e.g. the PyBullet world that all
-    sim devices live in, or a CAN bus shared by several nodes).
-    """
-
-    clock: Clock
-    cell: CellConfig | None = None
-    resources: dict[str, Any] = field(default_factory=dict)
-    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
-
-    def shared(self, key: str, build: Callable[[], Any]) -> Any:
-        with self._lock:
-            if key not in self.resources:
-                self.resources[key] = build()
-            return self.resources[key]
 
 
 class Registry:
@@ -135,13 +104,13 @@ class Registry:
             raise KeyError(f"no {kind} driver of type '{type_}'; registered: {self.types(kind)}") from None
 
     def config_class(self, kind: str, type_: str) -> type[DeviceConfig]:
-        return _resolve(self.spec(kind, type_).config)
+        return resolve(self.spec(kind, type_).config)
 
     def config_classes(self, kind: str) -> list[type[DeviceConfig]]:
         return [self.config_class(kind, t) for t in self.types(kind)]
 
     def create(self, config: DeviceConfig, context: DeviceContext) -> Device:
-        factory = _resolve(self.spec(config.kind, config.type).factory)
+        factory = resolve(self.spec(config.kind, config.type).factory)
         return factory(config, context)
 
 
@@ -175,7 +144,7 @@ BUILTIN_POLICIES: dict[str, str] = {
 def policy_factory(name: str) -> Callable[..., Any]:
     """Resolve a policy name (built-in or from the ``dpaftg.policies`` entry points) to its factory."""
     if name in BUILTIN_POLICIES:
-        return _resolve(BUILTIN_POLICIES[name])
+        return resolve(BUILTIN_POLICIES[name])
     for ep in entry_points(group=POLICY_ENTRY_POINT_GROUP):
         if ep.name == name:
             return ep.load()

@@ -9,12 +9,11 @@ import numpy as np
 import pytest
 
 from dpaftg_ctrl.clock import WallClock
-from dpaftg_ctrl.devices import DeviceError
+from dpaftg_ctrl.devices import DeviceContext, DeviceError
 from dpaftg_ctrl.drivers.ati.config import AtiNetFtConfig
 from dpaftg_ctrl.drivers.ati.emulator import AtiRdtEmulator
 from dpaftg_ctrl.drivers.ati.rdt import RECORD_SIZE, StatusBit, encode_record, encode_request
 from dpaftg_ctrl.drivers.ati.sensor import AtiNetFtSensor
-from dpaftg_ctrl.registry import DeviceContext
 
 LOAD = [1.5, -2.0, 30.0, 0.1, -0.2, 0.3]
 

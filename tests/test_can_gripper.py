@@ -10,12 +10,11 @@ import numpy as np
 import pytest
 
 from dpaftg_ctrl.clock import WallClock
-from dpaftg_ctrl.devices import DeviceError
+from dpaftg_ctrl.devices import DeviceContext, DeviceError
 from dpaftg_ctrl.drivers.can_gripper.cansimple import AxisState, Cmd, OdriveError, SetInputPos, arbitration_id
 from dpaftg_ctrl.drivers.can_gripper.config import CanGripperConfig, WidthCalibration
 from dpaftg_ctrl.drivers.can_gripper.emulator import OdriveEmulator
 from dpaftg_ctrl.drivers.can_gripper.gripper import CanGripper, WidthMap
-from dpaftg_ctrl.registry import DeviceContext
 from dpaftg_ctrl.types import GripperCommand
 
 _channels = itertools.count()

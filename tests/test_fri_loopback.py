@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 
 from dpaftg_ctrl.clock import WallClock
+from dpaftg_ctrl.devices import DeviceContext
 from dpaftg_ctrl.drivers.fri.config import KukaFriConfig
 from dpaftg_ctrl.drivers.fri.emulator import FriControllerEmulator
 from dpaftg_ctrl.drivers.fri.framing import pack_datagram
 from dpaftg_ctrl.drivers.fri.messages import ConnectionQuality, SessionState, encode_monitoring
 from dpaftg_ctrl.drivers.fri.robot import KukaFriRobot
-from dpaftg_ctrl.registry import DeviceContext
 from dpaftg_ctrl.types import Severity
 
 PERIOD_MS = 5.0
@@ -242,7 +242,7 @@ import sys, time
 from dpaftg_ctrl.clock import WallClock
 from dpaftg_ctrl.drivers.fri.config import KukaFriConfig
 from dpaftg_ctrl.drivers.fri.robot import KukaFriRobot
-from dpaftg_ctrl.registry import DeviceContext
+from dpaftg_ctrl.devices import DeviceContext
 robot = KukaFriRobot(KukaFriConfig(name="arm", port=int(sys.argv[1]), bind_host="127.0.0.1",
                                    controller_host="127.0.0.1"),
                      DeviceContext(WallClock()))

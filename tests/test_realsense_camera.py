@@ -8,11 +8,10 @@ import time
 import pytest
 
 from dpaftg_ctrl.clock import WallClock
-from dpaftg_ctrl.devices import DeviceError
+from dpaftg_ctrl.devices import DeviceContext, DeviceError
 from dpaftg_ctrl.drivers.realsense.camera import RealsenseCamera, import_pyrealsense2
 from dpaftg_ctrl.drivers.realsense.config import RealsenseConfig
 from dpaftg_ctrl.drivers.realsense.recording import record_synthetic
-from dpaftg_ctrl.registry import DeviceContext
 
 try:
     import_pyrealsense2()

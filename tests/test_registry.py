@@ -11,7 +11,8 @@ import pytest
 
 from dpaftg_ctrl.clock import SimClock
 from dpaftg_ctrl.config import ConfigError, parse_cell_config
-from dpaftg_ctrl.registry import BUILTIN_DRIVERS, DeviceContext, DriverSpec, Registry
+from dpaftg_ctrl.devices import DeviceContext
+from dpaftg_ctrl.registry import BUILTIN_DRIVERS, DriverSpec, Registry
 
 PLUGIN = textwrap.dedent('''
     from typing import Literal
@@ -110,3 +111,16 @@ def test_load_policy_refuses_what_is_not_a_policy(tmp_path):
         load_policy(tmp_path, None)
     with pytest.raises(ValueError, match="neither a checkpoint directory nor unknown policy 'nope'"):
         load_policy("nope", None)
+
+
+def test_references_resolve_to_what_they_name_and_refuse_what_is_not_one():
+    from dpaftg_ctrl.refs import resolve
+
+    assert resolve("dpaftg_ctrl.registry:Registry.types") is Registry.types
+    assert resolve(Registry) is Registry  # a table row may hold the object itself
+    with pytest.raises(ValueError, match="not a reference"):
+        resolve("dpaftg_ctrl.registry.Registry")
+    with pytest.raises(ModuleNotFoundError):
+        resolve("dpaftg_ctrl.no_such_module:x")
+    with pytest.raises(AttributeError):
+        resolve("dpaftg_ctrl.registry:NoSuchName")

@@ -9,9 +9,9 @@ BENCH = "dpaftg_ctrl.policies.baselines.bench:bench_baselines"
 
 
 def _run(args: argparse.Namespace) -> int:
-    from dpaftg_ctrl.registry import _resolve
+    from dpaftg_ctrl.refs import resolve
 
-    res = _resolve(BENCH)(args.cell, plans=args.plans, ticks=args.ticks,
+    res = resolve(BENCH)(args.cell, plans=args.plans, ticks=args.ticks,
                           names=tuple(args.policy) if args.policy else None)
     print(f"baselines on {res['cell']} (torch {res['torch']}, {res['threads']} threads), untrained weights:")
     for name, r in res["policies"].items():
@@ -20,7 +20,7 @@ def _run(args: argparse.Namespace) -> int:
               f"median {a['median']:8.1f} us  p99 {a['p99']:8.1f} us | payload {r['payload_shape']}, "
               f"{r['parameters'] / 1e6:.2f} M parameters")
     if args.train_step:
-        step = _resolve("dpaftg_ctrl.policies.baselines.bench:train_step_seconds")
+        step = resolve("dpaftg_ctrl.policies.baselines.bench:train_step_seconds")
         res["train_step"] = {}
         for name in res["policies"]:
             r = step(name, args.cell)

@@ -74,7 +74,8 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from dpaftg_ctrl.clock import WallClock
-    from dpaftg_ctrl.registry import DeviceContext, default_registry
+    from dpaftg_ctrl.devices import DeviceContext
+    from dpaftg_ctrl.registry import default_registry
 
     if args.duration <= 0 or not 0.1 <= args.period_ms <= 100:
         print("bench fri: --duration must be > 0 and --period-ms within 0.1-100", file=sys.stderr)

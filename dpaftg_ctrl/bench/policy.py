@@ -9,9 +9,9 @@ BENCH = "dpaftg_ctrl.policies.bench:bench_policy"
 
 
 def _run(args: argparse.Namespace) -> int:
-    from dpaftg_ctrl.registry import _resolve
+    from dpaftg_ctrl.refs import resolve
 
-    res = _resolve(BENCH)(args.cell, ticks=args.ticks, plans=args.plans, ddpm_plans=args.ddpm_plans,
+    res = resolve(BENCH)(args.cell, ticks=args.ticks, plans=args.plans, ddpm_plans=args.ddpm_plans,
                           ddim_steps=args.ddim_steps, planner_threads=args.threads, config=args.config)
     m, p = res["motion_tick_us"], res["planner_ms"]
     s = res["setup"]

@@ -12,30 +12,24 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any
-
-
-def _resolve(ref: str) -> Any:
-    import importlib
-
-    module, _, attr = ref.partition(":")
-    return getattr(importlib.import_module(module), attr)
 
 
 def _run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from dpaftg_ctrl.clock import WallClock
-    from dpaftg_ctrl.registry import DeviceContext, default_registry
+    from dpaftg_ctrl.devices import DeviceContext
+    from dpaftg_ctrl.refs import resolve
+    from dpaftg_ctrl.registry import default_registry
 
     registry = default_registry()
     spec = registry.spec("force_sensor", "ati_netft")  # the driver through the registry, the emulator by name
-    emulator_cls = _resolve("dpaftg_ctrl.drivers.ati.emulator:AtiRdtEmulator")
+    emulator_cls = resolve("dpaftg_ctrl.drivers.ati.emulator:AtiRdtEmulator")
     config_cls = registry.config_class("force_sensor", "ati_netft")
     with emulator_cls("127.0.0.1", 0, args.rate, noise=0.01) as emu:
         cfg = config_cls(name="bench_ft", robot="arm", host="127.0.0.1", port=emu.port, bind_host="127.0.0.1",
                          calibration_xml=emu.xml_url, rate_hz=args.rate)
-        sensor = _resolve(spec.factory)(cfg, DeviceContext(clock=WallClock()))
+        sensor = resolve(spec.factory)(cfg, DeviceContext(clock=WallClock()))
         stamps: list[float] = []
         with sensor:
             t0 = time.monotonic()

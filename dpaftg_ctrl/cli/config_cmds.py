@@ -29,8 +29,9 @@ def _check_config(args: argparse.Namespace) -> int:
             status = 2
             continue
         if not args.quiet:
-            kinds = ", ".join(f"{len(getattr(cfg, s))} {s}" for s in ("robots", "force_sensors", "cameras",
-                                                                        "grippers"))
+            from dpaftg_ctrl.config.devices import DEVICE_SECTIONS
+
+            kinds = ", ".join(f"{len(getattr(cfg, s))} {s}" for s in DEVICE_SECTIONS)
             print(f"{path}: ok: cell '{cfg.name}', {kinds}, control {cfg.rates.control_hz:g} Hz, "
                   f"planner {cfg.rates.planner_hz:g} Hz")
             from dpaftg_ctrl.robot_model import urdf_path

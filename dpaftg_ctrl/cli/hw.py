@@ -26,6 +26,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from dpaftg_ctrl.config.devices import DEVICE_SECTIONS
+from dpaftg_ctrl.refs import resolve
+
 __all__ = ["EMULATORS", "DeviceReport", "check_devices", "register"]
 
 # device type -> "module:function(config, exit_stack, workdir) -> config pointing at a started emulator"
@@ -43,13 +46,6 @@ RECOVERY_S = 0.3  # a device that reads bad at the end gets this long to show it
 POLL_HZ = 500.0
 
 
-def _resolve(ref: str) -> Any:
-    import importlib
-
-    module, _, attr = ref.partition(":")
-    return getattr(importlib.import_module(module), attr)
-
-
 def _free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -62,7 +58,7 @@ def emulate_fri(config: Any, stack: contextlib.ExitStack, workdir: Path) -> Any:
 
     port = _free_udp_port()
     q0 = np.array(config.initial_q) if config.initial_q is not None else np.zeros(7)
-    cls = _resolve(FRI_EMULATOR)
+    cls = resolve(FRI_EMULATOR)
     stack.enter_context(cls(("127.0.0.1", port), version=config.fri_version, send_period_ms=config.send_period_ms,
                             initial_q=q0, stage_cycles=3))
     return config.model_copy(update={"bind_host": "127.0.0.1", "port": port, "controller_host": "127.0.0.1"})
@@ -180,11 +176,12 @@ def _settled_health(dev: Any, rep: DeviceReport) -> Any:
 def check_devices(cell: Any, duration: float = 2.0, registry: Any = None) -> list[DeviceReport]:
     """Connect to every device of ``cell`` (a CellConfig), sample for ``duration`` s, close; one report each."""
     from dpaftg_ctrl.clock import WallClock
-    from dpaftg_ctrl.registry import DeviceContext, default_registry
+    from dpaftg_ctrl.devices import DeviceContext
+    from dpaftg_ctrl.registry import default_registry
 
     registry = registry or default_registry()
     clock = WallClock()
-    context = DeviceContext(clock=clock, cell=cell)
+    context = DeviceContext(clock=clock, cfg=cell)
     reports: dict[str, DeviceReport] = {}
     devices: dict[str, Any] = {}
     try:
@@ -237,13 +234,13 @@ def emulated_cell(cell: Any, stack: contextlib.ExitStack, workdir: Path,
     arms)."""
     emulators = EMULATORS if emulators is None else emulators
     updates: dict[str, tuple[Any, ...]] = {}
-    for section in ("robots", "force_sensors", "cameras", "grippers"):
+    for section in DEVICE_SECTIONS:
         out = []
         for cfg in getattr(cell, section):
             ref = emulators.get(cfg.type)
             if ref is None:
                 raise ValueError(f"no emulator for device type '{cfg.type}' ({cfg.name})")
-            out.append(_resolve(ref)(cfg, stack, workdir))
+            out.append(resolve(ref)(cfg, stack, workdir))
         updates[section] = tuple(out)
     return cell.model_copy(update=updates)
 
@@ -292,7 +289,7 @@ def _run(args: argparse.Namespace) -> int:
             print(f"check-hw: no device named {sorted(unknown)} in {args.cell}", file=sys.stderr)
             return 2
         cell = cell.model_copy(update={s: tuple(d for d in getattr(cell, s) if d.name in wanted)
-                                       for s in ("robots", "force_sensors", "cameras", "grippers")})
+                                       for s in DEVICE_SECTIONS})
     with contextlib.ExitStack() as stack:
         if args.emulate:
             workdir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="dpaftg-check-hw-")))

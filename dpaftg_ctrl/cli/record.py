@@ -56,11 +56,12 @@ def emulate_fri_hand_guided(config: Any, stack: contextlib.ExitStack, workdir: P
     """The FRI controller emulator of ``dpaftg check-hw --emulate``, in hand-guiding mode: the session held
     at MONITORING_READY, the joints moved by ``guided_motion`` from the arm's ``initial_q`` (else
     GUIDED_POSTURE)."""
-    from dpaftg_ctrl.cli.hw import FRI_EMULATOR, _free_udp_port, _resolve
+    from dpaftg_ctrl.cli.hw import FRI_EMULATOR, _free_udp_port
+    from dpaftg_ctrl.refs import resolve
 
     q0 = config.initial_q if config.initial_q is not None else GUIDED_POSTURE
     port = _free_udp_port()
-    emu = _resolve(FRI_EMULATOR)(("127.0.0.1", port), version=config.fri_version,
+    emu = resolve(FRI_EMULATOR)(("127.0.0.1", port), version=config.fri_version,
                                  send_period_ms=config.send_period_ms, initial_q=q0, stage_cycles=3)
     emu.hand_guide(guided_motion(q0, seed=config.port))
     stack.enter_context(emu)
@@ -180,9 +181,9 @@ def cmd_record(args: argparse.Namespace) -> int:
             return 2
         button = None
         if button_cfg is not None:
-            from dpaftg_ctrl.registry import _resolve
+            from dpaftg_ctrl.refs import resolve
 
-            button = _resolve("dpaftg_ctrl.drivers.can_gripper.button:open_button")(button_cfg, args.button_can_id)
+            button = resolve("dpaftg_ctrl.drivers.can_gripper.button:open_button")(button_cfg, args.button_can_id)
             stack.callback(button.close)
         keys = None
         if args.start != "now" or args.duration is None:

@@ -31,15 +31,15 @@ def _policy_key(path: str, overrides: list[str] | None = None) -> object:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from dpaftg_ctrl.registry import _resolve
+    from dpaftg_ctrl.refs import resolve
 
     trainer = BASELINE_TRAINER if _policy_key(args.config, args.overrides) in BASELINES else TRAINER
-    return int(_resolve(f"{trainer}:run")(args))
+    return int(resolve(f"{trainer}:run")(args))
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from dpaftg_ctrl.registry import _resolve
+    from dpaftg_ctrl.refs import resolve
 
     p = sub.add_parser("train", help="train a policy on demonstrations (DPA-FTG; the baselines dp, dp_force, rdp, bc)")
-    _resolve(f"{TRAINER}:add_arguments")(p)
+    resolve(f"{TRAINER}:add_arguments")(p)
     p.set_defaults(func=_run)

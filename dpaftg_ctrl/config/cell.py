@@ -16,6 +16,7 @@ from pydantic import Field, create_model
 from dpaftg_ctrl.config.base import StrictModel, validate_source
 from dpaftg_ctrl.config.bus import BusConfig
 from dpaftg_ctrl.config.devices import (
+    DEVICE_SECTIONS,
     CameraConfig,
     DeviceConfig,
     ForceSensorConfig,
@@ -34,8 +35,6 @@ from dpaftg_ctrl.config.yaml_source import YamlSource, load_yaml, parse_yaml
 from dpaftg_ctrl.registry import Registry, default_registry
 
 __all__ = ["CellConfig", "cell_model", "cell_schema", "load_cell_config", "parse_cell_config"]
-
-SECTIONS = {"robots": "robot", "force_sensors": "force_sensor", "cameras": "camera", "grippers": "gripper"}
 
 
 class CellConfig(StrictModel):
@@ -86,7 +85,7 @@ def _cell_model_for(registry: Registry) -> type[CellConfig]:
     fields: dict[str, Any] = {}
     bases = {"robot": RobotConfig, "force_sensor": ForceSensorConfig, "camera": CameraConfig,
              "gripper": GripperConfig}
-    for section, kind in SECTIONS.items():
+    for section, kind in DEVICE_SECTIONS.items():
         item = _device_field(registry, kind, bases[kind])
         fields[section] = (tuple[item, ...], ... if section == "robots" else ())
     return create_model("CellConfigModel", __base__=CellConfig, **fields)
@@ -109,7 +108,7 @@ def _semantic_faults(cfg: CellConfig, src: YamlSource, registry: Registry) -> li
     if not cfg.robots:
         faults.append(src.fault(("robots",), "a cell needs at least one robot"))
     seen: dict[str, tuple[str | int, ...]] = {}
-    for section in SECTIONS:
+    for section in DEVICE_SECTIONS:
         for i, dev in enumerate(getattr(cfg, section)):
             path = (section, i, "name")
             if dev.name in seen:

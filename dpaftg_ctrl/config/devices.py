@@ -6,15 +6,22 @@ A device entry in a cell file names a registered ``type``; the registry maps it 
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import ClassVar, Literal
 
 from pydantic import Field
 
 from dpaftg_ctrl.config.base import Pose, PositiveFloat, StrictModel
 
-__all__ = ["CameraConfig", "DeviceConfig", "ForceSensorConfig", "GripperConfig", "RobotConfig"]
+__all__ = ["DEVICE_SECTIONS", "KINDS", "CameraConfig", "DeviceConfig", "ForceSensorConfig", "GripperConfig", "Kind",
+           "RobotConfig"]
 
 NAME_PATTERN = r"^[A-Za-z][A-Za-z0-9_]*$"
+
+Kind = Literal["robot", "force_sensor", "camera", "gripper"]
+# the four device sections of a cell file and the kind each holds, in the order a cell builds and opens them
+DEVICE_SECTIONS: dict[str, Kind] = {"robots": "robot", "force_sensors": "force_sensor", "cameras": "camera",
+                                    "grippers": "gripper"}
+KINDS: tuple[Kind, ...] = tuple(DEVICE_SECTIONS.values())
 
 
 class DeviceConfig(StrictModel):

@@ -155,7 +155,9 @@ def format_first(src: YamlSource, path: tuple[str | int, ...]) -> str:
 def address_faults(cfg: CellConfig) -> list[tuple[str, list[tuple[Any, tuple[str | int, ...]]]]]:
     """Groups of (address, path) that must be unique, with what they are."""
     groups: dict[str, list[tuple[Any, tuple[str | int, ...]]]] = {}
-    for section in ("robots", "force_sensors", "cameras", "grippers"):
+    from dpaftg_ctrl.config.devices import DEVICE_SECTIONS
+
+    for section in DEVICE_SECTIONS:
         for i, dev in enumerate(getattr(cfg, section)):
             port = getattr(dev, "port", None)
             if dev.type == "kuka_fri":

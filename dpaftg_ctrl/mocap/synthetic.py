@@ -128,9 +128,9 @@ def take_from_episode(episode: Any, cell: Any, out: str | Path, *, rate_hz: floa
     clock plus ``host_offset_s``. The truth (``q``, ``tool``) is on the MoCap frames (joints interpolated
     linearly between the control ticks). ``c3d``: the markers as a C3D file (``take.c3d``; the calibration
     file then gives the marker layouts), instead of the Motive CSV."""
-    from dpaftg_ctrl.registry import _resolve
+    from dpaftg_ctrl.refs import resolve
 
-    link_poses = _resolve(SIM_KINEMATICS)
+    link_poses = resolve(SIM_KINEMATICS)
     rng = np.random.default_rng(seed)
     ctrl = episode["control"]
     t_ep = np.asarray(ctrl["t"], dtype=np.float64)

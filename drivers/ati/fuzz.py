@@ -15,6 +15,7 @@ import math
 import numpy as np
 
 from dpaftg_ctrl.clock import SimClock
+from dpaftg_ctrl.devices import DeviceContext
 from dpaftg_ctrl.drivers.ati.calibration import Calibration
 from dpaftg_ctrl.drivers.ati.config import AtiNetFtConfig
 from dpaftg_ctrl.drivers.ati.rdt import (
@@ -30,7 +31,6 @@ from dpaftg_ctrl.drivers.ati.rdt import (
 from dpaftg_ctrl.drivers.ati.sensor import AtiNetFtSensor
 from dpaftg_ctrl.fuzzing.mutate import Mutator
 from dpaftg_ctrl.fuzzing.target import Case, FuzzCheckError, FuzzTarget
-from dpaftg_ctrl.registry import DeviceContext
 
 __all__ = ["RdtTarget"]
 

@@ -19,8 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from dpaftg_ctrl.devices import DeviceError, ForceSensor, LatestSample
-from dpaftg_ctrl.registry import DeviceContext
+from dpaftg_ctrl.devices import DeviceContext, DeviceError, ForceSensor, LatestSample
 from dpaftg_ctrl.timing import StreamMeter
 from dpaftg_ctrl.types import Wrench
 

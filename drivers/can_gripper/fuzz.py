@@ -17,6 +17,7 @@ import struct
 import can
 
 from dpaftg_ctrl.clock import SimClock
+from dpaftg_ctrl.devices import DeviceContext
 from dpaftg_ctrl.drivers.can_gripper.cansimple import (
     MESSAGES,
     CanDecodeError,
@@ -37,7 +38,6 @@ from dpaftg_ctrl.drivers.can_gripper.config import CanGripperConfig
 from dpaftg_ctrl.drivers.can_gripper.gripper import COUNTERS, CanGripper
 from dpaftg_ctrl.fuzzing.mutate import Mutator
 from dpaftg_ctrl.fuzzing.target import Case, FuzzCheckError, FuzzTarget
-from dpaftg_ctrl.registry import DeviceContext
 
 __all__ = ["CanTarget"]
 

@@ -17,8 +17,7 @@ from typing import Any
 
 import can
 
-from dpaftg_ctrl.devices import DeviceError, Gripper, LatestSample
-from dpaftg_ctrl.registry import DeviceContext
+from dpaftg_ctrl.devices import DeviceContext, DeviceError, Gripper, LatestSample
 from dpaftg_ctrl.timing import StreamMeter
 from dpaftg_ctrl.types import GripperCommand, GripperState
 

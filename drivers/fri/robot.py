@@ -27,14 +27,13 @@ from typing import Any
 
 import numpy as np
 
-from dpaftg_ctrl.devices import DeviceError, ErrorCounters, Robot
+from dpaftg_ctrl.devices import DeviceContext, DeviceError, ErrorCounters, Robot
 from dpaftg_ctrl.drivers.fri import channel as ch_mod
 from dpaftg_ctrl.drivers.fri.channel import ERROR_COUNTERS, STAT_COUNTERS, Channel
 from dpaftg_ctrl.drivers.fri.config import KukaFriConfig
 from dpaftg_ctrl.drivers.fri.messages import ConnectionQuality, SessionState
 from dpaftg_ctrl.drivers.fri.reply_loop import ReplyLoop, ReplyLoopSpec, spec_to_json
 from dpaftg_ctrl.drivers.fri.session import IntegratorLimits
-from dpaftg_ctrl.registry import DeviceContext
 from dpaftg_ctrl.types import JointState, SafetyEvent, SafetyEventKind, Severity
 
 __all__ = ["KukaFriRobot"]
@@ -83,7 +82,7 @@ class KukaFriRobot(Robot):
         super().__init__(config.name, context.clock, model.dof, model.limits.qd_max)
         self.config = config
         self.version = config.fri_version
-        control_hz = context.cell.rates.control_hz if context.cell is not None else 60.0
+        control_hz = context.cfg.rates.control_hz if context.cfg is not None else 60.0
         self.control_period_s = 1.0 / control_hz
         margin = config.joint_limit_margin
         limits = IntegratorLimits(q_min=model.limits.q_min + margin, q_max=model.limits.q_max - margin,

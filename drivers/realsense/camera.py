@@ -16,8 +16,7 @@ import threading
 import time
 from typing import Any
 
-from dpaftg_ctrl.devices import Camera, DeviceError, LatestSample
-from dpaftg_ctrl.registry import DeviceContext
+from dpaftg_ctrl.devices import Camera, DeviceContext, DeviceError, LatestSample
 from dpaftg_ctrl.timing import StreamMeter
 from dpaftg_ctrl.types import Frame, Intrinsics
 

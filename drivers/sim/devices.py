@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pybullet as p
 
-from dpaftg_ctrl.devices import Camera, ForceSensor, Gripper, Robot
+from dpaftg_ctrl.devices import Camera, DeviceContext, ForceSensor, Gripper, Robot
 from dpaftg_ctrl.drivers.sim.config import (
     PybulletCameraConfig,
     PybulletForceSensorConfig,
@@ -22,7 +22,6 @@ from dpaftg_ctrl.drivers.sim.config import (
     PybulletRobotConfig,
 )
 from dpaftg_ctrl.drivers.sim.world import PybulletWorld, get_world
-from dpaftg_ctrl.registry import DeviceContext
 from dpaftg_ctrl.types import Frame, GripperCommand, GripperState, Intrinsics, JointState, Wrench
 
 __all__ = ["PybulletCamera", "PybulletForceSensor", "PybulletGripper", "PybulletRobot"]
@@ -74,7 +73,7 @@ class PybulletRobot(_WorldDevice, Robot):
         Robot.__init__(self, config.name, context.clock, self.arm.model.dof, self.arm.qd_max)
         self.config = config
         self.disturbance = self.world.sim.command_disturbance
-        self._command_dt = 1.0 / context.cell.rates.control_hz if context.cell is not None else 1.0 / 60.0
+        self._command_dt = 1.0 / context.cfg.rates.control_hz if context.cfg is not None else 1.0 / 60.0
         self._dist_key: tuple[int, int] | None = None
         self._dist = np.zeros(self.dof)
         self._dist_rng = np.random.default_rng(0)

@@ -195,9 +195,9 @@ def get_world(context: Any, workpiece: Workpiece | None = None) -> PybulletWorld
     """The cell's one world, built on first use and registered in ``context.resources``."""
 
     def build() -> PybulletWorld:
-        if context.cell is None:
+        if context.cfg is None:
             raise ValueError("pybullet devices need the cell config in their DeviceContext")
-        world = PybulletWorld(context.cell, context.clock, workpiece)
+        world = PybulletWorld(context.cfg, context.clock, workpiece)
         world.register(context.resources)
         return world
 

@@ -8,10 +8,10 @@ from contextlib import contextmanager
 from harness import Harness, HarnessFactory
 
 from dpaftg_ctrl.clock import WallClock
+from dpaftg_ctrl.devices import DeviceContext
 from dpaftg_ctrl.drivers.ati.config import AtiNetFtConfig
 from dpaftg_ctrl.drivers.ati.emulator import AtiRdtEmulator
 from dpaftg_ctrl.drivers.ati.sensor import AtiNetFtSensor
-from dpaftg_ctrl.registry import DeviceContext
 
 
 @contextmanager

@@ -9,10 +9,10 @@ from contextlib import contextmanager
 from harness import Harness, HarnessFactory
 
 from dpaftg_ctrl.clock import WallClock
+from dpaftg_ctrl.devices import DeviceContext
 from dpaftg_ctrl.drivers.can_gripper.config import CanGripperConfig
 from dpaftg_ctrl.drivers.can_gripper.emulator import OdriveEmulator
 from dpaftg_ctrl.drivers.can_gripper.gripper import CanGripper
-from dpaftg_ctrl.registry import DeviceContext
 
 _channels = itertools.count()
 

@@ -9,10 +9,10 @@ from contextlib import contextmanager
 from harness import Harness, HarnessFactory
 
 from dpaftg_ctrl.clock import WallClock
+from dpaftg_ctrl.devices import DeviceContext
 from dpaftg_ctrl.drivers.fri.config import KukaFriConfig
 from dpaftg_ctrl.drivers.fri.emulator import FriControllerEmulator
 from dpaftg_ctrl.drivers.fri.robot import KukaFriRobot
-from dpaftg_ctrl.registry import DeviceContext
 
 
 def _free_udp_port() -> int:

@@ -8,7 +8,8 @@ from harness import Harness, HarnessFactory
 
 from dpaftg_ctrl.clock import SimClock
 from dpaftg_ctrl.config import parse_cell_config
-from dpaftg_ctrl.registry import DeviceContext, default_registry
+from dpaftg_ctrl.devices import DeviceContext
+from dpaftg_ctrl.registry import default_registry
 
 _BASE = """
 name: conformance_sim

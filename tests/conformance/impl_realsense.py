@@ -14,8 +14,7 @@ import pytest
 from harness import Harness, HarnessFactory
 
 from dpaftg_ctrl.clock import WallClock
-from dpaftg_ctrl.devices import DeviceError
-from dpaftg_ctrl.registry import DeviceContext
+from dpaftg_ctrl.devices import DeviceContext, DeviceError
 
 _recording: dict[str, Path] = {}
 
