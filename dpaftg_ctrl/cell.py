@@ -1,23 +1,27 @@
 """Cell assembly: the devices of one cell config, built through the registry and opened together.
 
-A :class:`Cell` owns the cell's clock, its :class:`~dpaftg_ctrl.registry.DeviceContext` (shared resources such
-as the simulated world, which registers its ``stepper`` and ``task_context`` there) and one device per config
-entry. It never imports a concrete driver: every device comes from ``Registry.create``.
+A :class:`Cell` owns the cell's clock, its :class:`~dpaftg_ctrl.devices.DeviceContext` (shared resources, and
+the simulated world's :class:`~dpaftg_ctrl.world.WorldHooks` where there is one) and one device per config
+entry. It never imports a concrete driver: every device comes from ``Registry.create``. The runtime reads the
+world's hooks only through the cell's accessors below.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Iterable, Mapping
-from typing import Any
+from collections.abc import Iterable, Mapping
+from typing import TYPE_CHECKING, Any
 
 from dpaftg_ctrl.clock import Clock, SimClock, WallClock
 from dpaftg_ctrl.config.cell import CellConfig
-from dpaftg_ctrl.config.devices import DEVICE_SECTIONS, KINDS
+from dpaftg_ctrl.config.devices import DEVICE_SECTIONS, KINDS, DeviceConfig
 from dpaftg_ctrl.devices import Camera, Device, DeviceContext, ForceSensor, Gripper, Robot
 from dpaftg_ctrl.registry import Registry, default_registry
 
-__all__ = ["Cell", "CellError"]
+if TYPE_CHECKING:
+    from dpaftg_ctrl.world import Stepper, TaskSignalsView, WorldHooks
+
+__all__ = ["Cell", "CellError", "build_device"]
 
 log = logging.getLogger(__name__)
 
@@ -65,14 +69,9 @@ class Cell:
                 devices[kind] = {}
                 for dev_cfg in getattr(cfg, section):
                     try:
-                        dev = registry.create(dev_cfg, context)
-                    except Exception as exc:
-                        raise CellError(f"cell '{cfg.name}': cannot build {kind} '{dev_cfg.name}' "
-                                        f"(type {dev_cfg.type}): {exc}") from exc
-                    if not isinstance(dev, _BASES[kind]):
-                        raise CellError(f"cell '{cfg.name}': driver '{dev_cfg.type}' built a "
-                                        f"{type(dev).__name__} for {kind} '{dev_cfg.name}', not a "
-                                        f"{_BASES[kind].__name__}")
+                        dev = build_device(dev_cfg, context, registry)
+                    except CellError as exc:
+                        raise CellError(f"cell '{cfg.name}': {exc}") from exc.__cause__
                     devices[kind][dev_cfg.name] = dev
                     built.append(dev)
         except BaseException:
@@ -116,21 +115,38 @@ class Cell:
         return list(self.grippers)
 
     @property
-    def stepper(self) -> Any | None:
+    def world(self) -> WorldHooks | None:
+        """The simulated world's hooks, None on hardware."""
+        return self.context.world
+
+    @property
+    def stepper(self) -> Stepper | None:
         """The simulated world's stepper (``advance(dt)``), None on hardware."""
-        return self.context.resources.get("stepper")
+        world = self.context.world
+        return world.stepper if world is not None else None
+
+    def reset_world(self, seed: int) -> None:
+        """A new episode of the simulated world for ``seed`` (robots home, a new draw); nothing on hardware."""
+        if self.context.world is not None:
+            self.context.world.reset(seed)
 
     def task_context(self) -> dict[str, Any]:
         """What a human demonstrator knows of the task (from the sim world), ``{}`` when nothing offers it."""
-        provider: Callable[[], Mapping[str, Any]] | None = self.context.resources.get("task_context")
-        return dict(provider()) if provider is not None else {}
+        world = self.context.world
+        return dict(world.task_context()) if world is not None else {}
 
     def hidden_parameters(self) -> dict[str, Any]:
-        """Hidden task parameters for the episode record (``resources['task_hidden']``), never for policies."""
-        provider = self.context.resources.get("task_hidden")
-        if provider is None:
-            return {}
-        return dict(provider() if callable(provider) else provider)
+        """Hidden task parameters for the episode record (bond strengths, the workpiece), never for
+        policies; ``{}`` on hardware."""
+        world = self.context.world
+        return dict(world.task_hidden()) if world is not None else {}
+
+    def task_signals(self) -> TaskSignalsView:
+        """The simulated world's task signals now; a cell without a world has none (CellError)."""
+        world = self.context.world
+        if world is None:
+            raise CellError(f"cell '{self.name}' has no simulated world, so no task signals")
+        return world.task_signals()
 
     # -- lifecycle --------------------------------------------------------------------------------
     @property
@@ -166,6 +182,7 @@ class Cell:
         for dev in reversed(self.devices()):
             _quiet_close(dev)
         _close_resources(self.context)
+        self.context.world = None
         self._connected = False
 
     def __enter__(self) -> Cell:
@@ -174,6 +191,22 @@ class Cell:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def build_device(config: DeviceConfig, context: DeviceContext, registry: Registry | None = None) -> Device:
+    """The device of ``config`` from its driver's factory (not connected); CellError names the device when
+    the factory fails or builds something that is not a device of the config's kind."""
+    registry = registry or default_registry()
+    kind = config.kind
+    try:
+        dev = registry.factory(kind, config.type)(config, context)
+    except Exception as exc:
+        raise CellError(f"cannot build {kind} '{config.name}' (type {config.type}): {exc}") from exc
+    base = _BASES.get(kind)
+    if base is None or not isinstance(dev, base):
+        raise CellError(f"driver '{config.type}' built a {type(dev).__name__} for {kind} '{config.name}', not a "
+                        f"{base.__name__ if base is not None else 'device'}")
+    return dev
 
 
 def _quiet_close(dev: Device) -> None:

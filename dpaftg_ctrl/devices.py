@@ -42,7 +42,7 @@ from dpaftg_ctrl.clock import Clock
 from dpaftg_ctrl.types import Frame, GripperCommand, GripperState, JointState, Wrench, as_vector
 
 if TYPE_CHECKING:
-    from dpaftg_ctrl.config.cell import CellConfig
+    from dpaftg_ctrl.config.cell_config import CellConfig
     from dpaftg_ctrl.world import WorldHooks
 
 __all__ = [

@@ -17,12 +17,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from dpaftg_ctrl.config.devices import KINDS, Kind
-from dpaftg_ctrl.devices import DeviceContext
 from dpaftg_ctrl.refs import resolve
 
 if TYPE_CHECKING:
     from dpaftg_ctrl.config.devices import DeviceConfig
-    from dpaftg_ctrl.devices import Device
 
 __all__ = ["ENTRY_POINT_GROUP", "LIMIT_ENTRY_POINT_GROUP", "DriverSpec", "Registry", "default_registry",
            "limit_class", "limit_types"]
@@ -109,9 +107,10 @@ class Registry:
     def config_classes(self, kind: str) -> list[type[DeviceConfig]]:
         return [self.config_class(kind, t) for t in self.types(kind)]
 
-    def create(self, config: DeviceConfig, context: DeviceContext) -> Device:
-        factory = resolve(self.spec(config.kind, config.type).factory)
-        return factory(config, context)
+    def factory(self, kind: str, type_: str) -> Callable[..., Any]:
+        """The driver's device factory, ``factory(config, context) -> Device`` (imported now);
+        ``dpaftg_ctrl.cell.build_device`` calls it and checks what it built."""
+        return resolve(self.spec(kind, type_).factory)
 
 
 _default: Registry | None = None

@@ -93,7 +93,8 @@ def test_a_non_finite_action_stops_the_cell_as_a_policy_error(env):
 
 
 def test_separation_terminates_with_the_completion_reward(env):
-    real = env.session.resources["task_signals"]
+    hooks = env.session.cell.context.world
+    real = hooks.task_signals
     # the world's signals, reporting a separated sheet from the fifth tick on (reaching it takes ~10 s)
     ticks = {"n": 0}
 
@@ -102,7 +103,7 @@ def test_separation_terminates_with_the_completion_reward(env):
         sig = real()
         return dataclasses.replace(sig, separated=True) if sig.t > 5 / 60 else sig
 
-    env.session.resources["task_signals"] = separated_after_five
+    env.session.cell.context.world = dataclasses.replace(hooks, task_signals=separated_after_five)
     try:
         env.reset(seed=4)
         for _ in range(60):
@@ -110,7 +111,7 @@ def test_separation_terminates_with_the_completion_reward(env):
             if terminated or truncated:
                 break
     finally:
-        env.session.resources["task_signals"] = real
+        env.session.cell.context.world = hooks
     assert terminated and not truncated and "abort_reason" not in info, str(info)
     m = info["metrics"]
     assert m["completed"] and m["outcome"] in ("success", "unsafe_completion")

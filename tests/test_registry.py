@@ -66,7 +66,7 @@ def test_entry_point_driver_is_registered_and_validates(tmp_path, monkeypatch):
                             registry=reg)  # a hardware robot: its safety section must be there
     assert cfg.robots[0].speed == 2.0
     clock = SimClock()
-    assert reg.create(cfg.robots[0], DeviceContext(clock, cfg)) == ("demo-robot", "arm", clock)
+    assert reg.factory("robot", "demo_robot")(cfg.robots[0], DeviceContext(clock, cfg)) == ("demo-robot", "arm", clock)
     with pytest.raises(ConfigError, match=r"robots\[0\]\.speed"):
         parse_cell_config("name: c\nrobots:\n  - {name: arm, type: demo_robot, speed: fast}\n", registry=reg)
 

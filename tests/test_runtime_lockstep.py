@@ -216,9 +216,9 @@ def test_episode_record_streams_and_attrs() -> None:
 
 def test_runner_refuses_to_run_without_a_shield_or_a_world() -> None:
     cell = make_cell(clock=SimClock())
-    cell.context.resources.pop("stepper")
+    cell.context.world = None  # the world's hooks gone: nothing steps the cell
     r = LockstepRunner(cell, SinePolicy(), safety_filter=ClipFilter(), monitor=ForceMonitor())
-    with pytest.raises(RuntimeError, match="stepper"):
+    with pytest.raises(RuntimeError, match="needs a simulated world"):
         r.run_episode(1.0)
     with pytest.raises(ValueError, match="planner_latency"):
         LockstepRunner(cell, SinePolicy(), safety_filter=ClipFilter(), monitor=ForceMonitor(),

@@ -28,6 +28,7 @@ from dpaftg_ctrl.types import (
     Severity,
     Wrench,
 )
+from dpaftg_ctrl.world import WorldHooks
 
 VEL_LIMIT = 1.5
 
@@ -74,16 +75,24 @@ class MemWorld:
     def task_context(self) -> dict[str, Any]:
         return {"edge_xyz": [0.5, 0.0, 0.01]}
 
+    def task_hidden(self) -> dict[str, Any]:
+        return {}
+
+    def task_signals(self) -> Any:
+        raise NotImplementedError("the memory world has no task")
+
     def close(self) -> None:
         self.closed = True
 
 
 def _world(ctx: Any) -> MemWorld:
-    world = ctx.shared("world", lambda: MemWorld(ctx.clock))
-    ctx.resources.setdefault("stepper", world)
-    ctx.resources.setdefault("episode_reset", world.episode_reset)
-    ctx.resources.setdefault("task_context", world.task_context)
-    return world
+    def build() -> MemWorld:
+        world = MemWorld(ctx.clock)
+        ctx.offer_world(WorldHooks(world, world.episode_reset, world.task_context, world.task_hidden,
+                                   world.task_signals))
+        return world
+
+    return ctx.shared("world", build)
 
 
 class MemRobot(Robot):

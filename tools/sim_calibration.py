@@ -93,8 +93,8 @@ def geometry_check(cell: str, seeds: list[int], max_duration: float) -> dict[str
 
     square = SimSession(cell, "expert", "square")
     try:
-        square.resources["episode_reset"](0)
-        square_context = square.resources["task_context"]()
+        square.cell.reset_world(0)
+        square_context = square.cell.task_context()
     finally:
         square.close()
     out: dict[str, Any] = {}

@@ -73,6 +73,7 @@ def _pct(values: Any, q: float, scale: float = 1e6) -> float | None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from dpaftg_ctrl.cell import build_device
     from dpaftg_ctrl.clock import WallClock
     from dpaftg_ctrl.devices import DeviceContext
     from dpaftg_ctrl.registry import default_registry
@@ -85,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     extra = {} if args.reply_priority is None else {"reply_priority": args.reply_priority}
     cfg = cfg_cls(name="bench_arm", port=port, bind_host="127.0.0.1", controller_host="127.0.0.1",
                   fri_version=args.version, send_period_ms=args.period_ms, reply_loop=args.reply_loop, **extra)
-    robot = default_registry().create(cfg, DeviceContext(WallClock()))
+    robot = build_device(cfg, DeviceContext(WallClock()))
     load_s = args.control_load_ms * 1e-3
     load_avg = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:

@@ -93,7 +93,7 @@ def run_trace(session: Any, seed: int, *, max_duration: float, planner_latency: 
     inner = cell.force_sensors[sensor]
     tap = WrenchTap(inner)
     cell.force_sensors[sensor] = tap
-    signals_of = session.resources["task_signals"]
+    signals_of = cell.task_signals
     robots = list(cell.robots)
     trace = Trace(dt=1.0 / cell.config.rates.control_hz)
     n_events = 0

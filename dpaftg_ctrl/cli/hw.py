@@ -175,11 +175,10 @@ def _settled_health(dev: Any, rep: DeviceReport) -> Any:
 
 def check_devices(cell: Any, duration: float = 2.0, registry: Any = None) -> list[DeviceReport]:
     """Connect to every device of ``cell`` (a CellConfig), sample for ``duration`` s, close; one report each."""
+    from dpaftg_ctrl.cell import build_device
     from dpaftg_ctrl.clock import WallClock
     from dpaftg_ctrl.devices import DeviceContext
-    from dpaftg_ctrl.registry import default_registry
 
-    registry = registry or default_registry()
     clock = WallClock()
     context = DeviceContext(clock=clock, cfg=cell)
     reports: dict[str, DeviceReport] = {}
@@ -188,7 +187,7 @@ def check_devices(cell: Any, duration: float = 2.0, registry: Any = None) -> lis
         for cfg in cell.devices():
             rep = reports[cfg.name] = DeviceReport(cfg.name, cfg.kind, cfg.type)
             try:
-                dev = registry.create(cfg, context)
+                dev = build_device(cfg, context, registry)
                 dev.connect()
             except Exception as exc:
                 rep.error = f"{type(exc).__name__}: {exc}"

@@ -107,11 +107,10 @@ class SimSession:
         self.cell.connect()
         self.planner_latency = planner_latency
         self.shield = shield
-        self.resources = self.cell.context.resources
 
     @property
     def shape(self) -> str:
-        return self.resources["task_hidden"]().get("workpiece", self.cfg.simulation.workpiece)
+        return self.cell.hidden_parameters().get("workpiece", self.cfg.simulation.workpiece)
 
     def runner(self, recorder: Any = None) -> Any:
         """The LockstepRunner of this session's cell, policy, shield and planner latency."""
@@ -123,7 +122,7 @@ class SimSession:
 
     def trace(self) -> EpisodeTrace:
         """An empty trace of this session's next episode (what the metrics score)."""
-        return EpisodeTrace(self.resources["task_signals"], self.policy)
+        return EpisodeTrace(self.cell.task_signals, self.policy)
 
     def run(self, seed: int, max_duration: float = 40.0, recorder: Any = None, video_every: int = 0,
             video_camera: str | None = None) -> EpisodeOutcome:

@@ -1,4 +1,4 @@
-"""The cell config: robots, force sensors, cameras, grippers, rates, safety limits, bus, runtime, simulation.
+"""Loading the cell config (:class:`~dpaftg_ctrl.config.cell_config.CellConfig`, re-exported here).
 
 ``load_cell_config(path)`` reads a YAML file with the safe loader, validates it into typed models and refuses
 it with every fault's file, line and key path (:class:`ConfigError`) before anything moves.
@@ -13,12 +13,11 @@ from typing import Annotated, Any, Union
 
 from pydantic import Field, create_model
 
-from dpaftg_ctrl.config.base import StrictModel, validate_source
-from dpaftg_ctrl.config.bus import BusConfig
+from dpaftg_ctrl.config.base import validate_source
+from dpaftg_ctrl.config.cell_config import CellConfig
 from dpaftg_ctrl.config.devices import (
     DEVICE_SECTIONS,
     CameraConfig,
-    DeviceConfig,
     ForceSensorConfig,
     GripperConfig,
     RobotConfig,
@@ -26,49 +25,12 @@ from dpaftg_ctrl.config.devices import (
 from dpaftg_ctrl.config.envelope import safety_faults, unique_address_faults
 from dpaftg_ctrl.config.errors import ConfigError, ConfigFault
 from dpaftg_ctrl.config.overrides import apply_overrides
-from dpaftg_ctrl.config.rates import RatesConfig, integer_ratio
-from dpaftg_ctrl.config.runtime import RuntimeConfig
-from dpaftg_ctrl.config.safety import SafetyConfig
-from dpaftg_ctrl.config.simulation import SimulationConfig
+from dpaftg_ctrl.config.rates import integer_ratio
 from dpaftg_ctrl.config.user_limits import user_limit_faults
 from dpaftg_ctrl.config.yaml_source import YamlSource, load_yaml, parse_yaml
 from dpaftg_ctrl.registry import Registry, default_registry
 
 __all__ = ["CellConfig", "cell_model", "cell_schema", "load_cell_config", "parse_cell_config"]
-
-
-class CellConfig(StrictModel):
-    """Typed cell config. Device lists hold the drivers' own config classes (subclasses of the bases)."""
-
-    name: str = Field(pattern=r"^[A-Za-z][A-Za-z0-9_\-]*$")
-    description: str = ""
-    rates: RatesConfig = Field(default_factory=RatesConfig)
-    robots: tuple[RobotConfig, ...]
-    force_sensors: tuple[ForceSensorConfig, ...] = ()
-    cameras: tuple[CameraConfig, ...] = ()
-    grippers: tuple[GripperConfig, ...] = ()
-    safety: SafetyConfig = Field(default_factory=SafetyConfig)
-    bus: BusConfig = Field(default_factory=BusConfig)
-    runtime: RuntimeConfig = Field(default_factory=RuntimeConfig)
-    simulation: SimulationConfig | None = None
-
-    # -- convenience ------------------------------------------------------------------------------
-    def devices(self) -> list[DeviceConfig]:
-        return [*self.robots, *self.force_sensors, *self.cameras, *self.grippers]
-
-    def robot(self, name: str) -> RobotConfig:
-        for r in self.robots:
-            if r.name == name:
-                return r
-        raise KeyError(f"no robot named '{name}' in cell '{self.name}'")
-
-    @property
-    def robot_names(self) -> list[str]:
-        return [r.name for r in self.robots]
-
-    @property
-    def is_simulated(self) -> bool:
-        return any(d.type == "pybullet" for d in self.devices())
 
 
 def _device_field(registry: Registry, kind: str, base: type) -> Any:

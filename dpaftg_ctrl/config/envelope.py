@@ -14,7 +14,7 @@ from dpaftg_ctrl.config.errors import ConfigFault
 from dpaftg_ctrl.config.yaml_source import YamlSource
 
 if TYPE_CHECKING:
-    from dpaftg_ctrl.config.cell import CellConfig
+    from dpaftg_ctrl.config.cell_config import CellConfig
     from dpaftg_ctrl.robot_model import RobotModel
 
 __all__ = ["address_faults", "safety_faults"]

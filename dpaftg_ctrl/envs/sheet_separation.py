@@ -132,7 +132,7 @@ class SheetSeparationEnv(gym.Env):
         obs = self._observe()
         if obs is None:  # a stale sensor ends the episode: report the last complete observation
             obs = {k: _copy(v) for k, v in (self._last_obs or {}).items()}
-        sig = self.session.resources["task_signals"]()
+        sig = self.session.cell.task_signals()
         new_events = list(sig.events[self._seen_events:])
         self._seen_events = len(sig.events)
         released, self._released = sig.released - self._released, sig.released

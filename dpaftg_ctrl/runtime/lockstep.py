@@ -4,7 +4,7 @@ Control ticks at k / f_ctrl. Every ``ticks_per_plan`` ticks (when the single sim
 slow observation is built and ``policy.plan`` is called; its result becomes visible to the fast loop at the
 first tick at or after obs time + latency, where the latency is the configured figure (deterministic) or the
 measured wall time of that call (recorded with the plan). Before the first plan is visible the fast loop calls
-``act(None, obs)``. The world advances through ``cell.context.resources["stepper"].advance(dt)``.
+``act(None, obs)``. The world advances through the cell's stepper (``cell.stepper.advance(dt)``).
 """
 
 from __future__ import annotations
@@ -96,14 +96,14 @@ class LockstepRunner:
         if record_cameras is None:
             record_cameras = recorder is not None
         self.slow = SlowObservationBuilder(self.core.history, cell.cameras, policy.requirements,
-                                           cell.context.resources.get("task_context"), cfg.safety.stale_camera_s,
+                                           cell.task_context, cfg.safety.stale_camera_s,
                                            record_cameras=tuple(cell.cameras) if record_cameras else ())
 
     def _stepper(self) -> Any:
         stepper = self.cell.stepper
         if stepper is None:
-            raise RuntimeError(f"cell '{self.cell.name}': lockstep needs the simulated world's stepper in "
-                               "cell.context.resources['stepper'] (is this a simulated cell?)")
+            raise RuntimeError(f"cell '{self.cell.name}': lockstep needs a simulated world to step (is this a "
+                               "simulated cell?)")
         return stepper
 
     def _advance(self, stepper: Any, dt: float) -> None:
@@ -174,9 +174,7 @@ class LockstepEpisode:
         cell, core = runner.cell, runner.core
         if not cell.connected:
             cell.connect()
-        reset = cell.context.resources.get("episode_reset")
-        if callable(reset):
-            reset(seed)
+        cell.reset_world(seed)
         runner.policy.reset(seed)
         # the shield's per-episode state (the monitor's tracking reference, the filter's warm start and last
         # command): a runner reused for another episode must not judge its first tick by the last one's

@@ -178,9 +178,8 @@ class RealtimeRunner:
         self.realtime_priority_active = False
         self.inbox: Callable[[], int] | None = None  # process mode with a bus bridge: polled once per tick
         # process mode: the remote planner sees the task (a simulated cell's workpiece) through the bus
-        provider = cell.context.resources.get("task_context")
-        self._task_provider = provider if mode == "process" and telemetry is not None and callable(
-            getattr(telemetry, "publish_task", None)) and callable(provider) else None
+        self._task_provider = cell.task_context if mode == "process" and telemetry is not None and callable(
+            getattr(telemetry, "publish_task", None)) and cell.world is not None else None
         self._task_every = max(1, round(cfg.rates.control_hz / cfg.rates.planner_hz))
 
     def request_estop(self, reason: str = "e-stop") -> None:
@@ -220,9 +219,7 @@ class RealtimeRunner:
         cell, core, stats = self.cell, self.core, self.stats
         if not cell.connected:
             cell.connect()
-        reset = cell.context.resources.get("episode_reset")
-        if callable(reset):
-            reset(seed)
+        cell.reset_world(seed)
         self.policy.reset(seed)
         stepper = cell.stepper
         clock = cell.clock
@@ -239,7 +236,7 @@ class RealtimeRunner:
             core.start(clock.now())
             if self.mode == "thread":
                 builder = SlowObservationBuilder(core.history, cell.cameras, self.policy.requirements,
-                                                 cell.context.resources.get("task_context"),
+                                                 cell.task_context,
                                                  cell.config.safety.stale_camera_s)
                 core.record_history(first)
                 planner = PlannerThread(self.policy, builder, self.buffer, clock, 1.0 / cell.config.rates.planner_hz)

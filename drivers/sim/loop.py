@@ -18,24 +18,35 @@ world vector).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 import pybullet as p
 
-from dpaftg_ctrl.drivers.sim.arms import ArmTick
+from dpaftg_ctrl.drivers.sim.arms import Arms, ArmTick
 from dpaftg_ctrl.drivers.sim.bodies import GRAVITY
-from dpaftg_ctrl.drivers.sim.sheet import MAP_HINGE2, MAP_ROTATION2, SheetState
+from dpaftg_ctrl.drivers.sim.client import PhysicsClient
+from dpaftg_ctrl.drivers.sim.grasp import GripperSim
+from dpaftg_ctrl.drivers.sim.sensing import ChiselSim
+from dpaftg_ctrl.drivers.sim.sheet import MAP_HINGE2, MAP_ROTATION2, Sheet, SheetState
 
-if TYPE_CHECKING:
-    from dpaftg_ctrl.drivers.sim.world import PybulletWorld
-
-__all__ = ["TickPeak", "physics_loop", "reference_loop"]
+__all__ = ["Rooms", "TickPeak", "physics_loop", "reference_loop"]
 
 TickPeak = tuple[float, tuple[float, float, float]]
 
 
-def reference_loop(world: PybulletWorld, arms: ArmTick, s: SheetState, n: int) -> TickPeak:
+class Rooms(Protocol):
+    """The parts of the world a tick's substeps touch (``PybulletWorld`` is one)."""
+
+    c: PhysicsClient
+    arms: Arms
+    sheet: Sheet
+    chisel: ChiselSim | None
+    gripper: GripperSim | None
+    step_count: int
+
+
+def reference_loop(world: Rooms, arms: ArmTick, s: SheetState, n: int) -> TickPeak:
     """The tick's ``n`` substeps through the rooms' own methods."""
     peak2, peak = 0.0, (0.0, 0.0, 0.0)
     for k in range(n):
@@ -54,7 +65,7 @@ def reference_loop(world: PybulletWorld, arms: ArmTick, s: SheetState, n: int) -
     return peak2, peak
 
 
-def physics_loop(world: PybulletWorld, arms: ArmTick, s: SheetState, n: int) -> TickPeak:
+def physics_loop(world: Rooms, arms: ArmTick, s: SheetState, n: int) -> TickPeak:
     """The tick's ``n`` substeps, inline."""
     c, sheet, chisel, gripper = world.c, world.sheet, world.chisel, world.gripper
     law, offsets, tau, tau_lo, tau_hi, blocks = arms.law, arms.offsets, arms.tau, arms.tau_lo, arms.tau_hi, arms.blocks

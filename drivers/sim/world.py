@@ -9,9 +9,9 @@ concern each.
 - ``loop``: the substeps of a tick (the tuned loop the world runs, and its plain reference).
 
 Physics runs at ``simulation.physics_hz`` in fixed substeps; :meth:`PybulletWorld.advance` runs one control
-tick of them. Every episode rebuilds the scene from scratch. The world registers itself in the device context
-as ``stepper`` (advance), ``task_context``, ``task_hidden`` (bond strengths, for records only),
-``episode_reset`` and ``task_signals``.
+tick of them. Every episode rebuilds the scene from scratch. The world offers the runtime its
+:class:`~dpaftg_ctrl.world.WorldHooks` through the device context (stepping, episode reset, task context,
+hidden parameters for records, task signals), which the runtime reads through ``Cell``.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ import pybullet as p
 
 from dpaftg_ctrl.clock import SimClock
 from dpaftg_ctrl.config.cell import CellConfig
+from dpaftg_ctrl.devices import DeviceContext
 from dpaftg_ctrl.drivers.sim.arms import Arms
 from dpaftg_ctrl.drivers.sim.bodies import GRAVITY, build_substrate
 from dpaftg_ctrl.drivers.sim.client import PhysicsClient
@@ -36,6 +37,7 @@ from dpaftg_ctrl.drivers.sim.sensing import ChiselSim, task_context
 from dpaftg_ctrl.drivers.sim.sheet import Sheet, SheetState
 from dpaftg_ctrl.drivers.sim.signals import TaskSignals
 from dpaftg_ctrl.drivers.sim.workpiece import EpisodeDraw, Workpiece, resolve_workpiece
+from dpaftg_ctrl.world import WorldHooks
 
 __all__ = ["PybulletWorld", "get_world"]
 
@@ -179,26 +181,31 @@ class PybulletWorld:
         out["workpiece"] = self.workpiece.name
         return out
 
-    def register(self, resources: dict[str, Any]) -> None:
-        resources["stepper"] = self
-        resources["task_context"] = self.task_context
-        resources["task_hidden"] = self.task_hidden
-        resources["episode_reset"] = self.reset_episode
-        resources["task_signals"] = lambda: self.signals
+    def current_signals(self) -> TaskSignals:
+        """The task signals of the current episode (a new object after each reset)."""
+        return self.signals
+
+    def hooks(self) -> WorldHooks:
+        """What this world offers the runtime (read through ``Cell``)."""
+        return WorldHooks(stepper=self, reset=self.reset_episode, task_context=self.task_context,
+                          task_hidden=self.task_hidden, task_signals=self.current_signals)
 
     def close(self) -> None:
         with contextlib.suppress(Exception):  # already gone
             self.c.disconnect()
 
 
-def get_world(context: Any, workpiece: Workpiece | None = None) -> PybulletWorld:
-    """The cell's one world, built on first use and registered in ``context.resources``."""
+def get_world(context: DeviceContext, workpiece: Workpiece | None = None) -> PybulletWorld:
+    """The cell's one world, built on first use, shared in ``context.resources``; its hooks offered to the
+    runtime (``context.offer_world``)."""
 
     def build() -> PybulletWorld:
         if context.cfg is None:
             raise ValueError("pybullet devices need the cell config in their DeviceContext")
+        if not isinstance(context.clock, SimClock):
+            raise TypeError("the PyBullet world needs a SimClock (simulated time)")
         world = PybulletWorld(context.cfg, context.clock, workpiece)
-        world.register(context.resources)
+        context.offer_world(world.hooks())
         return world
 
     return context.shared("pybullet_world", build)

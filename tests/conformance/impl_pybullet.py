@@ -6,10 +6,10 @@ from contextlib import contextmanager
 
 from harness import Harness, HarnessFactory
 
+from dpaftg_ctrl.cell import build_device
 from dpaftg_ctrl.clock import SimClock
 from dpaftg_ctrl.config import parse_cell_config
 from dpaftg_ctrl.devices import DeviceContext
-from dpaftg_ctrl.registry import default_registry
 
 _BASE = """
 name: conformance_sim
@@ -34,11 +34,11 @@ def _factory(kind: str):
         tool, extra = _EXTRA[kind]
         cfg = parse_cell_config(_BASE % {"tool": tool} + extra, f"<conformance {kind}>")
         clock = SimClock()
-        context = DeviceContext(clock=clock, cell=cfg)
+        context = DeviceContext(clock=clock, cfg=cfg)
         dev_cfg = {"robot": cfg.robots, "force_sensor": cfg.force_sensors, "camera": cfg.cameras,
                    "gripper": cfg.grippers}[kind][0]
-        device = default_registry().create(dev_cfg, context)
-        stepper = context.resources["stepper"]
+        device = build_device(dev_cfg, context)
+        stepper = context.world.stepper
         try:
             yield Harness(device, stepper.advance)
         finally:
