@@ -1,4 +1,5 @@
-"""Driver registry: a device ``type`` name -> its config model and its device class.
+"""Driver registry: one table row per driver -- a device ``type`` name -> its config model, its device
+factory and its emulator.
 
 Built-in drivers are listed here by import string and imported only when used (validating a config imports
 only the pydantic config modules, never pybullet or pyrealsense2). Third-party packages add drivers through
@@ -8,16 +9,14 @@ callable returning either. A config file only ever names a registered type, neve
 
 from __future__ import annotations
 
-import json
 import threading
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from importlib.metadata import entry_points
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from dpaftg_ctrl.config.devices import KINDS, Kind
-from dpaftg_ctrl.refs import resolve
+from dpaftg_ctrl.refs import Ref, resolve
 
 if TYPE_CHECKING:
     from dpaftg_ctrl.config.devices import DeviceConfig
@@ -30,16 +29,21 @@ ENTRY_POINT_GROUP = "dpaftg.drivers"
 
 @dataclass(frozen=True)
 class DriverSpec:
-    """``config`` and ``factory`` are "module:attribute" strings or the objects themselves.
+    """One driver: ``config``, ``factory`` and ``emulator`` are references (``dpaftg_ctrl.refs``) or the
+    objects themselves.
 
-    The factory is called as ``factory(config, context)`` and returns a connected-on-demand Device.
+    The factory is called as ``factory(config, context)`` and returns a connected-on-demand Device. The
+    emulator, where the driver has one, is ``emulator(config, exit_stack, workdir)``: it starts an emulated
+    device on loopback (entered into the stack) and returns the config pointing the driver at it
+    (``dpaftg check-hw --emulate``, ``record --emulate``, ``replay --emulate``).
     """
 
     kind: Kind
     type: str
-    config: str | type
-    factory: str | Callable[..., Any]
+    config: Ref | type
+    factory: Ref | Callable[..., Any]
     description: str = ""
+    emulator: Ref | Callable[..., Any] | None = None
 
 
 _SIM = "dpaftg_ctrl.drivers.sim"
@@ -53,14 +57,18 @@ BUILTIN_DRIVERS: tuple[DriverSpec, ...] = (
     DriverSpec("gripper", "pybullet", f"{_SIM}.config:PybulletGripperConfig",
                f"{_SIM}.devices:PybulletGripper", "simulated parallel gripper"),
     DriverSpec("robot", "kuka_fri", "dpaftg_ctrl.drivers.fri.config:KukaFriConfig",
-               "dpaftg_ctrl.drivers.fri.robot:KukaFriRobot", "KUKA LBR iiwa over FRI (UDP)"),
+               "dpaftg_ctrl.drivers.fri.robot:KukaFriRobot", "KUKA LBR iiwa over FRI (UDP)",
+               "dpaftg_ctrl.drivers.fri.emulate:emulate_device"),
     DriverSpec("force_sensor", "ati_netft", "dpaftg_ctrl.drivers.ati.config:AtiNetFtConfig",
-               "dpaftg_ctrl.drivers.ati.sensor:AtiNetFtSensor", "ATI Axia / Net F/T over RDT (UDP)"),
+               "dpaftg_ctrl.drivers.ati.sensor:AtiNetFtSensor", "ATI Axia / Net F/T over RDT (UDP)",
+               "dpaftg_ctrl.drivers.ati.emulator:emulate_device"),
     DriverSpec("camera", "realsense", "dpaftg_ctrl.drivers.realsense.config:RealsenseConfig",
-               "dpaftg_ctrl.drivers.realsense.camera:RealsenseCamera", "Intel RealSense D4xx by serial"),
+               "dpaftg_ctrl.drivers.realsense.camera:RealsenseCamera", "Intel RealSense D4xx by serial",
+               "dpaftg_ctrl.drivers.realsense.recording:emulate_device"),
     DriverSpec("gripper", "can_gripper", "dpaftg_ctrl.drivers.can_gripper.config:CanGripperConfig",
                "dpaftg_ctrl.drivers.can_gripper.gripper:CanGripper",
-               "parallel gripper on an ODrive over CAN (CANSimple)"),
+               "parallel gripper on an ODrive over CAN (CANSimple)",
+               "dpaftg_ctrl.drivers.can_gripper.emulator:emulate_device"),
 )
 
 
@@ -107,6 +115,10 @@ class Registry:
     def config_classes(self, kind: str) -> list[type[DeviceConfig]]:
         return [self.config_class(kind, t) for t in self.types(kind)]
 
+    def emulator(self, kind: str, type_: str) -> Ref | Callable[..., Any] | None:
+        """The driver's emulator reference (not imported), None when it has none."""
+        return self.spec(kind, type_).emulator
+
     def factory(self, kind: str, type_: str) -> Callable[..., Any]:
         """The driver's device factory, ``factory(config, context) -> Device`` (imported now);
         ``dpaftg_ctrl.cell.build_device`` calls it and checks what it built."""
@@ -123,57 +135,6 @@ def default_registry() -> Registry:
         if _default is None:
             _default = Registry()
         return _default
-
-
-# -- policies -------------------------------------------------------------------------------------------
-POLICY_ENTRY_POINT_GROUP = "dpaftg.policies"
-
-# name -> "module:callable"; the callable is ``factory(cell: CellConfig, checkpoint: Path | None, **options)``
-# and returns a dpaftg_ctrl.policy.Policy. A checkpoint directory names its policy in its JSON file.
-BUILTIN_POLICIES: dict[str, str] = {
-    "expert": "dpaftg_ctrl.policies.expert:make_expert",
-    "dpaftg": "dpaftg_ctrl.policies.dpaftg:load_policy",
-    "dp": "dpaftg_ctrl.policies.baselines.diffusion_policy:load_policy",
-    "dp_force": "dpaftg_ctrl.policies.baselines.diffusion_policy:load_policy",
-    "rdp": "dpaftg_ctrl.policies.baselines.rdp:load_policy",
-    "bc": "dpaftg_ctrl.policies.baselines.bc:load_policy",
-}
-
-
-def policy_factory(name: str) -> Callable[..., Any]:
-    """Resolve a policy name (built-in or from the ``dpaftg.policies`` entry points) to its factory."""
-    if name in BUILTIN_POLICIES:
-        return resolve(BUILTIN_POLICIES[name])
-    for ep in entry_points(group=POLICY_ENTRY_POINT_GROUP):
-        if ep.name == name:
-            return ep.load()
-    known = sorted(BUILTIN_POLICIES) + sorted(ep.name for ep in entry_points(group=POLICY_ENTRY_POINT_GROUP))
-    raise KeyError(f"unknown policy '{name}'; known: {known}")
-
-
-def load_policy(spec: str | Path, cell: Any, **options: Any) -> Any:
-    """Build a policy from a registered name (``expert``) or a checkpoint directory.
-
-    A checkpoint directory holds ``config.json`` whose ``policy`` key names the registered factory; the
-    factory loads its weights from the directory. Raises ``ValueError`` with the reason otherwise.
-    """
-    path = Path(spec)
-    if path.is_dir():
-        meta_path = path / "config.json"
-        if not meta_path.is_file():
-            raise ValueError(f"{path}: not a checkpoint directory (no config.json)")
-        try:
-            name = json.loads(meta_path.read_text()).get("policy")
-        except (OSError, ValueError) as exc:
-            raise ValueError(f"{meta_path}: unreadable ({exc})") from None
-        if not isinstance(name, str):
-            raise ValueError(f"{meta_path} names no policy")
-        return policy_factory(name)(cell, path, **options)
-    try:
-        factory = policy_factory(str(spec))
-    except KeyError as exc:
-        raise ValueError(f"policy '{spec}': neither a checkpoint directory nor {exc.args[0]}") from None
-    return factory(cell, None, **options)
 
 
 # -- user limits of the safety filter --------------------------------------------------------------------

@@ -24,7 +24,7 @@ from dpaftg_ctrl.policies.baselines.config import (
 from dpaftg_ctrl.policies.baselines.train import train_baseline
 from dpaftg_ctrl.policies.checkpoint import CheckpointError
 from dpaftg_ctrl.policy import Plan
-from dpaftg_ctrl.registry import policy_factory
+from dpaftg_ctrl.policy_registry import policy_factory
 from dpaftg_ctrl.types import FastObservation, Frame, GripperState, Intrinsics, JointState, SlowObservation, Wrench
 
 H = 16

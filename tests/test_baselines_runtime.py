@@ -13,8 +13,8 @@ from test_runtime_support import ClipFilter, ForceMonitor, SinePolicy, make_cell
 from dpaftg_ctrl.clock import SimClock
 from dpaftg_ctrl.policies.baselines.config import parse_baseline_config
 from dpaftg_ctrl.policies.baselines.train import train_baseline
+from dpaftg_ctrl.policy_registry import policy_factory
 from dpaftg_ctrl.recording import EpisodeStore
-from dpaftg_ctrl.registry import policy_factory
 from dpaftg_ctrl.runtime.lockstep import LockstepRunner
 from dpaftg_ctrl.types import SafetyEventKind
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from dpaftg_ctrl.config import load_cell_config
-from dpaftg_ctrl.registry import policy_factory
+from dpaftg_ctrl.policy_registry import policy_factory
 
 ROOT = Path(__file__).resolve().parents[1]
 CELL = ROOT / "configs/cells/sim_pair.yaml"

@@ -42,7 +42,7 @@ def test_a_whole_ddpm_plan_draws_the_same_latents() -> None:
 def test_the_shipped_policy_plans_the_same_skill_with_either_unet() -> None:
     """The run-time path against the reference on the shipped checkpoint, same seed, several observations."""
     from dpaftg_ctrl.config import load_cell_config
-    from dpaftg_ctrl.registry import load_policy
+    from dpaftg_ctrl.policy_registry import load_policy
 
     cell = load_cell_config("configs/cells/sim_pair.yaml")
     fast = load_policy("dpaftg", cell)

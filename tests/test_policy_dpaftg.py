@@ -13,7 +13,7 @@ from dpaftg_ctrl.policies.checkpoint import CheckpointError
 from dpaftg_ctrl.policies.dpaftg import load_policy
 from dpaftg_ctrl.policies.training.pipeline import run_training
 from dpaftg_ctrl.policy import Plan
-from dpaftg_ctrl.registry import policy_factory
+from dpaftg_ctrl.policy_registry import policy_factory
 from dpaftg_ctrl.types import FastObservation, Frame, GripperState, Intrinsics, JointState, SlowObservation, Wrench
 
 FAST_EPOCHS = {"vqvae": {"codebook_size": 8, "latent_dim": 4, "encoder_channels": 16, "hidden_dim": 32,

@@ -99,7 +99,7 @@ def test_shared_resources_are_built_once():
 
 
 def test_load_policy_refuses_what_is_not_a_policy(tmp_path):
-    from dpaftg_ctrl.registry import load_policy
+    from dpaftg_ctrl.policy_registry import load_policy
 
     with pytest.raises(ValueError, match=r"no config\.json"):
         load_policy(tmp_path, None)
@@ -124,3 +124,49 @@ def test_references_resolve_to_what_they_name_and_refuse_what_is_not_one():
         resolve("dpaftg_ctrl.no_such_module:x")
     with pytest.raises(AttributeError):
         resolve("dpaftg_ctrl.registry:NoSuchName")
+
+
+def test_a_checkpoint_naming_an_unknown_policy_is_refused_with_the_names_known(tmp_path):
+    from dpaftg_ctrl.policy_registry import load_policy
+
+    (tmp_path / "config.json").write_text('{"policy": "no_such_family"}')
+    with pytest.raises(ValueError, match=r"unknown policy 'no_such_family'; known: \[.*'dpaftg'"):
+        load_policy(tmp_path, None)
+
+
+def test_every_list_of_policy_names_comes_from_the_policy_table():
+    """Adding a row to the table is what adds a policy to train, reproduce and bench (docs/adding-a-policy.md)."""
+    import argparse
+
+    from dpaftg_ctrl.bench import baselines as bench_baselines
+    from dpaftg_ctrl.cli import train
+    from dpaftg_ctrl.evaluation import reproduce
+    from dpaftg_ctrl.policy_registry import BUILTIN_POLICIES, policy_names, policy_spec
+    from dpaftg_ctrl.refs import resolve
+
+    rows = {s.name: s for s in BUILTIN_POLICIES}
+    assert len(rows) == len(BUILTIN_POLICIES)  # one row per name
+    baselines = tuple(n for n, s in rows.items() if s.family == "baseline")
+    assert baselines == policy_names("baseline") == reproduce.BASELINES == ("dp", "dp_force", "rdp", "bc")
+    assert {reproduce.ENTRY_RUNS[rows[n].label] for n in baselines} == set(baselines)
+    sub = argparse.ArgumentParser().add_subparsers()
+    bench_baselines.register(sub)
+    assert sub.choices["baselines"]._option_string_actions["--policy"].choices == baselines
+    for name, spec in rows.items():  # every reference of the table names something that exists
+        assert callable(resolve(spec.loader)), name
+        if spec.trainer is not None:
+            assert callable(resolve(spec.trainer)), name
+            assert train.trainer_of(name) == spec.trainer
+    assert train.trainer_of("not a policy") == policy_spec("dpaftg").trainer  # its trainer reports the fault
+
+
+def test_every_builtin_driver_with_an_emulator_names_one_that_exists():
+    from dpaftg_ctrl.refs import resolve
+
+    reg = Registry(load_entry_points=False)
+    have = {spec.type: spec.emulator for spec in BUILTIN_DRIVERS if spec.emulator is not None}
+    assert set(have) == {"kuka_fri", "ati_netft", "realsense", "can_gripper"}  # pybullet is its own emulator
+    for spec in BUILTIN_DRIVERS:
+        assert reg.emulator(spec.kind, spec.type) == spec.emulator
+        if spec.emulator is not None:
+            assert callable(resolve(spec.emulator)), spec.type

@@ -34,9 +34,12 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("baselines", help="plan and act cost of the baselines (dp, dp_force, rdp, bc)")
+    from dpaftg_ctrl.policy_registry import policy_names
+
+    baselines = policy_names("baseline")
+    p = sub.add_parser("baselines", help=f"plan and act cost of the baselines ({', '.join(baselines)})")
     p.add_argument("--cell", default="configs/cells/sim_pair.yaml")
-    p.add_argument("--policy", action="append", choices=("dp", "dp_force", "rdp", "bc"))
+    p.add_argument("--policy", action="append", choices=baselines)
     p.add_argument("--plans", type=int, default=20)
     p.add_argument("--ticks", type=int, default=2000)
     p.add_argument("--train-step", action="store_true", help="also time one training step per policy")

@@ -19,7 +19,6 @@ import json
 import math
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
@@ -46,12 +45,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _ms(seconds: float | None) -> float | None:
     return None if seconds is None else 1e3 * seconds
 
@@ -76,13 +69,14 @@ def run(args: argparse.Namespace) -> int:
     from dpaftg_ctrl.cell import build_device
     from dpaftg_ctrl.clock import WallClock
     from dpaftg_ctrl.devices import DeviceContext
+    from dpaftg_ctrl.net import free_udp_port
     from dpaftg_ctrl.registry import default_registry
 
     if args.duration <= 0 or not 0.1 <= args.period_ms <= 100:
         print("bench fri: --duration must be > 0 and --period-ms within 0.1-100", file=sys.stderr)
         return 2
     cfg_cls = default_registry().config_class("robot", "kuka_fri")
-    port = _free_udp_port()
+    port = free_udp_port()
     extra = {} if args.reply_priority is None else {"reply_priority": args.reply_priority}
     cfg = cfg_cls(name="bench_arm", port=port, bind_host="127.0.0.1", controller_host="127.0.0.1",
                   fri_version=args.version, send_period_ms=args.period_ms, reply_loop=args.reply_loop, **extra)

@@ -17,51 +17,29 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import socket
 import sys
 import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from dpaftg_ctrl.config.devices import DEVICE_SECTIONS
 from dpaftg_ctrl.refs import resolve
 
-__all__ = ["EMULATORS", "DeviceReport", "check_devices", "register"]
+if TYPE_CHECKING:
+    from dpaftg_ctrl.config.cell_config import CellConfig
+    from dpaftg_ctrl.registry import Registry
 
-# device type -> "module:function(config, exit_stack, workdir) -> config pointing at a started emulator"
-EMULATORS: dict[str, str] = {
-    "kuka_fri": "dpaftg_ctrl.cli.hw:emulate_fri",
-    "ati_netft": "dpaftg_ctrl.drivers.ati.emulator:emulate_device",
-    "can_gripper": "dpaftg_ctrl.drivers.can_gripper.emulator:emulate_device",
-    "realsense": "dpaftg_ctrl.drivers.realsense.recording:emulate_device",
-}
+__all__ = ["DeviceReport", "check_devices", "emulated_cell", "register"]
+
 FRI_EMULATOR = "dpaftg_ctrl.drivers.fri.emulator:FriControllerEmulator"
 BAD_STATES = ("closed", "connection_lost", "waiting", "waiting_for_controller", "stale", "reconnecting", "IDLE",
               "bus error")
 MAX_AGE_S = 0.5  # a sample older than this at the end of the check is a fault whatever the driver says
 RECOVERY_S = 0.3  # a device that reads bad at the end gets this long to show it recovers
 POLL_HZ = 500.0
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def emulate_fri(config: Any, stack: contextlib.ExitStack, workdir: Path) -> Any:
-    """The FRI controller emulator for one arm, sending to a free loopback port the driver then binds."""
-    import numpy as np
-
-    port = _free_udp_port()
-    q0 = np.array(config.initial_q) if config.initial_q is not None else np.zeros(7)
-    cls = resolve(FRI_EMULATOR)
-    stack.enter_context(cls(("127.0.0.1", port), version=config.fri_version, send_period_ms=config.send_period_ms,
-                            initial_q=q0, stage_cycles=3))
-    return config.model_copy(update={"bind_host": "127.0.0.1", "port": port, "controller_host": "127.0.0.1"})
 
 
 @dataclass
@@ -173,27 +151,27 @@ def _settled_health(dev: Any, rep: DeviceReport) -> Any:
     return health
 
 
-def check_devices(cell: Any, duration: float = 2.0, registry: Any = None) -> list[DeviceReport]:
-    """Connect to every device of ``cell`` (a CellConfig), sample for ``duration`` s, close; one report each."""
+def check_devices(cfg: CellConfig, duration: float = 2.0, registry: Registry | None = None) -> list[DeviceReport]:
+    """Connect to every device of ``cfg``, sample for ``duration`` s, close; one report each."""
     from dpaftg_ctrl.cell import build_device
     from dpaftg_ctrl.clock import WallClock
     from dpaftg_ctrl.devices import DeviceContext
 
     clock = WallClock()
-    context = DeviceContext(clock=clock, cfg=cell)
+    context = DeviceContext(clock=clock, cfg=cfg)
     reports: dict[str, DeviceReport] = {}
     devices: dict[str, Any] = {}
     try:
-        for cfg in cell.devices():
-            rep = reports[cfg.name] = DeviceReport(cfg.name, cfg.kind, cfg.type)
+        for dev_cfg in cfg.devices():
+            rep = reports[dev_cfg.name] = DeviceReport(dev_cfg.name, dev_cfg.kind, dev_cfg.type)
             try:
-                dev = build_device(cfg, context, registry)
+                dev = build_device(dev_cfg, context, registry)
                 dev.connect()
             except Exception as exc:
                 rep.error = f"{type(exc).__name__}: {exc}"
                 rep.faults.append("connect failed")
                 continue
-            devices[cfg.name] = dev
+            devices[dev_cfg.name] = dev
         poller = _Poller(devices, clock)
         poller.run(duration)
         for name, dev in devices.items():
@@ -226,22 +204,24 @@ def check_devices(cell: Any, duration: float = 2.0, registry: Any = None) -> lis
     return list(reports.values())
 
 
-def emulated_cell(cell: Any, stack: contextlib.ExitStack, workdir: Path,
-                  emulators: dict[str, str] | None = None) -> Any:
-    """Start an emulator for every device of ``cell``; the returned config points every device at its own.
-    ``emulators``: device type -> emulator reference, instead of EMULATORS (``dpaftg record``'s hand-guided
-    arms)."""
-    emulators = EMULATORS if emulators is None else emulators
+def emulated_cell(cfg: CellConfig, stack: contextlib.ExitStack, workdir: Path,
+                  emulators: dict[str, str] | None = None, registry: Registry | None = None) -> CellConfig:
+    """Start an emulator for every device of ``cfg`` (the driver table's, ``registry``); the returned config
+    points every device at its own. ``emulators``: device type -> emulator reference, in place of the
+    table's for those types (``dpaftg record``'s hand-guided arms)."""
+    from dpaftg_ctrl.registry import default_registry
+
+    registry = registry or default_registry()
     updates: dict[str, tuple[Any, ...]] = {}
     for section in DEVICE_SECTIONS:
         out = []
-        for cfg in getattr(cell, section):
-            ref = emulators.get(cfg.type)
+        for dev in getattr(cfg, section):
+            ref = (emulators or {}).get(dev.type) or registry.emulator(dev.kind, dev.type)
             if ref is None:
-                raise ValueError(f"no emulator for device type '{cfg.type}' ({cfg.name})")
-            out.append(resolve(ref)(cfg, stack, workdir))
+                raise ValueError(f"no emulator for device type '{dev.type}' ({dev.name})")
+            out.append(resolve(ref)(dev, stack, workdir))
         updates[section] = tuple(out)
-    return cell.model_copy(update=updates)
+    return cfg.model_copy(update=updates)
 
 
 def _fmt_s(v: float | None) -> str:
@@ -277,28 +257,28 @@ def _run(args: argparse.Namespace) -> int:
     from dpaftg_ctrl.config.errors import ConfigError
 
     try:
-        cell = load_cell_config(args.cell, overrides=args.overrides)
+        cfg = load_cell_config(args.cell, overrides=args.overrides)
     except (ConfigError, OSError) as exc:
         print(f"check-hw: {exc}", file=sys.stderr)
         return 2
     if args.only:
         wanted = set(args.only)
-        unknown = wanted - {d.name for d in cell.devices()}
+        unknown = wanted - {d.name for d in cfg.devices()}
         if unknown:
             print(f"check-hw: no device named {sorted(unknown)} in {args.cell}", file=sys.stderr)
             return 2
-        cell = cell.model_copy(update={s: tuple(d for d in getattr(cell, s) if d.name in wanted)
+        cfg = cfg.model_copy(update={s: tuple(d for d in getattr(cfg, s) if d.name in wanted)
                                        for s in DEVICE_SECTIONS})
     with contextlib.ExitStack() as stack:
         if args.emulate:
             workdir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="dpaftg-check-hw-")))
             try:
-                cell = emulated_cell(cell, stack, workdir)
+                cfg = emulated_cell(cfg, stack, workdir)
             except Exception as exc:
                 print(f"check-hw: cannot start the emulators: {type(exc).__name__}: {exc}", file=sys.stderr)
                 return 1
-            print(f"emulators started on loopback for {len(cell.devices())} devices", flush=True)
-        reports = check_devices(cell, args.duration)
+            print(f"emulators started on loopback for {len(cfg.devices())} devices", flush=True)
+        reports = check_devices(cfg, args.duration)
     print_report(reports)
     if args.json:
         Path(args.json).write_text(json.dumps([r.to_dict() for r in reports], indent=1))

@@ -56,11 +56,12 @@ def emulate_fri_hand_guided(config: Any, stack: contextlib.ExitStack, workdir: P
     """The FRI controller emulator of ``dpaftg check-hw --emulate``, in hand-guiding mode: the session held
     at MONITORING_READY, the joints moved by ``guided_motion`` from the arm's ``initial_q`` (else
     GUIDED_POSTURE)."""
-    from dpaftg_ctrl.cli.hw import FRI_EMULATOR, _free_udp_port
+    from dpaftg_ctrl.cli.hw import FRI_EMULATOR
+    from dpaftg_ctrl.net import free_udp_port
     from dpaftg_ctrl.refs import resolve
 
     q0 = config.initial_q if config.initial_q is not None else GUIDED_POSTURE
-    port = _free_udp_port()
+    port = free_udp_port()
     emu = resolve(FRI_EMULATOR)(("127.0.0.1", port), version=config.fri_version,
                                  send_period_ms=config.send_period_ms, initial_q=q0, stage_cycles=3)
     emu.hand_guide(guided_motion(q0, seed=config.port))
@@ -152,12 +153,12 @@ def cmd_record(args: argparse.Namespace) -> int:
         if old_handler is not None:
             stack.callback(signal.signal, signal.SIGTERM, old_handler)
         if args.emulate:
-            from dpaftg_ctrl.cli.hw import EMULATORS, emulated_cell
+            from dpaftg_ctrl.cli.hw import emulated_cell
 
             workdir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="dpaftg-record-")))
             try:
                 cfg = emulated_cell(cfg, stack, workdir, emulators={
-                    **EMULATORS, "kuka_fri": "dpaftg_ctrl.cli.record:emulate_fri_hand_guided"})
+                    "kuka_fri": "dpaftg_ctrl.cli.record:emulate_fri_hand_guided"})
             except Exception as exc:
                 print(f"dpaftg record: cannot start the emulators: {type(exc).__name__}: {exc}", file=sys.stderr)
                 return 1

@@ -51,9 +51,9 @@ def emulate_fri_process(config: Any, stack: contextlib.ExitStack, workdir: Path)
     a collection pause of this process must not stall the arm's datagrams), started at ``initial_q``."""
     import subprocess
 
-    from dpaftg_ctrl.cli.hw import _free_udp_port
+    from dpaftg_ctrl.net import free_udp_port
 
-    port = _free_udp_port()
+    port = free_udp_port()
     argv = [sys.executable, "-m", "dpaftg_ctrl.drivers.fri.emulator", "--client-port", str(port), "--version",
             config.fri_version, "--period-ms", str(config.send_period_ms), "--stage-cycles", "3"]
     if config.initial_q is not None:  # "--initial-q=...": the first value may start with "-"
@@ -221,12 +221,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
         _print(rep, "shield alone (kinematic)", args.max_change)
         reports.append(rep)
         if args.emulate:
-            from dpaftg_ctrl.cli.hw import EMULATORS, emulated_cell
+            from dpaftg_ctrl.cli.hw import emulated_cell
 
             with contextlib.ExitStack() as stack:
                 workdir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="dpaftg-replay-")))
                 emu_cfg = emulated_cell(cfg, stack, workdir, emulators={
-                    **EMULATORS, "kuka_fri": "dpaftg_ctrl.cli.replay:emulate_fri_process"})
+                    "kuka_fri": "dpaftg_ctrl.cli.replay:emulate_fri_process"})
                 rep = _run_cell(emu_cfg, commands, "emulators", seed, speed)
             _print(rep, "emulators", args.max_change)
             reports.append(rep)

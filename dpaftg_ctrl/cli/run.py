@@ -22,7 +22,7 @@ def load_policy(spec: str, cfg: Any) -> Any:
     """A registered policy name (``expert``) or a checkpoint directory (its ``config.json`` names the policy);
     one that cannot be loaded (a corrupt checkpoint: ``CheckpointError``) ends the command with exit 2."""
     from dpaftg_ctrl.cli import CommandError
-    from dpaftg_ctrl.registry import load_policy as build
+    from dpaftg_ctrl.policy_registry import load_policy as build
 
     try:
         return build(spec, cfg)

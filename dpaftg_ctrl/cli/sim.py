@@ -77,7 +77,7 @@ class SimSession:
         from dpaftg_ctrl.cell import Cell
         from dpaftg_ctrl.cli import CommandError
         from dpaftg_ctrl.config import load_cell_config
-        from dpaftg_ctrl.registry import load_policy
+        from dpaftg_ctrl.policy_registry import load_policy
 
         cfg = load_cell_config(cell_path, overrides=overrides)
         if cfg.simulation is None:

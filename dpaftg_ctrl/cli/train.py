@@ -1,16 +1,18 @@
 """``dpaftg train``: train a learned policy from recorded demonstrations (DPA-FTG: VQ-VAE, planner, motion).
 
-The trainer lives with the policies; it is reached by name, so importing the CLI imports no policy code.
+The trainer lives with the policies: the policy table (``dpaftg_ctrl.policy_registry``) names it for each
+policy, by reference, so importing the CLI imports no policy code. A policy YAML's ``policy`` key picks the
+row; the arguments are DPA-FTG's trainer's, shared by every trainer.
 """
 
 from __future__ import annotations
 
 import argparse
 
-TRAINER = "dpaftg_ctrl.policies.training.cli"
-# the baselines' trainer, for a policy YAML whose ``policy`` key names one of them
-BASELINE_TRAINER = "dpaftg_ctrl.policies.baselines.cli"
-BASELINES = ("dp", "dp_force", "rdp", "bc")
+from dpaftg_ctrl.policy_registry import policy_names, policy_spec
+
+ARGUMENTS = "dpaftg_ctrl.policies.training.cli:add_arguments"
+DEFAULT_POLICY = "dpaftg"  # a YAML that names no trainable policy goes to its trainer, which reports the fault
 
 
 def _policy_key(path: str, overrides: list[str] | None = None) -> object:
@@ -30,16 +32,24 @@ def _policy_key(path: str, overrides: list[str] | None = None) -> object:
     return data.get("policy") if isinstance(data, dict) else None
 
 
+def trainer_of(name: object) -> str:
+    """The trainer reference for a YAML's ``policy`` value (the default policy's where it names none)."""
+    trainable = [n for n in policy_names() if policy_spec(n).trainer is not None]
+    spec = policy_spec(name if isinstance(name, str) and name in trainable else DEFAULT_POLICY)
+    assert spec.trainer is not None
+    return str(spec.trainer)
+
+
 def _run(args: argparse.Namespace) -> int:
     from dpaftg_ctrl.refs import resolve
 
-    trainer = BASELINE_TRAINER if _policy_key(args.config, args.overrides) in BASELINES else TRAINER
-    return int(resolve(f"{trainer}:run")(args))
+    return int(resolve(trainer_of(_policy_key(args.config, args.overrides)))(args))
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     from dpaftg_ctrl.refs import resolve
 
-    p = sub.add_parser("train", help="train a policy on demonstrations (DPA-FTG; the baselines dp, dp_force, rdp, bc)")
-    resolve(f"{TRAINER}:add_arguments")(p)
+    baselines = ", ".join(policy_names("baseline"))
+    p = sub.add_parser("train", help=f"train a policy on demonstrations (DPA-FTG; the baselines {baselines})")
+    resolve(ARGUMENTS)(p)
     p.set_defaults(func=_run)

@@ -31,6 +31,8 @@ from typing import Any, NamedTuple
 
 import yaml
 
+from dpaftg_ctrl.policy_registry import policy_names, policy_spec
+
 __all__ = ["ABLATIONS", "BASELINES", "Step", "plan_commands", "reproduce"]
 
 
@@ -47,8 +49,9 @@ PROTOCOL = Path("configs/eval/paper.yaml")
 TRAIN_SHAPES = ("square", "circle", "octagon")
 ABLATIONS = {"dpaftg_fixed_skill": {"fixed_skill": "most_used"}, "dpaftg_no_force": {"no_force": True},
              "dpaftg_no_vq": {"no_vq": True}, "dpaftg_no_transfer": {"no_transfer": True}}
-BASELINES = ("dp", "dp_force", "rdp", "bc")
-ENTRY_RUNS = {"DPA-FTG": "dpaftg", "RDP": "rdp", "DP w/ Force": "dp_force", "DP-Vanilla": "dp", "BC": "bc",
+BASELINES = policy_names("baseline")
+# the paper's table labels -> the run (a trained policy's name, or an ablation's)
+ENTRY_RUNS = {**{policy_spec(n).label: n for n in ("dpaftg", *BASELINES)},
               "w/o Task Selection": "dpaftg_fixed_skill", "w/o Fast-Loop Force": "dpaftg_no_force",
               "w/o VQ Quantization": "dpaftg_no_vq", "w/o Weight Transfer": "dpaftg_no_transfer"}
 

@@ -117,7 +117,7 @@ def load_trial_rows(out: str | Path, trials: Sequence[Trial],
 def load_entry_policy(spec: str, cell_cfg: Any, options: dict[str, Any]) -> Any:
     """A checkpoint directory (its ``config.json`` names the policy) through the registry; None for a policy
     name (the session builds it)."""
-    from dpaftg_ctrl.registry import load_policy, policy_factory
+    from dpaftg_ctrl.policy_registry import load_policy, policy_factory
 
     if not Path(spec).is_dir():
         policy_factory(spec)  # an unknown name fails now, before any trial
