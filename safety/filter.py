@@ -100,6 +100,8 @@ class SafetyFilter:
     case the independent check holds them to 1e-6 too).
     """
 
+    state_type = FilterState  # what the runtime builds each tick (dpaftg_ctrl.runtime.shield.SafetyFilterLike)
+
     def __init__(self, config: SafetyConfig, robots: list[tuple[str, RobotModel, str]], control_hz: float,
                  force_sensors: list[tuple[str, str, str]] = (), *, backend: QPBackend | str | None = None,
                  extra_limits: Sequence[Limit] = ()) -> None:

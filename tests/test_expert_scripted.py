@@ -27,7 +27,7 @@ class _State:  # test-only stand-ins for the shield: the expert, not the filter,
 class _Result:
     command: dict
     modified: bool = False
-    active: bool = False
+    active: tuple = ()
     event: object = None
 
 
@@ -43,10 +43,16 @@ class _ClipFilter:
     def brake(self, state):
         return _Result({k: np.zeros(len(v)) for k, v in state.q.items()})
 
+    def reset(self):
+        pass
+
 
 class _NoMonitor:
     def check(self, obs, command):
         return []
+
+    def reset(self):
+        pass
 
 
 def test_registry_builds_the_expert_with_its_protocol():

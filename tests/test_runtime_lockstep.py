@@ -254,3 +254,13 @@ def test_recording_keeps_every_camera_even_when_the_policy_reads_none() -> None:
     with cell:
         r.run_episode(1.0, seed=0)
     assert "camera/wrist" not in r.writer.rows
+
+
+def test_each_episode_starts_with_the_shield_reset() -> None:
+    cell, _, r = runner()
+    flt, mon = r.core.shield
+    with cell:
+        for seed in (0, 1):
+            r.run_episode(0.3, seed=seed)
+    assert mon.log == ["reset", "check", "reset", "check"]
+    assert flt.resets == 2

@@ -162,3 +162,16 @@ def test_overrun_log_is_bounded_and_classifies_by_cpu_share() -> None:
     for k in range(OVERRUN_LOG + 10):
         s.add_overrun(k, 0.02, 0.0, 0.001)
     assert s.overruns == OVERRUN_LOG + 13 and len(s.overrun_log) == OVERRUN_LOG
+
+
+def test_each_episode_starts_with_the_shield_reset_as_in_lockstep() -> None:
+    """The monitor's tracking reference and the filter's warm start are per episode: a runner reused for a
+    second episode resets both before its first tick is judged (the real-time runner did not, before)."""
+    cell, r = make_runner(SinePolicy())
+    flt, mon = r.core.shield
+    with cell:
+        for seed in (0, 1):
+            res = r.run(0.2, seed=seed)
+            assert not res.aborted, res.abort_reason
+    assert mon.log == ["reset", "check", "reset", "check"]
+    assert flt.resets == 2

@@ -253,7 +253,7 @@ class FilterState:
 class FilterResult:
     command: dict
     modified: bool = False
-    active: bool = False
+    active: tuple[str, ...] = ()
     event: SafetyEvent | None = None
     braking: bool = False
     solve_time_s: float = 0.0
@@ -266,7 +266,11 @@ class ClipFilter:
 
     def __init__(self) -> None:
         self.calls = 0
+        self.resets = 0
         self.fail_at: int | None = None
+
+    def reset(self) -> None:
+        self.resets += 1
 
     def filter(self, state: FilterState, nominal: dict) -> FilterResult:
         self.calls += 1
@@ -274,7 +278,7 @@ class ClipFilter:
             raise RuntimeError("solver exploded")
         cmd = {k: np.clip(v, -0.8 * VEL_LIMIT, 0.8 * VEL_LIMIT) for k, v in nominal.items()}
         modified = any(not np.array_equal(cmd[k], nominal[k]) for k in nominal)
-        return FilterResult(cmd, modified=modified, active=modified)
+        return FilterResult(cmd, modified=modified, active=("velocity",) if modified else ())
 
     def brake(self, state: FilterState) -> FilterResult:
         return FilterResult({k: np.zeros_like(v) for k, v in state.qd_prev.items()}, braking=True)
@@ -285,8 +289,14 @@ class ForceMonitor:
 
     def __init__(self, force_abort: float = 60.0) -> None:
         self.force_abort = force_abort
+        self.log: list[str] = []  # "reset" / "check", in call order
+
+    def reset(self) -> None:
+        self.log.append("reset")
 
     def check(self, obs: Any, command: dict) -> list[SafetyEvent]:
+        if not self.log or self.log[-1] != "check":
+            self.log.append("check")  # one entry per run of checks
         for name, w in obs.wrenches.items():
             if w.force_norm > self.force_abort:
                 return [SafetyEvent(obs.stamp, SafetyEventKind.FORCE_ABORT, Severity.STOP, name,

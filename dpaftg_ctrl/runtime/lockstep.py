@@ -12,17 +12,20 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from dpaftg_ctrl.policy import Policy
+from dpaftg_ctrl.runtime.episode import EpisodeResult, build_core, end_episode
 from dpaftg_ctrl.runtime.plan_buffer import PlanBuffer, PlanSlot
 from dpaftg_ctrl.runtime.planning import SlowObservationBuilder, call_planner
-from dpaftg_ctrl.runtime.recorder import TickRecorder
-from dpaftg_ctrl.runtime.shield import default_monitor, default_shield
+from dpaftg_ctrl.runtime.shield import SafetyFilterLike, SafetyMonitorLike
 from dpaftg_ctrl.runtime.stats import TimingStats
-from dpaftg_ctrl.runtime.tick import ControlCore, TickInfo
+from dpaftg_ctrl.runtime.tick import TickInfo, episode_attrs
 from dpaftg_ctrl.types import FastObservation, SafetyEvent, SafetyEventKind, Severity
+
+if TYPE_CHECKING:
+    from dpaftg_ctrl.cell import Cell
+    from dpaftg_ctrl.world import Stepper
 
 __all__ = ["EpisodeResult", "LockstepEpisode", "LockstepRunner", "TickInfo", "episode_attrs"]
 
@@ -31,51 +34,17 @@ STARTUP_TICKS = 30  # control periods of physics allowed for the first samples t
 STOP_SETTLE_S = 0.3  # simulated time stepped after a stop so that the arms actually brake
 
 
-@dataclass
-class EpisodeResult:
-    """How an episode ended. ``completed``: ``on_tick`` ended it; ``aborted``: a STOP event ended it."""
-
-    duration: float
-    ticks: int
-    events: list[SafetyEvent]
-    aborted: bool
-    abort_reason: str
-    stats: dict[str, Any]
-    completed: bool = False
-    plans: int = 0
-    seed: int = 0
-    suppressed_events: int = 0
-    extra: dict[str, Any] = field(default_factory=dict)
-
-
-def episode_attrs(cell: Any, policy: Policy, seed: int) -> dict[str, Any]:
-    """The attributes every recorded episode carries (recording contract)."""
-    cfg = cell.config
-    sim = cfg.simulation
-    return {
-        "cell": cfg.name, "policy": getattr(policy, "name", type(policy).__name__), "seed": int(seed),
-        "shape": sim.workpiece if sim is not None else "", "robot_order": list(cell.robots),
-        "dofs": [r.dof for r in cell.robots.values()], "force_sensor_order": list(cell.force_sensors),
-        "camera_order": list(cell.cameras), "gripper_order": list(cell.grippers),
-        "control_hz": cfg.rates.control_hz, "planner_hz": cfg.rates.planner_hz,
-        "hidden": cell.hidden_parameters(), "phase_names": list(getattr(policy, "phase_names", []) or []),
-    }
-
-
 class LockstepRunner:
     """Runs episodes of ``policy`` on a simulated ``cell`` (see the module docstring)."""
 
-    def __init__(self, cell: Any, policy: Policy, safety_filter: Any = None, monitor: Any = None, *,
-                 planner_latency: float | None = None, recorder: Any = None, telemetry: Any = None,
-                 record_cameras: bool | None = None) -> None:
-        """``record_cameras``: also read and record every camera of the cell at each plan (default: whenever
-        ``recorder`` is given), so that demonstrations carry all views whatever the policy itself reads."""
+    def __init__(self, cell: Cell, policy: Policy, safety_filter: SafetyFilterLike | None = None,
+                 monitor: SafetyMonitorLike | None = None, *, planner_latency: float | None = None,
+                 recorder: Any = None, telemetry: Any = None, record_cameras: bool | None = None) -> None:
+        """``safety_filter``, ``monitor``: the shield's parts (the cell's own where None); ``recorder``: an
+        episode writer; ``record_cameras``: also read and record every camera of the cell at each plan
+        (default: whenever ``recorder`` is given), so that demonstrations carry all views whatever the policy
+        itself reads."""
         cfg = cell.config
-        if safety_filter is None:
-            safety_filter, default_mon = default_shield(cfg)
-            monitor = monitor if monitor is not None else default_mon
-        elif monitor is None:
-            monitor = default_monitor(cfg)
         if planner_latency is None:
             planner_latency = cfg.runtime.planner_latency
         if planner_latency is not None and not (math.isfinite(planner_latency) and planner_latency > 0):
@@ -86,12 +55,8 @@ class LockstepRunner:
         self.writer = recorder
         self.dt = 1.0 / cfg.rates.control_hz
         self.ticks_per_plan = cfg.rates.ticks_per_plan
-        self.stats = TimingStats()
-        self.recorder = None if recorder is None else TickRecorder(
-            recorder, list(cell.robots), list(cell.force_sensors), list(cell.grippers),
-            {n: g.max_width for n, g in cell.grippers.items()}, sensors=cell.force_sensors)
-        self.core = ControlCore(cell, policy, safety_filter, monitor, recorder=self.recorder, telemetry=telemetry,
-                                stats=self.stats)
+        self.core = build_core(cell, policy, safety_filter, monitor, writer=recorder, telemetry=telemetry)
+        self.recorder = self.core.recorder
         self.buffer = PlanBuffer()
         if record_cameras is None:
             record_cameras = recorder is not None
@@ -99,14 +64,19 @@ class LockstepRunner:
                                            cell.task_context, cfg.safety.stale_camera_s,
                                            record_cameras=tuple(cell.cameras) if record_cameras else ())
 
-    def _stepper(self) -> Any:
+    @property
+    def stats(self) -> TimingStats:
+        """This episode's timing statistics (the core's)."""
+        return self.core.stats
+
+    def _stepper(self) -> Stepper:
         stepper = self.cell.stepper
         if stepper is None:
             raise RuntimeError(f"cell '{self.cell.name}': lockstep needs a simulated world to step (is this a "
                                "simulated cell?)")
         return stepper
 
-    def _advance(self, stepper: Any, dt: float) -> None:
+    def _advance(self, stepper: Stepper, dt: float) -> None:
         t = _perf()
         stepper.advance(dt)
         self.stats.add("physics", _perf() - t)
@@ -145,7 +115,7 @@ class LockstepRunner:
         visible = k + max(1, math.ceil(latency / self.dt - 1e-9))
         return visible, outcome.plan, latency
 
-    def _settle(self, stepper: Any) -> None:
+    def _settle(self, stepper: Stepper) -> None:
         """Controlled stop: stop the arms and let the world run on for a moment so that they brake."""
         self.cell.stop()
         steps = max(1, round(STOP_SETTLE_S / self.dt))
@@ -172,21 +142,10 @@ class LockstepEpisode:
         self.seed = seed
         self.stepper = runner._stepper()
         cell, core = runner.cell, runner.core
-        if not cell.connected:
-            cell.connect()
-        cell.reset_world(seed)
-        runner.policy.reset(seed)
-        # the shield's per-episode state (the monitor's tracking reference, the filter's warm start and last
-        # command): a runner reused for another episode must not judge its first tick by the last one's
-        for part in (core.safety_filter, core.monitor):
-            if callable(getattr(part, "reset", None)):
-                part.reset()
         runner.buffer.clear()
         runner.slow.reset()
+        core.begin_episode(seed)
         clock = cell.clock
-        if runner.recorder is not None:
-            runner.recorder.attrs(**episode_attrs(cell, runner.policy, seed))
-        core.start(clock.now())
         # the first samples: step the world until every device has reported (bounded)
         for _ in range(STARTUP_TICKS):
             if isinstance(core.sense(clock.now()), FastObservation):
@@ -225,14 +184,10 @@ class LockstepEpisode:
         runner, core = self.runner, self.runner.core
         k, now = self.k, self.now
         self.k += 1
-        t_s = _perf()
-        obs = core.sense(now)
-        if not isinstance(obs, FastObservation):
-            core.safe_stop(obs)
+        obs, sense_cost = core.sense_tick(now)
+        if obs is None:
             self.ended = True
             return None
-        core.record_history(obs)
-        sense_cost = _perf() - t_s
         pending = self._pending
         if pending is not None and k >= pending[0]:
             vis_tick, plan, latency = pending
@@ -248,8 +203,7 @@ class LockstepEpisode:
             if core.stopped is not None:
                 self.ended = True
                 return None
-        info = core.control(k, now, obs, runner.buffer.latest(), sense_cost)
-        core.account(info)
+        info = core.step(k, now, obs, runner.buffer.latest(), sense_cost)
         if info.stopped:
             self.ended = True
             return info
@@ -272,19 +226,5 @@ class LockstepEpisode:
     def result(self) -> EpisodeResult:
         """How the episode ended; closes its recording. Call once, after ``settle``."""
         self.settle()
-        runner, core = self.runner, self.runner.core
-        stopped = core.stopped
-        result = EpisodeResult(
-            duration=runner.stats.ticks * runner.dt, ticks=runner.stats.ticks, events=list(core.events),
-            aborted=stopped is not None,
-            abort_reason="" if stopped is None else f"{stopped.kind.value}: {stopped.message}",
-            stats=runner.stats.summary(), completed=self.completed, plans=self.plans, seed=self.seed,
-            suppressed_events=core.suppressed_events)
-        runner.stats = TimingStats()
-        core.stats = runner.stats
-        if runner.recorder is not None:
-            runner.recorder.close(metrics={"duration": result.duration, "ticks": result.ticks,
-                                           "aborted": result.aborted, "abort_reason": result.abort_reason,
-                                           "completed": self.completed, "plans": self.plans,
-                                           "timing": result.stats})
-        return result
+        return end_episode(self.runner.core, self.runner.dt, completed=self.completed, plans=self.plans,
+                           seed=self.seed, recorded={"plans": self.plans})

@@ -24,19 +24,22 @@ import threading
 import time
 from collections.abc import Callable
 from types import EllipsisType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from dpaftg_ctrl.clock import WallClock
+from dpaftg_ctrl.clock import Clock, WallClock
 from dpaftg_ctrl.policy import Policy
-from dpaftg_ctrl.runtime.lockstep import EpisodeResult, episode_attrs
+from dpaftg_ctrl.runtime.episode import EpisodeResult, build_core, end_episode
 from dpaftg_ctrl.runtime.plan_buffer import PlanBuffer
 from dpaftg_ctrl.runtime.planning import SlowObservationBuilder, call_planner
-from dpaftg_ctrl.runtime.recorder import TickRecorder
-from dpaftg_ctrl.runtime.shield import default_monitor, default_shield
+from dpaftg_ctrl.runtime.shield import SafetyFilterLike, SafetyMonitorLike
 from dpaftg_ctrl.runtime.stats import TimingStats, read_steal_s
-from dpaftg_ctrl.runtime.tick import ControlCore, TickInfo
+from dpaftg_ctrl.runtime.tick import TickInfo
 from dpaftg_ctrl.scheduling import set_fifo
 from dpaftg_ctrl.types import FastObservation, SafetyEvent, SafetyEventKind, Severity
+
+if TYPE_CHECKING:
+    from dpaftg_ctrl.cell import Cell
+    from dpaftg_ctrl.world import Stepper
 
 __all__ = ["PlannerThread", "RealtimeRunner"]
 
@@ -96,7 +99,7 @@ class PlannerThread(threading.Thread):
     Events and plan records go through ``outbox`` to the control thread (the recorder is single-threaded).
     """
 
-    def __init__(self, policy: Policy, builder: SlowObservationBuilder, buffer: PlanBuffer, clock: Any,
+    def __init__(self, policy: Policy, builder: SlowObservationBuilder, buffer: PlanBuffer, clock: Clock,
                  period: float) -> None:
         super().__init__(name="dpaftg-planner", daemon=True)
         self.policy = policy
@@ -143,32 +146,24 @@ class PlannerThread(threading.Thread):
 class RealtimeRunner:
     """Real-time two-rate loop on ``cell`` (hardware, or a simulated world stepped in real time)."""
 
-    def __init__(self, cell: Any, policy: Policy, safety_filter: Any = None, monitor: Any = None, *,
-                 mode: str | None = None, recorder: Any = None, telemetry: Any = None,
-                 plan_buffer: PlanBuffer | None = None, hold_on_plan_timeout: bool = False,
+    def __init__(self, cell: Cell, policy: Policy, safety_filter: SafetyFilterLike | None = None,
+                 monitor: SafetyMonitorLike | None = None, *, mode: str | None = None, recorder: Any = None,
+                 telemetry: Any = None, plan_buffer: PlanBuffer | None = None, hold_on_plan_timeout: bool = False,
                  realtime_priority: int | EllipsisType | None = ...) -> None:
-        """``realtime_priority``: SCHED_FIFO priority of the loop thread; ``...`` (default) takes
+        """``safety_filter``, ``monitor``: the shield's parts (the cell's own where None); ``recorder``: an
+        episode writer; ``realtime_priority``: SCHED_FIFO priority of the loop thread; ``...`` (default) takes
         ``runtime.realtime_priority`` from the cell config, None runs at normal priority."""
         cfg = cell.config
         mode = mode or cfg.runtime.mode
         if mode not in ("thread", "process"):
             raise ValueError(f"RealtimeRunner runs mode 'thread' or 'process', not '{mode}'")
-        if safety_filter is None:
-            safety_filter, default_mon = default_shield(cfg)
-            monitor = monitor if monitor is not None else default_mon
-        elif monitor is None:
-            monitor = default_monitor(cfg)
         self.cell = cell
         self.policy = policy
         self.mode = mode
         self.dt = 1.0 / cfg.rates.control_hz
-        self.stats = TimingStats()
-        self.recorder = None if recorder is None else TickRecorder(
-            recorder, list(cell.robots), list(cell.force_sensors), list(cell.grippers),
-            {n: g.max_width for n, g in cell.grippers.items()}, sensors=cell.force_sensors)
         self.telemetry = telemetry
-        self.core = ControlCore(cell, policy, safety_filter, monitor, recorder=self.recorder, telemetry=telemetry,
-                                stats=self.stats)
+        self.core = build_core(cell, policy, safety_filter, monitor, writer=recorder, telemetry=telemetry)
+        self.recorder = self.core.recorder
         self.buffer = plan_buffer or PlanBuffer()
         self.hold_on_plan_timeout = hold_on_plan_timeout
         self.wall = WallClock()
@@ -181,6 +176,11 @@ class RealtimeRunner:
         self._task_provider = cell.task_context if mode == "process" and telemetry is not None and callable(
             getattr(telemetry, "publish_task", None)) and cell.world is not None else None
         self._task_every = max(1, round(cfg.rates.control_hz / cfg.rates.planner_hz))
+
+    @property
+    def stats(self) -> TimingStats:
+        """This episode's timing statistics (the core's)."""
+        return self.core.stats
 
     def request_estop(self, reason: str = "e-stop") -> None:
         self.core.request_estop(reason)
@@ -202,7 +202,7 @@ class RealtimeRunner:
             elif what == "frames" and self.recorder is not None:
                 self.recorder.frames(item)
 
-    def _wait_first_samples(self, stepper: Any) -> FastObservation | SafetyEvent:
+    def _wait_first_samples(self, stepper: Stepper | None) -> FastObservation | SafetyEvent:
         deadline = self.wall.now() + STARTUP_TIMEOUT_S
         while True:
             if stepper is not None:
@@ -216,16 +216,10 @@ class RealtimeRunner:
             on_tick: Callable[[TickInfo], bool] | None = None) -> EpisodeResult:
         if not (math.isfinite(duration) and duration > 0):
             raise ValueError(f"duration must be a positive number of seconds, got {duration}")
-        cell, core, stats = self.cell, self.core, self.stats
-        if not cell.connected:
-            cell.connect()
-        cell.reset_world(seed)
-        self.policy.reset(seed)
+        cell, core = self.cell, self.core
+        core.begin_episode(seed, mode=self.mode)
         stepper = cell.stepper
         clock = cell.clock
-        if self.recorder is not None:
-            self.recorder.attrs(**episode_attrs(cell, self.policy, seed), mode=self.mode)
-        core.start(clock.now())
         version0 = self.buffer.version
         first = self._wait_first_samples(stepper)
         planner: PlannerThread | None = None
@@ -257,24 +251,11 @@ class RealtimeRunner:
                     planner.join(timeout=1.0)  # a hung planner stays behind as a daemon thread
                 self._drain(planner)
         cell.stop()
-        stopped = core.stopped
-        result = EpisodeResult(
-            duration=stats.ticks * self.dt, ticks=stats.ticks, events=list(core.events),
-            aborted=stopped is not None,
-            abort_reason="" if stopped is None else f"{stopped.kind.value}: {stopped.message}",
-            stats=stats.summary(), completed=completed,
-            plans=planner.plans if planner is not None else self.buffer.version - version0,
-            seed=seed, suppressed_events=core.suppressed_events,
-            extra={"resumes": self.resumes, "realtime_priority": self.realtime_priority_active})
-        if self.recorder is not None:
-            self.recorder.close(metrics={"duration": result.duration, "ticks": result.ticks,
-                                         "aborted": result.aborted, "abort_reason": result.abort_reason,
-                                         "completed": completed, "timing": result.stats})
-        self.stats = TimingStats()
-        core.stats = self.stats
-        return result
+        return end_episode(core, self.dt, completed=completed,
+                           plans=planner.plans if planner is not None else self.buffer.version - version0, seed=seed,
+                           extra={"resumes": self.resumes, "realtime_priority": self.realtime_priority_active})
 
-    def _loop(self, duration: float, stepper: Any, planner: PlannerThread | None,
+    def _loop(self, duration: float, stepper: Stepper | None, planner: PlannerThread | None,
               on_tick: Callable[[TickInfo], bool] | None) -> bool:
         steal0 = read_steal_s()
         try:
@@ -283,7 +264,7 @@ class RealtimeRunner:
             steal1 = read_steal_s()
             self.stats.steal_s = None if steal0 is None or steal1 is None else steal1 - steal0
 
-    def _ticks(self, n_ticks: int, stepper: Any, planner: PlannerThread | None,
+    def _ticks(self, n_ticks: int, stepper: Stepper | None, planner: PlannerThread | None,
                on_tick: Callable[[TickInfo], bool] | None) -> bool:
         core, stats, wall, clock = self.core, self.stats, self.wall, self.cell.clock
         usage = _thread_usage
@@ -298,19 +279,15 @@ class RealtimeRunner:
                 stepper.advance(self.dt)
                 physics = wall.now() - start
                 stats.add("physics", physics)
-            t_s = _perf()
             now = clock.now()
             inbox_cost = None
             if self.inbox is not None:  # plans and e-stops that came over the bus since the last tick
-                self.inbox()
                 t_in = _perf()
-                inbox_cost, t_s = t_in - t_s, t_in
-            obs = core.sense(now)
-            if not isinstance(obs, FastObservation):
-                core.safe_stop(obs)
+                self.inbox()
+                inbox_cost = _perf() - t_in
+            obs, sense_cost = core.sense_tick(now)
+            if obs is None:
                 return False
-            core.record_history(obs)
-            sense_cost = _perf() - t_s
             if self._task_provider is not None and k % self._task_every == 0:
                 self._publish_task(now)
             self._drain(planner)
@@ -321,8 +298,7 @@ class RealtimeRunner:
             elif core.stopped is not None:
                 return False
             else:
-                info = core.control(k, now, obs, self.buffer.latest(), sense_cost, inbox_cost=inbox_cost)
-                core.account(info)
+                info = core.step(k, now, obs, self.buffer.latest(), sense_cost, inbox_cost=inbox_cost)
                 if info.stopped:
                     if not (self.hold_on_plan_timeout and core.stopped is not None
                             and core.stopped.kind is SafetyEventKind.PLAN_TIMEOUT):

@@ -150,9 +150,9 @@ class ShieldProbe:
         self.t.append(float(state.stamp))
         self.nominal.append(np.concatenate([np.asarray(nominal[r], dtype=np.float64) for r in self.robots]))
         self.command.append(np.concatenate([np.asarray(result.command[r], dtype=np.float64) for r in self.robots]))
-        for name in getattr(result, "active", ()) or ():
+        for name in result.active:
             self.active[name] += 1
-        ev = getattr(result, "event", None)
+        ev = result.event
         if ev is not None:
             self.events[f"{ev.kind.value}: {ev.message}"[:120]] += 1
         return result
@@ -180,13 +180,13 @@ class ShieldProbe:
 def kinematic_replay(cfg: Any, commands: EpisodeCommands, speed_scale: float = 1.0) -> tuple[ReplayReport, Any]:
     """The cell's safety filter alone, on joints integrated from its own commands from the episode's first
     posture (wrenches: the episode's own F/T column). Returns the report and the probe."""
-    from dpaftg_ctrl.runtime.shield import default_shield, filter_state_type
+    from dpaftg_ctrl.runtime.shield import default_shield
     from dpaftg_ctrl.types import Wrench
 
-    flt, _ = default_shield(cfg)
+    flt = default_shield(cfg).filter
     probe = ShieldProbe(flt, commands.robots)
     policy = ReplayPolicy(commands, cfg.rates.control_hz, speed_scale)
-    state_type = filter_state_type(flt)
+    state_type = flt.state_type
     dt = 1.0 / cfg.rates.control_hz
     sensors = [s.name for s in cfg.force_sensors]
     q = commands.split(commands.q[0].copy())

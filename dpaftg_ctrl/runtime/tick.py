@@ -1,11 +1,13 @@
-"""The control tick, the same in every mode (DESIGN.md "The control tick"):
+"""The control tick, the same in every mode (docs/architecture.md, "The control tick"):
 
-read latest samples -> FastObservation -> policy.act -> SafetyFilter.filter -> SafetyMonitor.check ->
-commands to robots and grippers -> recorder rows -> telemetry.
+read latest samples -> FastObservation -> policy.act -> shield filter -> shield monitor -> commands to robots
+and grippers -> recorder rows -> telemetry.
 
 :class:`ControlCore` owns the per-episode state of the fast loop (previous filtered command, the held action of
 a slower ``act_hz``, the history for the slow loop, the latched stop). It never raises out of a tick: a policy,
-filter or device failure becomes a :class:`~dpaftg_ctrl.types.SafetyEvent` and a controlled stop.
+filter or device failure becomes a :class:`~dpaftg_ctrl.types.SafetyEvent` and a controlled stop. Both runners
+(lockstep and real time) start an episode with ``begin_episode`` and run each tick as ``sense_tick`` then
+``step``; what they add around it is their own clock and planner.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -24,7 +26,7 @@ from dpaftg_ctrl.policy import Policy
 from dpaftg_ctrl.runtime.history import SensorHistory
 from dpaftg_ctrl.runtime.plan_buffer import PlanSlot
 from dpaftg_ctrl.runtime.recorder import TickRecorder
-from dpaftg_ctrl.runtime.shield import filter_state_type
+from dpaftg_ctrl.runtime.shield import Shield
 from dpaftg_ctrl.runtime.stats import TimingStats
 from dpaftg_ctrl.types import (
     Action,
@@ -35,7 +37,10 @@ from dpaftg_ctrl.types import (
     Severity,
 )
 
-__all__ = ["ControlCore", "TickInfo"]
+if TYPE_CHECKING:
+    from dpaftg_ctrl.cell import Cell
+
+__all__ = ["ControlCore", "TickInfo", "episode_attrs"]
 
 log = logging.getLogger(__name__)
 _perf = time.perf_counter
@@ -60,19 +65,33 @@ class TickInfo:
     shield_rows: tuple[str, ...] = ()  # the filter's active limits this tick (FilterResult.active)
 
 
-class ControlCore:
-    """One cell's fast loop. ``sense`` then ``control`` each tick; ``safe_stop`` on any STOP event."""
+def episode_attrs(cell: Cell, policy: Policy, seed: int) -> dict[str, Any]:
+    """The attributes every recorded episode carries (recording contract)."""
+    cfg = cell.config
+    sim = cfg.simulation
+    return {
+        "cell": cfg.name, "policy": getattr(policy, "name", type(policy).__name__), "seed": int(seed),
+        "shape": sim.workpiece if sim is not None else "", "robot_order": list(cell.robots),
+        "dofs": [r.dof for r in cell.robots.values()], "force_sensor_order": list(cell.force_sensors),
+        "camera_order": list(cell.cameras), "gripper_order": list(cell.grippers),
+        "control_hz": cfg.rates.control_hz, "planner_hz": cfg.rates.planner_hz,
+        "hidden": cell.hidden_parameters(), "phase_names": list(getattr(policy, "phase_names", []) or []),
+    }
 
-    def __init__(self, cell: Any, policy: Policy, safety_filter: Any, monitor: Any, *,
-                 recorder: TickRecorder | None = None, telemetry: Any = None, stats: TimingStats | None = None,
-                 plan_timeout: float | None = None) -> None:
-        if safety_filter is None or monitor is None:
+
+class ControlCore:
+    """One cell's fast loop. ``sense_tick`` then ``step`` each tick; ``safe_stop`` on any STOP event."""
+
+    def __init__(self, cell: Cell, policy: Policy, shield: Shield, *, recorder: TickRecorder | None = None,
+                 telemetry: Any = None, stats: TimingStats | None = None, plan_timeout: float | None = None) -> None:
+        if shield.filter is None or shield.monitor is None:
             raise ValueError("ControlCore needs a safety filter and a safety monitor")
         cfg = cell.config
         self.cell = cell
         self.policy = policy
-        self.safety_filter = safety_filter
-        self.monitor = monitor
+        self.shield = shield
+        self.safety_filter = shield.filter
+        self.monitor = shield.monitor
         self.recorder = recorder
         self.telemetry = telemetry
         self.stats = stats or TimingStats()
@@ -85,7 +104,7 @@ class ControlCore:
         self.stale_joint = cfg.safety.stale_joint_s
         self.stale_force = cfg.safety.stale_force_s
         self.stale_gripper = cfg.safety.stale_gripper_s
-        self._state_type = filter_state_type(safety_filter)
+        self._state_type = shield.filter.state_type
         req = policy.requirements
         self.requirements = req
         self.act_every = 1
@@ -105,6 +124,20 @@ class ControlCore:
         self.start(0.0)
 
     # -- episode ----------------------------------------------------------------------------------
+    def begin_episode(self, seed: int, **record_attrs: Any) -> None:
+        """A new episode for ``seed``: the cell opened, its world reset, the policy and the shield's
+        per-episode state too (a runner reused for another episode must not judge its first tick by the last
+        one's), the recording's attributes written and the fast loop's state cleared."""
+        cell = self.cell
+        if not cell.connected:
+            cell.connect()
+        cell.reset_world(seed)
+        self.policy.reset(seed)
+        self.shield.reset()
+        if self.recorder is not None:
+            self.recorder.attrs(**episode_attrs(cell, self.policy, seed), **record_attrs)
+        self.start(cell.clock.now())
+
     def start(self, t0: float) -> None:
         self.t0 = t0
         self.stopped: SafetyEvent | None = None
@@ -157,6 +190,24 @@ class ControlCore:
         self.cell.stop()
 
     # -- the tick ---------------------------------------------------------------------------------
+    def sense_tick(self, now: float) -> tuple[FastObservation | None, float]:
+        """A tick's first stage: sense, stop on a stale or failed device (None), else add the sample to the
+        slow loop's history; with the stage's cost in seconds."""
+        t_s = _perf()
+        obs = self.sense(now)
+        if not isinstance(obs, FastObservation):
+            self.safe_stop(obs)
+            return None, 0.0
+        self.record_history(obs)
+        return obs, _perf() - t_s
+
+    def step(self, index: int, now: float, obs: FastObservation, slot: PlanSlot | None, sense_cost: float = 0.0,
+             *, inbox_cost: float | None = None) -> TickInfo:
+        """The rest of the tick (``control``), its costs added to the statistics (``account``)."""
+        info = self.control(index, now, obs, slot, sense_cost, inbox_cost=inbox_cost)
+        self.account(info)
+        return info
+
     def sense(self, now: float) -> FastObservation | SafetyEvent:
         """The newest sample of every device, or a STALE_SENSOR / DEVICE_FAULT event."""
         try:
@@ -309,15 +360,14 @@ class ControlCore:
                 self.safe_stop(SafetyEvent(now, SafetyEventKind.NON_FINITE_INPUT, Severity.STOP, "runtime",
                                            f"filtered command for '{name}' is not {n} finite values: {qd}"))
                 return self._prev_cmd, False
-        event = getattr(result, "event", None)
+        event = result.event
         if event is not None:
             if event.severity >= Severity.STOP:
                 self.safe_stop(event)
             else:
                 self.emit(event)
-        rows = getattr(result, "active", ())
-        self._rows = tuple(str(r) for r in rows) if isinstance(rows, tuple | list) else ()
-        return command, bool(getattr(result, "active", False) or getattr(result, "modified", False))
+        self._rows = tuple(str(r) for r in result.active)
+        return command, bool(result.active or result.modified)
 
     def _command(self, now: float, command: Mapping[str, np.ndarray], action: Action) -> None:
         try:
