@@ -78,8 +78,8 @@ class SafetyQP:
         # First the box rows that intersect first (position, velocity), then those that may yield
         # (acceleration): each group is then a plain slice of the box matrices.
         boxes = [lim for lim in self.limits if lim.is_box]
-        self.box_limits = ([lim for lim in boxes if not getattr(lim, "yields_to_position", False)]
-                           + [lim for lim in boxes if getattr(lim, "yields_to_position", False)])
+        self.box_limits = ([lim for lim in boxes if not lim.yields_to_position]
+                           + [lim for lim in boxes if lim.yields_to_position])
         self.general_limits = [lim for lim in self.limits if not lim.is_box]
         for lim in self.box_limits:
             if lim.soft:
@@ -111,11 +111,11 @@ class SafetyQP:
         nbox = len(self.box_limits)
         self._box_lo = np.full((nbox, size), -np.inf)
         self._box_hi = np.full((nbox, size), np.inf)
-        later = np.array([getattr(lim, "yields_to_position", False) for lim in self.box_limits], dtype=bool)
+        later = np.array([lim.yields_to_position for lim in self.box_limits], dtype=bool)
         self._n_first = int((~later).sum())
-        self._varying = [i for i, lim in enumerate(self.box_limits) if not getattr(lim, "constant", False)]
+        self._varying = [i for i, lim in enumerate(self.box_limits) if not lim.constant]
         for i, lim in enumerate(self.box_limits):
-            if getattr(lim, "constant", False):
+            if lim.constant:
                 r = lim.rows(None)  # type: ignore[arg-type]  # constant rows do not read the context
                 self._box_lo[i, r.columns] = r.lo
                 self._box_hi[i, r.columns] = r.hi

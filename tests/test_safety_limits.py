@@ -204,3 +204,36 @@ def test_an_added_limit_is_stacked_and_held() -> None:
         assert abs(cmd[3] + cmd[5]) <= 0.2 + 1e-6
         prev = res.command
     assert "elbow_sum" in res.active or abs(cmd[3] + cmd[5]) < 0.2
+
+
+def test_box_limit_flags_are_declared_and_order_the_qp():
+    """``constant`` box rows are written once, at construction; ``yields_to_position`` boxes come last."""
+    from dpaftg_ctrl.safety.backends import make_backend
+    from dpaftg_ctrl.safety.limits.base import Limit
+    from dpaftg_ctrl.safety.qp import SafetyQP
+    from dpaftg_ctrl.safety.rows import Rows
+
+    class Box(Limit):
+        is_box = True
+
+        def __init__(self, name: str, lo: float, hi: float, **flags: bool) -> None:
+            self.name, self.columns, self.count, self.calls = name, slice(0, 2), 2, 0
+            self.lo, self.hi = np.full(2, lo), np.full(2, hi)
+            for key, value in flags.items():
+                setattr(self, key, value)
+
+        def rows(self, ctx):
+            self.calls += 1
+            return Rows(self.name, self.columns, self.lo, self.hi)
+
+    assert Limit.constant is False and Limit.yields_to_position is False  # declared on the base
+    later = Box("later", -0.5, 0.5, yields_to_position=True)
+    fixed = Box("fixed", -1.0, 1.0, constant=True)
+    varying = Box("varying", -2.0, 2.0)
+    qp = SafetyQP(2, [later, fixed, varying], np.ones(2), 1e4, make_backend("osqp"))
+    assert [lim.name for lim in qp.box_limits] == ["fixed", "varying", "later"]
+    assert fixed.calls == 1 and varying.calls == 0
+    for _ in range(3):
+        problem = qp.assemble(None)
+    assert fixed.calls == 1 and varying.calls == 3 and later.calls == 3
+    np.testing.assert_array_equal(problem.ub, [0.5, 0.5])

@@ -23,13 +23,20 @@ def barrier_rate(rate: float, dt: float) -> float:
 
 class Limit(abc.ABC):
     """A constraint on the joint-velocity command. Subclasses set ``name``, ``columns``, ``count``, ``soft``
-    and ``is_box`` at construction and never change them (the QP's sparsity pattern depends on them)."""
+    and ``is_box`` at construction and never change them (the QP's sparsity pattern depends on them).
+
+    Two flags of box limits tell the QP how to stack them (docs/adding-a-limit.md): ``constant`` -- the rows
+    are the same at every tick and do not read the tick's context (``rows(None)`` is valid), so the QP writes
+    them once; ``yields_to_position`` -- the box is intersected after the position and velocity boxes and gives
+    way where they leave it no room (the acceleration limit)."""
 
     name: str
     columns: slice
     count: int
     soft: bool = False
     is_box: bool = False
+    constant: bool = False
+    yields_to_position: bool = False
 
     @abc.abstractmethod
     def rows(self, ctx: TickContext) -> Rows:
