@@ -48,7 +48,7 @@ class HardLimits:
         self.dt = 1.0 / cell.rates.control_hz
         self.per_robot = {}
         for r in cell.robots:
-            lim = RobotModel(name=r.model).limits
+            lim = r.robot_model(placed=False).limits
             accel = np.broadcast_to(np.asarray(s.acceleration_limit, dtype=np.float64), lim.q_min.shape)
             self.per_robot[r.name] = (lim.q_min + s.position_margin, lim.q_max - s.position_margin,
                                       lim.qd_max * s.velocity_fraction, accel)
@@ -75,7 +75,7 @@ def _position_bound(d: np.ndarray, accel: np.ndarray, dt: float) -> np.ndarray:
 
 
 def _models(cell: CellConfig) -> dict[str, RobotModel]:
-    return {r.name: RobotModel(r.base_pose.matrix(), name=r.model) for r in cell.robots}
+    return {r.name: r.robot_model() for r in cell.robots}
 
 
 def _surface_wrench(model: RobotModel, sensor_frame: str, tip_frame: str, stamp: float,

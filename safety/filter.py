@@ -166,7 +166,7 @@ class SafetyFilter:
         """Both arms from the robot model at their base poses, their tool frames, the cell's F/T sensors,
         ``cell.safety`` limits, control period ``1 / cell.rates.control_hz``; ``backend`` overrides
         ``safety.backend``."""
-        robots = [(r.name, RobotModel(r.base_pose.matrix(), name=r.model), r.tool_frame) for r in cell.robots]
+        robots = [(r.name, r.robot_model(), r.tool_frame) for r in cell.robots]
         sensors = [(s.name, s.robot, s.frame) for s in cell.force_sensors]
         return cls(cell.safety, robots, cell.rates.control_hz, sensors, backend=backend, extra_limits=extra_limits)
 

@@ -51,7 +51,7 @@ class SafetyMonitor:
 
     @classmethod
     def from_config(cls, cell: CellConfig) -> SafetyMonitor:
-        robots = {r.name: (RobotModel(r.base_pose.matrix(), name=r.model), r.tool_frame) for r in cell.robots}
+        robots = {r.name: (r.robot_model(), r.tool_frame) for r in cell.robots}
         return cls(cell.safety, robots, tuple(s.name for s in cell.force_sensors),
                    tuple(g.name for g in cell.grippers), tuple(c.name for c in cell.cameras))
 

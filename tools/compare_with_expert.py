@@ -60,7 +60,7 @@ def run(policy: str, shape: str, seed: int, duration: float) -> tuple[dict[str, 
     session = SimSession(CELL, policy, shape, planner_latency=0.1)
     try:
         cfg = session.cfg
-        models = {rc.name: RobotModel(rc.base_pose.matrix(), rc.model) for rc in cfg.robots}
+        models = {rc.name: rc.robot_model() for rc in cfg.robots}
         frames = {rc.name: rc.tool_frame for rc in cfg.robots}
         traced = Traced(session.policy, models, frames, cfg.force_sensors[0].name)
         session.policy = traced

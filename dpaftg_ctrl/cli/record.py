@@ -95,7 +95,6 @@ def _wait_first_samples(cell: Any, timeout: float) -> list[str]:
 def _episode_attrs(cfg: Any, args: argparse.Namespace) -> dict[str, Any]:
     from datetime import datetime
 
-    from dpaftg_ctrl.robot_model import RobotModel
 
     native = {}
     for r in cfg.robots:
@@ -108,7 +107,7 @@ def _episode_attrs(cfg: Any, args: argparse.Namespace) -> dict[str, Any]:
     return {
         "cell": cfg.name, "policy": "hand-guided", "seed": 0, "shape": args.shape, "operator": args.operator,
         "notes": args.notes, "source": "hand-guided", "robot_order": [r.name for r in cfg.robots],
-        "dofs": [RobotModel(name=r.model).dof for r in cfg.robots],
+        "dofs": [r.robot_model(placed=False).dof for r in cfg.robots],
         "force_sensor_order": [s.name for s in cfg.force_sensors], "camera_order": [c.name for c in cfg.cameras],
         "gripper_order": [g.name for g in cfg.grippers], "control_hz": cfg.rates.control_hz,
         "planner_hz": cfg.rates.planner_hz, "hidden": {}, "phase_names": [], "configured_rates_hz": native,

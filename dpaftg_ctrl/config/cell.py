@@ -91,7 +91,7 @@ def _semantic_faults(cfg: CellConfig, src: YamlSource, registry: Registry) -> li
     models: dict[int, RobotModel] = {}
     for i, robot in enumerate(cfg.robots):
         try:
-            model = RobotModel(name=robot.model)
+            model = robot.robot_model(placed=False)
         except FileNotFoundError as exc:
             faults.append(src.fault(("robots", i, "model"), str(exc)))
             continue

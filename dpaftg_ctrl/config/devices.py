@@ -6,11 +6,14 @@ A device entry in a cell file names a registered ``type``; the registry maps it 
 
 from __future__ import annotations
 
-from typing import ClassVar, Literal
+from typing import TYPE_CHECKING, ClassVar, Literal
 
 from pydantic import Field
 
 from dpaftg_ctrl.config.base import Pose, PositiveFloat, StrictModel
+
+if TYPE_CHECKING:
+    from dpaftg_ctrl.robot_model import RobotModel
 
 __all__ = ["DEVICE_SECTIONS", "KINDS", "CameraConfig", "DeviceConfig", "ForceSensorConfig", "GripperConfig", "Kind",
            "RobotConfig"]
@@ -36,6 +39,13 @@ class RobotConfig(DeviceConfig):
     base_pose: Pose = Field(default_factory=Pose, description="world <- robot base")
     tool_frame: str = Field("iiwa_flange", description="frame of the tool point in the robot model")
     initial_q: tuple[float, ...] | None = Field(None, description="start / home configuration (rad)")
+
+    def robot_model(self, *, placed: bool = True) -> RobotModel:
+        """A new kinematic model of this robot (its own Pinocchio data): at ``base_pose`` in the world, or
+        with ``placed=False`` in its own base frame (for what reads only joints: dof, limits, frame names)."""
+        from dpaftg_ctrl.robot_model import RobotModel
+
+        return RobotModel(self.base_pose.matrix() if placed else None, name=self.model)
 
 
 class ForceSensorConfig(DeviceConfig):

@@ -42,9 +42,8 @@ class CellLayout:
 
     @classmethod
     def from_config(cls, cfg: CellConfig, cameras: Sequence[str] = ()) -> CellLayout:
-        from dpaftg_ctrl.robot_model import RobotModel
 
-        models = [RobotModel(name=r.model) for r in cfg.robots]
+        models = [r.robot_model(placed=False) for r in cfg.robots]
         known = {c.name: c for c in cfg.cameras}
         unknown = [c for c in cameras if c not in known]
         if unknown:

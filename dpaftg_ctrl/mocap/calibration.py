@@ -95,7 +95,6 @@ def parse_calibration(text: str, file: str = "<string>") -> tuple[MocapCalibrati
 
 def check_against_cell(cal: MocapCalibration, src: YamlSource, cell: object) -> None:
     """Refuse arms and postures that do not fit the cell (names, joint counts, joint limits)."""
-    from dpaftg_ctrl.robot_model import RobotModel
 
     faults = []
     robots = {r.name: r for r in cell.robots}  # type: ignore[attr-defined]
@@ -106,7 +105,7 @@ def check_against_cell(cal: MocapCalibration, src: YamlSource, cell: object) -> 
         if name not in robots:
             faults.append(src.fault(("posture", name), f"no robot named '{name}' in cell"))
             continue
-        model = RobotModel(name=robots[name].model)
+        model = robots[name].robot_model(placed=False)
         if len(q) != model.dof:
             faults.append(src.fault(("posture", name), f"expected {model.dof} joint values, got {len(q)}"))
             continue

@@ -190,7 +190,6 @@ def import_take(cell: Any, cal: MocapCalibration, take: MotiveTake, wrenches: Ma
                 cameras: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None, store: Any = None,
                 attrs: Mapping[str, Any] | None = None) -> ImportReport:
     """Import one take; writes one episode into ``store`` (an EpisodeStore) unless refused (see module doc)."""
-    from dpaftg_ctrl.robot_model import RobotModel
     from dpaftg_ctrl.robot_model.ik import DifferentialIK, IKLimits
 
     report = ImportReport()
@@ -251,7 +250,7 @@ def import_take(cell: Any, cal: MocapCalibration, take: MotiveTake, wrenches: Ma
     q_all: dict[str, np.ndarray] = {}
     cmd_all: dict[str, np.ndarray] = {}
     for name, rcfg in robots.items():
-        model = RobotModel(rcfg.base_pose.matrix(), name=rcfg.model)
+        model = rcfg.robot_model()
         limits = IKLimits.from_cell(model, cell.safety, name)
         posture = np.asarray(cal.posture.get(name) or rcfg.initial_q
                              or 0.5 * (model.limits.q_min + model.limits.q_max), dtype=np.float64)

@@ -86,7 +86,6 @@ def make_take(out: str | Path, cell_path: str | Path = "configs/cells/lab_iiwa_p
               speed: float = 1.0, markers: bool = True, mocap_to_world: tuple | None = None) -> SyntheticTake:
     """A take of both arms on the known joint trajectory ``truth_q``, tool poses by the Pinocchio model."""
     from dpaftg_ctrl.config import load_cell_config
-    from dpaftg_ctrl.robot_model import RobotModel
 
     cell = load_cell_config(cell_path)
     rng = np.random.default_rng(seed)
@@ -96,7 +95,7 @@ def make_take(out: str | Path, cell_path: str | Path = "configs/cells/lab_iiwa_p
     tools: dict[str, np.ndarray] = {}
     for i, arm in enumerate(("chisel_arm", "gripper_arm")):
         rcfg = cell.robot(arm)
-        model = RobotModel(rcfg.base_pose.matrix(), name=rcfg.model)
+        model = rcfg.robot_model()
         q_truth[arm] = truth_q(t, i, speed)
         tools[arm] = np.stack([model.forward(qk, rcfg.tool_frame) for qk in q_truth[arm]])
     out = Path(out)

@@ -73,12 +73,11 @@ class _ChannelCounters(ErrorCounters):
 
 class KukaFriRobot(Robot):
     def __init__(self, config: KukaFriConfig, context: DeviceContext) -> None:
-        from dpaftg_ctrl.robot_model import RobotModel
 
         if config.controller_host is None:
             raise DeviceError(f"{config.name}: a KUKA FRI robot needs its controller_host (the KONI address of "
                               f"its controller): datagrams from any other sender are dropped")
-        model = RobotModel(config.base_pose.matrix(), name=config.model)
+        model = config.robot_model()
         super().__init__(config.name, context.clock, model.dof, model.limits.qd_max)
         self.config = config
         self.version = config.fri_version

@@ -149,7 +149,7 @@ class Arms(Mapping[str, ArmSim]):
                     joints.append(j)
             arm = self._arms.get(rc.name)
             if arm is None:
-                model = RobotModel(base, rc.model)
+                model = rc.robot_model()
                 if len(joints) != model.dof:
                     raise ValueError(f"{rc.name}: URDF has {len(joints)} revolute joints, the model {model.dof}")
                 q0 = np.array(rc.initial_q if rc.initial_q is not None else np.zeros(model.dof), dtype=np.float64)

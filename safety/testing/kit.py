@@ -62,7 +62,7 @@ class ShieldKit:
         self.home: dict[str, np.ndarray] = {}
         self.tool_frames: dict[str, str] = {}
         for r in cell.robots:
-            model = RobotModel(r.base_pose.matrix(), name=r.model)
+            model = r.robot_model()
             lim = model.limits
             accel = np.broadcast_to(np.asarray(s.acceleration_limit, dtype=np.float64), lim.q_min.shape).copy()
             self.models[r.name] = model
