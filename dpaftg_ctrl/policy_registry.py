@@ -16,16 +16,22 @@ from importlib.metadata import entry_points
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from dpaftg_ctrl.errors import InputError
 from dpaftg_ctrl.refs import Ref, resolve
 
 if TYPE_CHECKING:
     from dpaftg_ctrl.config.cell_config import CellConfig
     from dpaftg_ctrl.policy import Policy
 
-__all__ = ["BUILTIN_POLICIES", "POLICY_ENTRY_POINT_GROUP", "PolicySpec", "load_policy", "policy_factory",
-           "policy_names", "policy_spec", "policy_specs"]
+__all__ = ["BUILTIN_POLICIES", "POLICY_ENTRY_POINT_GROUP", "PolicyError", "PolicySpec", "load_policy",
+           "policy_factory", "policy_names", "policy_spec", "policy_specs"]
 
 POLICY_ENTRY_POINT_GROUP = "dpaftg.policies"
+
+
+class PolicyError(InputError):
+    """A policy that cannot be built: an unknown name, a directory that is no checkpoint, a checkpoint or an
+    option its loader refuses (the loader's ``ValueError``, e.g. ``CheckpointError``, is the cause)."""
 
 
 @dataclass(frozen=True)
@@ -104,26 +110,37 @@ def load_policy(spec: str | Path, cfg: CellConfig | None, **options: Any) -> Pol
     """Build a policy from a registered name (``expert``) or a checkpoint directory.
 
     A checkpoint directory holds ``config.json`` whose ``policy`` key names the registered loader; the
-    loader reads its weights from the directory. Raises ``ValueError`` with the reason otherwise.
+    loader reads its weights from the directory. Raises :class:`PolicyError` (a ``ValueError``) with the
+    reason otherwise.
     """
     path = Path(spec)
     if path.is_dir():
         meta_path = path / "config.json"
         if not meta_path.is_file():
-            raise ValueError(f"{path}: not a checkpoint directory (no config.json)")
+            raise PolicyError(f"{path}: not a checkpoint directory (no config.json)")
         try:
             name = json.loads(meta_path.read_text()).get("policy")
         except (OSError, ValueError) as exc:
-            raise ValueError(f"{meta_path}: unreadable ({exc})") from None
+            raise PolicyError(f"{meta_path}: unreadable ({exc})") from None
         if not isinstance(name, str):
-            raise ValueError(f"{meta_path} names no policy")
+            raise PolicyError(f"{meta_path} names no policy")
         try:
             factory = policy_factory(name)
         except KeyError as exc:
-            raise ValueError(f"{meta_path}: {exc.args[0]}") from None
-        return factory(cfg, path, **options)
+            raise PolicyError(f"{meta_path}: {exc.args[0]}") from None
+        return _built(factory, cfg, path, options, spec)
     try:
         factory = policy_factory(str(spec))
     except KeyError as exc:
-        raise ValueError(f"policy '{spec}': neither a checkpoint directory nor {exc.args[0]}") from None
-    return factory(cfg, None, **options)
+        raise PolicyError(f"policy '{spec}': neither a checkpoint directory nor {exc.args[0]}") from None
+    return _built(factory, cfg, None, options, spec)
+
+
+def _built(factory: Callable[..., Policy], cfg: CellConfig | None, checkpoint: Path | None, options: dict[str, Any],
+           spec: str | Path) -> Policy:
+    try:
+        return factory(cfg, checkpoint, **options)
+    except InputError:
+        raise
+    except ValueError as exc:  # the loader refused the checkpoint or an option
+        raise PolicyError(f"policy {spec}: {exc}") from exc

@@ -88,7 +88,7 @@ def test_reaction_is_the_first_tick_differing_by_more_than_the_threshold():
 def test_run_trace_restores_the_sensor_and_changes_nothing_unarmed():
     """Two fresh sessions of a seed, one tapped but never armed: the same commands and readings tick for tick
     (the reaction measure rests on this determinism)."""
-    from dpaftg_ctrl.cli.sim import SimSession
+    from dpaftg_ctrl.runtime.session import SimSession
 
     traces = []
     for arm in (None, lambda k, tap, tr: None):

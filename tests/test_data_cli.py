@@ -63,5 +63,5 @@ def test_plot_writes_joints_wrench_with_phases_and_the_camera_strip(store, tmp_p
     rgb = (img[..., :3] * 255).round().astype(int).reshape(-1, 3)
     for colour in ((0xdd, 0xdd, 0xdd), (0xff, 0xe0, 0xb0)):
         assert np.any(np.all(np.abs(rgb - colour) <= 2, axis=1)), colour
-    with pytest.raises(SystemExit, match="no episode '9'"):
-        main(["data", "plot", str(store), "--episode", "9"])
+    assert main(["data", "plot", str(store), "--episode", "9"]) == 2  # bad input
+    assert "no episode '9'" in capsys.readouterr().err

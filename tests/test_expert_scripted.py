@@ -82,7 +82,7 @@ def test_strategies_are_drawn_per_episode_and_repeat_with_the_seed():
 
 
 def test_expert_approaches_and_chisels_under_the_edge():
-    from dpaftg_ctrl.cli.sim import SimSession
+    from dpaftg_ctrl.runtime.session import SimSession
 
     session = SimSession(CELL, "expert", "square")
     limits = {n: r.velocity_limits * 0.8 for n, r in session.cell.robots.items()}

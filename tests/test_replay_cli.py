@@ -72,8 +72,8 @@ def test_hardware_needs_a_reduced_speed_and_a_real_cell(expert, capsys):
     assert main(["replay", str(expert), "--episode", "0", "--cell", LAB, "--hardware", "--speed-scale", "0.8"]) == 2
     assert main(["replay", str(expert), "--episode", "0", "--cell", SIM, "--hardware", "--speed-scale", "0.2"]) == 2
     assert "simulated cell" in capsys.readouterr().err
-    with pytest.raises(SystemExit, match="no complete episode '7'"):
-        main(["replay", str(expert), "--episode", "7", "--cell", SIM])
+    assert main(["replay", str(expert), "--episode", "7", "--cell", SIM]) == 2  # bad input
+    assert "no complete episode '7'" in capsys.readouterr().err
 
 
 def test_the_replay_policy_plays_the_same_path_slower(expert):

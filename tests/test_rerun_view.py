@@ -4,6 +4,7 @@ at the sensor frame, the four cameras, the native-rate series, the plan, the shi
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +27,7 @@ CAMERAS = ("global_left", "global_right", "chisel_wrist", "gripper_wrist")
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
     """Two simulated episodes of the expert: 2 s with all cameras, and one stopped by a tracking error."""
-    from dpaftg_ctrl.cli.sim import SimSession
+    from dpaftg_ctrl.runtime.session import SimSession
 
     path = tmp_path_factory.mktemp("rerun") / "demos.zarr"
     st = EpisodeStore(path, mode="a")
@@ -132,7 +133,7 @@ def test_safety_events_are_a_text_log(store, tmp_path):
     assert "aborted: tracking_error" in texts[-1]
 
 
-def test_without_rerun_the_view_says_which_extra(monkeypatch, store):
+def test_without_rerun_the_view_says_which_extra(monkeypatch, store, capsys):
     import builtins
 
     real = builtins.__import__
@@ -146,8 +147,8 @@ def test_without_rerun_the_view_says_which_extra(monkeypatch, store):
     import sys
 
     monkeypatch.delitem(sys.modules, "dpaftg_ctrl.runtime.rerun_view", raising=False)
-    with pytest.raises(SystemExit, match=r"rerun-sdk .*\.\[rerun\]"):
-        main(["view", "--recording", str(store), "--save", str(store.parent / "never.rrd")])
+    assert main(["view", "--recording", str(store), "--save", str(store.parent / "never.rrd")]) == 2
+    assert re.search(r"rerun-sdk .*\.\[rerun\]", capsys.readouterr().err)
     assert not (store.parent / "never.rrd").exists()
 
 

@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from dpaftg_ctrl.cli.sim import SimSession
 from dpaftg_ctrl.policy import Plan, Policy, PolicyRequirements
 from dpaftg_ctrl.robot_model import RobotModel
+from dpaftg_ctrl.runtime.session import SimSession
 from dpaftg_ctrl.types import Action, FastObservation, SlowObservation
 
 CELL = "configs/cells/sim_pair.yaml"

@@ -51,8 +51,8 @@ def _mean_peak(rows: list[dict[str, Any]]) -> float | None:
 
 
 def replay_check(cell: str, source_seed: int, seeds: list[int], max_duration: float) -> dict[str, Any]:
-    from dpaftg_ctrl.cli.sim import SimSession
     from dpaftg_ctrl.policies.expert.calibration import ActionRecorder, OpenLoopReplay
+    from dpaftg_ctrl.runtime.session import SimSession
 
     session = SimSession(cell, "expert", "square")
     try:
@@ -69,7 +69,7 @@ def replay_check(cell: str, source_seed: int, seeds: list[int], max_duration: fl
 
 
 def force_reaction_check(cell: str, seeds: list[int], max_duration: float) -> dict[str, Any]:
-    from dpaftg_ctrl.cli.sim import SimSession
+    from dpaftg_ctrl.runtime.session import SimSession
 
     out: dict[str, Any] = {}
     for label, options in (("with_reaction", {}), ("without_reaction", {"force_reaction": False})):
@@ -88,8 +88,8 @@ def force_reaction_check(cell: str, seeds: list[int], max_duration: float) -> di
 
 
 def geometry_check(cell: str, seeds: list[int], max_duration: float) -> dict[str, Any]:
-    from dpaftg_ctrl.cli.sim import SimSession
     from dpaftg_ctrl.policies.expert.calibration import SquarePriorExpert
+    from dpaftg_ctrl.runtime.session import SimSession
 
     square = SimSession(cell, "expert", "square")
     try:
@@ -115,7 +115,7 @@ def geometry_check(cell: str, seeds: list[int], max_duration: float) -> dict[str
 
 
 def determinism_check(cell: str, seed: int, max_duration: float) -> dict[str, Any]:
-    from dpaftg_ctrl.cli.sim import SimSession
+    from dpaftg_ctrl.runtime.session import SimSession
 
     rows = []
     for _ in range(2):

@@ -91,7 +91,7 @@ class ReactionBench:
         self.sensor = args.sensor or next(iter(s.name for s in cell_cfg.force_sensors))
 
     def _session(self, spec: str, policy: Any, shape: str) -> Any:
-        from dpaftg_ctrl.cli.sim import SimSession
+        from dpaftg_ctrl.runtime.session import SimSession
 
         return SimSession(self.args.cell, spec if policy is None else policy, shape)
 

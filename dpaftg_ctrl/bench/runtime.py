@@ -93,10 +93,11 @@ def _print_overruns(r: dict[str, Any]) -> None:
 
 def run_thread(cell_path: str, policy_spec: str, duration: float) -> dict[str, Any]:
     from dpaftg_ctrl.cell import Cell
-    from dpaftg_ctrl.cli.run import _load_cell, load_policy
+    from dpaftg_ctrl.config.cell import load_cell_config
+    from dpaftg_ctrl.policy_registry import load_policy
     from dpaftg_ctrl.runtime.realtime import RealtimeRunner
 
-    cfg = _load_cell(cell_path)
+    cfg = load_cell_config(cell_path)
     cell = Cell.from_config(cfg)
     with cell:
         runner = RealtimeRunner(cell, load_policy(policy_spec, cfg), mode="thread")
@@ -108,11 +109,13 @@ def run_process(cell_path: str, policy_spec: str, duration: float, *, soak: bool
     ``bus.io_process``), a ``dpaftg planner-node`` child plans. ``soak`` also samples the resident memory of
     the control, bridge and planner processes every 10 s."""
     from dpaftg_ctrl.bus.control import ControlNode
+    from dpaftg_ctrl.bus.planner_child import wait_for_planner
     from dpaftg_ctrl.bus.session import free_tcp_endpoint, open_session
     from dpaftg_ctrl.cell import Cell
-    from dpaftg_ctrl.cli.run import _load_cell, load_policy, wait_for_planner
+    from dpaftg_ctrl.config.cell import load_cell_config
+    from dpaftg_ctrl.policy_registry import load_policy
 
-    cfg = _load_cell(cell_path)
+    cfg = load_cell_config(cell_path)
     endpoint = free_tcp_endpoint()
     session = None if cfg.bus.io_process else open_session(cfg.bus, listen=(endpoint,), connect=())
     cell = Cell.from_config(cfg)
@@ -181,10 +184,11 @@ def run_soak(cell_path: str, policy_spec: str, duration: float, mode: str) -> di
     if mode == "process":
         return run_process(cell_path, policy_spec, duration, soak=True)
     from dpaftg_ctrl.cell import Cell
-    from dpaftg_ctrl.cli.run import _load_cell, load_policy
+    from dpaftg_ctrl.config.cell import load_cell_config
+    from dpaftg_ctrl.policy_registry import load_policy
     from dpaftg_ctrl.runtime.lockstep import LockstepRunner
 
-    cfg = _load_cell(cell_path)
+    cfg = load_cell_config(cell_path)
     cell = Cell.from_config(cfg)
     samples: list[tuple[float, int]] = []
     with cell:
@@ -232,9 +236,9 @@ def _probed(run: Callable[[], dict[str, Any]], duration: float, priority: int | 
 
 
 def _cmd(args: argparse.Namespace) -> int:
-    from dpaftg_ctrl.cli.run import _load_cell
+    from dpaftg_ctrl.config.cell import load_cell_config
 
-    prio = _load_cell(args.cell).runtime.realtime_priority
+    prio = load_cell_config(args.cell).runtime.realtime_priority
     probe_prio = None if prio is None else min(98, prio + 20)
     report: dict[str, Any] = {}
     if args.soak:

@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 import json
 
+BENCH = "dpaftg_ctrl.safety.benchmark"  # the benchmark lives with the safety package, reached by reference
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("safety", help="safety filter: time per call, constraint violations, share modified")
@@ -20,14 +22,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from dpaftg_ctrl.config.cell import load_cell_config
-    from dpaftg_ctrl.safety.backends import available_backends
-    from dpaftg_ctrl.safety.benchmark import format_report, run_benchmark
+    from dpaftg_ctrl.refs import resolve
 
-    cell = load_cell_config(args.cell)
+    cfg = load_cell_config(args.cell)
     backends = args.backends.split(",") if args.backends else \
-        ["osqp", *[b for b in available_backends() if b != "osqp"]]
-    report = run_benchmark(cell, samples=args.samples, backends=backends, seed=args.seed)
-    print(format_report(report))
+        ["osqp", *[b for b in resolve("dpaftg_ctrl.safety.backends:available_backends")() if b != "osqp"]]
+    report = resolve(f"{BENCH}:run_benchmark")(cfg, samples=args.samples, backends=backends, seed=args.seed)
+    print(resolve(f"{BENCH}:format_report")(report))
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(report, fh, indent=2)

@@ -50,8 +50,8 @@ def _p50(stats: dict[str, Any], key: str) -> float:
 
 
 def cmd_bench_sim(args: argparse.Namespace) -> int:
-    from dpaftg_ctrl.cli.sim import SimSession
     from dpaftg_ctrl.metrics import episode_metrics
+    from dpaftg_ctrl.runtime.session import SimSession
 
     report: dict[str, Any] = {"cell": args.cell, "shape": args.shape, "policy": args.policy}
     report["physics_only"] = _physics_rtf(args.cell, args.shape, args.physics_seconds)
@@ -63,9 +63,9 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
     episodes = []
     if args.episodes > 0:
         try:
-            from dpaftg_ctrl.cli.sim import _parse_options
+            from dpaftg_ctrl.runtime.session import parse_policy_options
 
-            session = SimSession(args.cell, args.policy, args.shape, _parse_options(args.option),
+            session = SimSession(args.cell, args.policy, args.shape, parse_policy_options(args.option),
                                  planner_latency=args.planner_latency)
         except Exception as exc:
             print(f"episodes skipped: {exc}")

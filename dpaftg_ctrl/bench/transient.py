@@ -81,7 +81,7 @@ class Trace:
 def run_trace(session: Any, seed: int, *, max_duration: float, planner_latency: float | None, sensor: str,
               arm: Callable[[int, WrenchTap, Trace], None] | None = None,
               stop: Callable[[Trace], bool] | None = None) -> Trace:
-    """One episode of ``session`` (a ``dpaftg_ctrl.cli.sim.SimSession``) with the sensor ``sensor`` tapped.
+    """One episode of ``session`` (a ``dpaftg_ctrl.runtime.session.SimSession``) with the sensor ``sensor`` tapped.
 
     After tick k's control, ``arm(k + 1, tap, trace)`` may set the tap for tick k + 1's reading; ``stop(trace)``
     ends the episode early."""

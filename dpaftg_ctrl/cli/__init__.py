@@ -1,8 +1,14 @@
-"""The ``dpaftg`` command line.
+"""The ``dpaftg`` command line: a thin layer over the library.
 
 Each module of this package that defines ``register(subparsers)`` adds its sub-commands; ``main`` discovers
 them, so a new command is one new module. Modules import their heavy dependencies inside the command
 functions, so that ``dpaftg --help`` stays fast.
+
+Exit codes, the same for every command (README, "Exit codes"): 0 done; 1 the command ran and what it ran or
+checked failed (an aborted episode, a device fault, a property that does not hold); 2 bad input, refused
+before anything ran -- every :class:`~dpaftg_ctrl.errors.InputError` the library raises (a cell file, a
+checkpoint, a policy name, an option), a missing input file, a :class:`CommandError` of a command, and
+argparse's usage errors; 130 interrupted. ``main`` prints the reason on stderr, without a traceback.
 """
 
 from __future__ import annotations
@@ -13,15 +19,20 @@ import pkgutil
 import sys
 from collections.abc import Sequence
 
-__all__ = ["CommandError", "build_parser", "command_group", "discover", "main"]
+from dpaftg_ctrl.errors import InputError
+
+__all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "CommandError", "build_parser", "command_group", "discover", "main"]
+
+EXIT_FAILED = 1
+EXIT_BAD_INPUT = 2
 
 
-class CommandError(SystemExit):
-    """A refusal that ends a command before it does anything (a cell file or a checkpoint that cannot be used):
-    ``main`` prints its one-line message on stderr and returns 2, without a traceback."""
+class CommandError(InputError):
+    """A command's own refusal of its arguments, before it does anything; ``main`` prints the message as it
+    is and returns 2."""
 
     def __init__(self, message: str) -> None:
-        super().__init__(2)
+        super().__init__(message)
         self.message = message
 
     def __str__(self) -> str:
@@ -73,7 +84,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except CommandError as exc:
         print(exc.message, file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
+    except (InputError, FileNotFoundError) as exc:  # ConfigError, PolicyError, SessionError, a missing file
+        print(f"dpaftg {args.command}: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from dpaftg_ctrl.cli._overrides import add_set_argument
+from dpaftg_ctrl.config.overrides import add_set_argument
 
 
 def _version(args: argparse.Namespace) -> int:

@@ -15,17 +15,18 @@ from pathlib import Path
 
 
 def _name(store: str, which: str | None) -> str:
+    from dpaftg_ctrl.cli import CommandError
     from dpaftg_ctrl.recording import EpisodeStore
 
     names = EpisodeStore(store, mode="r").episodes(include_incomplete=True)
     if not names:
-        raise SystemExit(f"dpaftg data: no episode in {store}")
+        raise CommandError(f"dpaftg data: no episode in {store}")
     if which is None:
         return names[-1]
     name = f"episode_{int(which):06d}" if which.isdigit() else which
     if name not in names:
-        raise SystemExit(f"dpaftg data: no episode '{which}' in {store} (have {names[:10]}"
-                         f"{' ...' if len(names) > 10 else ''})")
+        raise CommandError(f"dpaftg data: no episode '{which}' in {store} (have {names[:10]}"
+                           f"{' ...' if len(names) > 10 else ''})")
     return name
 
 

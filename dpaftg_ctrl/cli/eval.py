@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-from dpaftg_ctrl.cli._overrides import add_set_argument
+from dpaftg_ctrl.config.overrides import add_set_argument
 
 DEFAULT_CELL = "configs/cells/sim_pair.yaml"
 

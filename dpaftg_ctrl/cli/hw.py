@@ -286,7 +286,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from dpaftg_ctrl.cli._overrides import add_set_argument
+    from dpaftg_ctrl.config.overrides import add_set_argument
 
     p = sub.add_parser("check-hw", help="connect to every device of a cell and report rate, latency, health")
     p.add_argument("--cell", required=True, help="cell config (YAML)")

@@ -146,7 +146,7 @@ def cmd_calibrate_mocap(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     from dpaftg_ctrl.cli import command_group
-    from dpaftg_ctrl.cli._overrides import add_set_argument
+    from dpaftg_ctrl.config.overrides import add_set_argument
 
     isub = command_group(sub, "import", "read demonstrations from elsewhere into an episode store")
     m = isub.add_parser("mocap", help="MoCap tool tracks + F/T log -> an episode of the collect format")

@@ -35,14 +35,15 @@ READY_TIMEOUT_S = 10.0
 
 
 def _episode(store_path: str, which: str) -> Any:
+    from dpaftg_ctrl.cli import CommandError
     from dpaftg_ctrl.recording import EpisodeStore
 
     store = EpisodeStore(store_path, mode="r")
     names = store.episodes()
     name = which if which in names else (f"episode_{int(which):06d}" if which.isdigit() else which)
     if name not in names:
-        raise SystemExit(f"dpaftg replay: no complete episode '{which}' in {store_path} (have {names[:10]}"
-                         f"{' ...' if len(names) > 10 else ''})")
+        raise CommandError(f"dpaftg replay: no complete episode '{which}' in {store_path} (have {names[:10]}"
+                           f"{' ...' if len(names) > 10 else ''})")
     return store.read(name)
 
 

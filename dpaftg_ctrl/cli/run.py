@@ -9,36 +9,32 @@ from __future__ import annotations
 import argparse
 import subprocess
 import sys
-import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from dpaftg_ctrl.cli._overrides import add_set_argument
+from dpaftg_ctrl.cli import CommandError
+from dpaftg_ctrl.config.overrides import add_set_argument
 
-__all__ = ["load_policy", "register"]
+if TYPE_CHECKING:
+    from dpaftg_ctrl.cell import Cell
+    from dpaftg_ctrl.config.cell_config import CellConfig
+    from dpaftg_ctrl.policy import Policy
+
+__all__ = ["register"]
 
 
-def load_policy(spec: str, cfg: Any) -> Any:
+def load_policy(spec: str, cfg: CellConfig) -> Policy:
     """A registered policy name (``expert``) or a checkpoint directory (its ``config.json`` names the policy);
-    one that cannot be loaded (a corrupt checkpoint: ``CheckpointError``) ends the command with exit 2."""
-    from dpaftg_ctrl.cli import CommandError
+    one that cannot be loaded raises PolicyError (exit 2)."""
     from dpaftg_ctrl.policy_registry import load_policy as build
 
-    try:
-        return build(spec, cfg)
-    except ValueError as exc:
-        raise CommandError(f"dpaftg: --policy {spec}: {exc}") from None
+    return build(spec, cfg)
 
 
-def _load_cell(path: str, overrides: list[str] | None = None) -> Any:
-    from dpaftg_ctrl.cli import CommandError
+def _load_cell(path: str, overrides: list[str] | None = None) -> CellConfig:
     from dpaftg_ctrl.config.cell import load_cell_config
-    from dpaftg_ctrl.config.errors import ConfigError
 
-    try:
-        return load_cell_config(path, overrides=overrides or ())
-    except ConfigError as exc:
-        raise CommandError(f"dpaftg: {exc}") from None
+    return load_cell_config(path, overrides=overrides or ())
 
 
 def _print_result(i: int, res: Any) -> None:
@@ -85,7 +81,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 1 if aborted else 0
 
 
-def _run_realtime(cell: Any, policy: Any, mode: str, args: argparse.Namespace, store: Any) -> Any:
+def _run_realtime(cell: Cell, policy: Policy, mode: str, args: argparse.Namespace, store: Any) -> Any:
     from dpaftg_ctrl.bus.session import free_tcp_endpoint, open_session
     from dpaftg_ctrl.bus.telemetry import ControlTelemetry
 
@@ -106,6 +102,7 @@ def _run_realtime(cell: Any, policy: Any, mode: str, args: argparse.Namespace, s
             if session is not None:
                 session.close()
     from dpaftg_ctrl.bus.control import ControlNode
+    from dpaftg_ctrl.bus.planner_child import wait_for_planner
 
     endpoint = free_tcp_endpoint()
     session = None if cfg.bus.io_process else open_session(cfg.bus, listen=(endpoint,), connect=())
@@ -130,43 +127,22 @@ def _run_realtime(cell: Any, policy: Any, mode: str, args: argparse.Namespace, s
             session.close()
 
 
-def wait_for_planner(proc: subprocess.Popen, timeout: float) -> None:
-    """Block until a planner-node child printed its start line (its session is open), or fail."""
-    import threading
-
-    started = threading.Event()
-
-    def read() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:  # keep draining: a full pipe would block the child
-            if "planner node for cell" in line:
-                started.set()
-            print(line, end="", flush=True)
-
-    threading.Thread(target=read, name="planner-node-stdout", daemon=True).start()
-    deadline = time.monotonic() + timeout
-    while not started.wait(0.1):
-        if proc.poll() is not None or time.monotonic() > deadline:
-            raise SystemExit(f"the planner node did not start (exit code {proc.poll()})")
-
-
 def _cmd_planner_node(args: argparse.Namespace) -> int:
     from dpaftg_ctrl.bus.keys import Keys
     from dpaftg_ctrl.bus.nodes import PlannerNode
     from dpaftg_ctrl.bus.session import open_session
     from dpaftg_ctrl.cell import Cell
-    from dpaftg_ctrl.robot_model import RobotModel
 
     cfg = _load_cell(args.cell, args.overrides)
     policy = load_policy(args.policy, cfg)
     policy.reset(args.seed)
-    dofs = {r.name: RobotModel(name=r.model).dof for r in cfg.robots}
+    dofs = {r.name: r.robot_model(placed=False).dof for r in cfg.robots}
     cam_cell = None
     cameras: dict[str, Any] = {}
     if policy.requirements.cameras:
         if cfg.is_simulated:
-            raise SystemExit("dpaftg planner-node: the simulated cameras live in the control process; run a "
-                             "camera-using policy on a simulated cell in lockstep or thread mode")
+            raise CommandError("dpaftg planner-node: the simulated cameras live in the control process; run a "
+                               "camera-using policy on a simulated cell in lockstep or thread mode")
         cam_cell = Cell.from_config(cfg, kinds=("camera",))
         cam_cell.connect()
         cameras = cam_cell.cameras
@@ -227,7 +203,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
     if args.recording:
         return view.show_recording(Path(args.recording), args.episode, args.plot)
     if not args.cell:
-        raise SystemExit("dpaftg view: give --cell CONFIG (live) or --recording PATH (saved run)")
+        raise CommandError("dpaftg view: give --cell CONFIG (live) or --recording PATH (saved run)")
     return view.show_live(_load_cell(args.cell, args.overrides), args.connect, args.duration)
 
 
@@ -235,12 +211,12 @@ def _view_rerun(args: argparse.Namespace) -> int:
     try:
         from dpaftg_ctrl.runtime import rerun_view
     except ImportError as exc:
-        raise SystemExit(f"dpaftg view --rerun needs rerun-sdk ({exc}): pip install -e '.[rerun]'") from None
+        raise CommandError(f"dpaftg view --rerun needs rerun-sdk ({exc}): pip install -e '.[rerun]'") from None
     cell = _load_cell(args.cell, args.overrides) if args.cell else None
     if args.recording:
         return rerun_view.view_recording(Path(args.recording), args.episode, args.save, cell)
     if cell is None:
-        raise SystemExit("dpaftg view: give --cell CONFIG (live) or --recording PATH (saved run)")
+        raise CommandError("dpaftg view: give --cell CONFIG (live) or --recording PATH (saved run)")
     return rerun_view.view_live(cell, args.connect, args.duration, args.save)
 
 

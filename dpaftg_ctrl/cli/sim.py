@@ -1,153 +1,21 @@
 """``dpaftg sim`` (evaluate a policy in the simulated cell) and ``dpaftg collect`` (record demonstrations).
 
-Both run episodes through the LockstepRunner on a cell built by the registry; the world's task signals end an
-episode when the sheet is separated, and the paper's metrics score it (``dpaftg_ctrl.metrics``).
+Both run episodes of a :class:`~dpaftg_ctrl.runtime.session.SimSession` (the runtime's episode session); a
+session that cannot be opened raises, and ``dpaftg`` ends with exit code 2.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
-from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dpaftg_ctrl.cli._overrides import add_set_argument
-from dpaftg_ctrl.policy import Policy
+from dpaftg_ctrl.config.overrides import add_set_argument
 
-__all__ = ["EpisodeOutcome", "EpisodeTrace", "SimSession", "register"]
+__all__ = ["register"]
 
 DEFAULT_CELL = "configs/cells/sim_pair.yaml"
-
-
-@dataclass
-class EpisodeOutcome:
-    record: Any  # metrics.EpisodeRecord
-    result: Any  # runtime.lockstep.EpisodeResult
-    wall_s: float
-    frames: list[Any] = field(default_factory=list)
-
-
-class EpisodeTrace:
-    """The world's task signals at every control tick of one episode, scored by ``dpaftg_ctrl.metrics``."""
-
-    def __init__(self, signals_of: Any, policy: Any) -> None:
-        self.signals_of = signals_of
-        self.policy = policy
-        self.t: list[float] = []
-        self.force: list[Any] = []
-        self.phase: list[int] = []
-
-    def add(self, info: Any) -> bool:
-        """Record one tick; True when the sheet is separated (the episode's goal)."""
-        import numpy as np
-
-        sig = self.signals_of()
-        self.t.append(info.t)
-        self.force.append(np.array(sig.force_peak_vec, dtype=np.float64))
-        self.phase.append(int(getattr(self.policy, "phase", -1)))
-        return bool(sig.separated)
-
-    def record(self, shape: str, seed: int, result: Any) -> Any:
-        """The episode's ``metrics.EpisodeRecord`` (``result``: its ``EpisodeResult``)."""
-        import numpy as np
-
-        from dpaftg_ctrl.metrics import EpisodeRecord
-
-        phase_names = list(getattr(self.policy, "phase_names", []) or [])
-        return EpisodeRecord(shape, seed, np.array(self.t), np.array(self.force).reshape(-1, 3),
-                             np.array(self.phase), phase_names,
-                             completed=bool(result.completed and not result.aborted), aborted=result.aborted,
-                             abort_reason=result.abort_reason, events=list(self.signals_of().events),
-                             duration=result.duration)
-
-
-class SimSession:
-    """One simulated cell with one policy; runs episodes on it (the world is rebuilt per episode's draw)."""
-
-    def __init__(self, cell_path: str | Path, policy: str | Policy = "expert", shape: str | None = None,
-                 policy_options: dict[str, Any] | None = None, *, gui: bool = False,
-                 planner_latency: float | None = None, shield: tuple[Any, Any] | None = None,
-                 simulation: dict[str, Any] | None = None, overrides: Sequence[str] = ()) -> None:
-        """``policy``: a registered name, a checkpoint directory, or an already built Policy (loaded once by
-        the caller and shared by several sessions). ``shield``: (safety filter, monitor) to use instead of the
-        cell's (tests); None: the cell's. ``overrides``: ``--set KEY=VALUE`` items for the cell file."""
-        from dpaftg_ctrl.cell import Cell
-        from dpaftg_ctrl.cli import CommandError
-        from dpaftg_ctrl.config import load_cell_config
-        from dpaftg_ctrl.policy_registry import load_policy
-
-        cfg = load_cell_config(cell_path, overrides=overrides)
-        if cfg.simulation is None:
-            raise SystemExit(f"{cell_path}: not a simulated cell (no 'simulation' section)")
-        sim = cfg.simulation
-        updates: dict[str, Any] = {}
-        if simulation:
-            from dpaftg_ctrl.config.simulation import SimulationConfig
-
-            checked = SimulationConfig.model_validate({**sim.model_dump(), **simulation})
-            updates = {k: getattr(checked, k) for k in simulation}
-        if shape is not None:
-            updates["workpiece"] = str(shape)
-        if gui:
-            updates["gui"] = True
-        if updates:
-            cfg = cfg.model_copy(update={"simulation": sim.model_copy(update=updates)})
-        self.cfg = cfg
-        if isinstance(policy, Policy):
-            self.policy = policy
-        else:  # loaded before anything is built: a checkpoint that cannot be used ends the command (exit 2)
-            try:  # a registered name or a checkpoint directory (its config.json names the policy)
-                self.policy = load_policy(policy, cfg, **(policy_options or {}))
-            except ValueError as exc:
-                raise CommandError(f"dpaftg: --policy {policy}: {exc}") from None
-        self.cell = Cell.from_config(cfg)  # builds the world: a bad workpiece is refused here
-        self.cell.connect()
-        self.planner_latency = planner_latency
-        self.shield = shield
-
-    @property
-    def shape(self) -> str:
-        return self.cell.hidden_parameters().get("workpiece", self.cfg.simulation.workpiece)
-
-    def runner(self, recorder: Any = None) -> Any:
-        """The LockstepRunner of this session's cell, policy, shield and planner latency."""
-        from dpaftg_ctrl.runtime.lockstep import LockstepRunner
-
-        flt, mon = self.shield if self.shield is not None else (None, None)
-        return LockstepRunner(self.cell, self.policy, safety_filter=flt, monitor=mon,
-                              planner_latency=self.planner_latency, recorder=recorder)
-
-    def trace(self) -> EpisodeTrace:
-        """An empty trace of this session's next episode (what the metrics score)."""
-        return EpisodeTrace(self.cell.task_signals, self.policy)
-
-    def run(self, seed: int, max_duration: float = 40.0, recorder: Any = None, video_every: int = 0,
-            video_camera: str | None = None) -> EpisodeOutcome:
-        import time
-
-        runner = self.runner(recorder)
-        trace = self.trace()
-        frames: list[Any] = []
-        camera = self.cell.cameras.get(video_camera) if video_camera else None
-
-        def on_tick(info: Any) -> bool:
-            separated = trace.add(info)
-            if camera is not None and video_every and info.index % video_every == 0:
-                frame = camera.read()
-                if frame is not None:
-                    frames.append(frame.color)
-            return separated
-
-        t0 = time.perf_counter()
-        result = runner.run_episode(max_duration, seed=seed, on_tick=on_tick)
-        wall = time.perf_counter() - t0
-        return EpisodeOutcome(trace.record(self.shape, seed, result), result, wall, frames)
-
-    def close(self) -> None:
-        self.cell.close()
 
 
 def _plot_force(rec: Any, path: Path) -> None:
@@ -186,18 +54,6 @@ def _write_video(frames: list[Any], path: Path, fps: float) -> Path:
     return path
 
 
-def _parse_options(items: list[str] | None) -> dict[str, Any]:
-    import yaml
-
-    out: dict[str, Any] = {}
-    for item in items or []:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise SystemExit(f"--option expects KEY=VALUE, got '{item}'")
-        out[key] = yaml.safe_load(value)
-    return out
-
-
 def _reference_times(path: str | None) -> dict[str, float]:
     if not path:
         return {}
@@ -213,16 +69,13 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from dpaftg_ctrl.metrics import episode_metrics, summarize
+    from dpaftg_ctrl.runtime.session import SimSession, parse_policy_options
 
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     shape = args.workpiece or args.shape
-    try:
-        session = SimSession(args.cell, args.policy, shape, _parse_options(args.option), gui=args.gui,
-                             planner_latency=args.planner_latency, overrides=args.overrides)
-    except Exception as exc:  # a refused workpiece or config: one clear line, nothing built
-        print(f"dpaftg sim: {exc}", file=sys.stderr)
-        return 2
+    session = SimSession(args.cell, args.policy, shape, parse_policy_options(args.option), gui=args.gui,
+                         planner_latency=args.planner_latency, overrides=args.overrides)
+    out.mkdir(parents=True, exist_ok=True)
     refs = _reference_times(args.reference)
     outcomes = []
     try:
@@ -259,6 +112,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
 
     from dpaftg_ctrl.metrics import episode_metrics
     from dpaftg_ctrl.recording import EpisodeStore
+    from dpaftg_ctrl.runtime.session import SimSession, parse_policy_options
 
     shapes = [s.strip() for s in args.shapes.split(",") if s.strip()]
     store = EpisodeStore(args.out, mode="a")
@@ -269,15 +123,11 @@ def cmd_collect(args: argparse.Namespace) -> int:
     kept = skipped = 0
     try:
         for shape in shapes:
-            try:
-                options = {"cameras": True, **_parse_options(args.option)}
-                disturbance = ({"command_disturbance": {"joint_offset_std": args.disturbance}}
-                               if args.disturbance else None)
-                session = SimSession(args.cell, "expert", shape, options, simulation=disturbance,
-                                     overrides=args.overrides)
-            except Exception as exc:
-                print(f"dpaftg collect: {exc}", file=sys.stderr)
-                return 2
+            options = {"cameras": True, **parse_policy_options(args.option)}
+            disturbance = ({"command_disturbance": {"joint_offset_std": args.disturbance}}
+                           if args.disturbance else None)
+            session = SimSession(args.cell, "expert", shape, options, simulation=disturbance,
+                                 overrides=args.overrides)
             try:
                 for i in range(args.episodes_per_shape):
                     seed = args.seed + 1000 * shapes.index(shape) + i

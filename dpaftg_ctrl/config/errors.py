@@ -5,6 +5,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from dpaftg_ctrl.errors import InputError
+
 __all__ = ["ConfigError", "ConfigFault", "format_path"]
 
 
@@ -37,7 +39,7 @@ class ConfigFault:
         return f"{self.file}:{line}: {format_path(self.path)}: {self.reason}"
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """A configuration file was refused. ``faults`` lists every problem found, in file order."""
 
     def __init__(self, faults: Sequence[ConfigFault]) -> None:

@@ -12,6 +12,7 @@ or, in a list of named entries (devices), by its ``name`` (``robots.chisel_arm.i
 
 from __future__ import annotations
 
+import argparse
 import copy
 import re
 from collections.abc import Sequence
@@ -21,7 +22,7 @@ from typing import Any
 from dpaftg_ctrl.config.errors import ConfigError, ConfigFault
 from dpaftg_ctrl.config.yaml_source import YamlSource, parse_yaml
 
-__all__ = ["Override", "apply_overrides", "parse_override"]
+__all__ = ["Override", "add_set_argument", "apply_overrides", "parse_override"]
 
 _KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_\-]*|[0-9]+")
 _PART = re.compile(r"\.?([^.\[\]]+)|\[([0-9]+)\]")
@@ -129,3 +130,10 @@ def apply_overrides(source: YamlSource, overrides: Sequence[str | Override]) -> 
     if faults:
         raise ConfigError(faults)
     return YamlSource(source.file, data, dict(source.lines), marks)
+
+
+def add_set_argument(p: argparse.ArgumentParser, target: str = "the cell file") -> None:
+    """The ``--set KEY.PATH=VALUE`` option (into ``args.overrides``) of a command that reads ``target``."""
+    p.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY.PATH=VALUE",
+                   help=f"override one value of {target} (repeatable; e.g. safety.force_limit=30, "
+                        "robots.chisel_arm.initial_q=[0,0.7,0,-1.3,0,1.1,0]), validated like the file")

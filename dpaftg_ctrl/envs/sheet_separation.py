@@ -1,6 +1,6 @@
 """``dpaftg/SheetSeparation-v0``: the simulated cell as a Gymnasium environment.
 
-Nothing here simulates: the environment is a ``dpaftg sim`` session (``cli.sim.SimSession``: the cell from its
+Nothing here simulates: the environment is a ``dpaftg sim`` session (``runtime.session.SimSession``: the cell from its
 YAML, the PyBullet world, the cell's safety filter and monitor) whose policy is the agent. Each ``step`` is one
 tick of the lockstep runtime (``runtime.lockstep.LockstepEpisode``): sense -> the agent's action as
 ``policy.act`` -> safety filter -> safety monitor -> command -> one control period of physics. So an agent sees
@@ -71,8 +71,8 @@ class SheetSeparationEnv(gym.Env):
                  overrides: Sequence[str] = (), cameras: Sequence[str] = (), max_duration: float = 40.0,
                  reward: RewardWeights | dict[str, Any] | None = None, render_mode: str | None = None,
                  render_camera: str = "global_left") -> None:
-        from dpaftg_ctrl.cli.sim import SimSession
         from dpaftg_ctrl.config import load_cell_config
+        from dpaftg_ctrl.runtime.session import SimSession
 
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got "

@@ -176,7 +176,7 @@ class EvalRunner:
         return policies
 
     def _session(self, entry: str, shape: str, policy: Any) -> Any:
-        from dpaftg_ctrl.cli.sim import SimSession
+        from dpaftg_ctrl.runtime.session import SimSession
 
         spec = self.protocol.spec_of(entry)
         options = dict(self.protocol.policy_options.get(entry, {}))

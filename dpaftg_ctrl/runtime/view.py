@@ -26,6 +26,7 @@ from dpaftg_ctrl.bus.codec import (
     decode,
 )
 from dpaftg_ctrl.bus.keys import Keys
+from dpaftg_ctrl.errors import InputError
 
 __all__ = ["LiveState", "recorded_episode", "show_live", "show_recording"]
 
@@ -111,10 +112,10 @@ def recorded_episode(path: Path, episode: str | None) -> tuple[str, Any]:
     store = EpisodeStore(path, mode="r")
     names = store.episodes()
     if not names:
-        raise SystemExit(f"dpaftg view: no complete episode in {path}")
+        raise InputError(f"no complete episode in {path}")
     name = episode or names[-1]
     if name not in names:
-        raise SystemExit(f"dpaftg view: no complete episode '{name}' in {path} (have {names})")
+        raise InputError(f"no complete episode '{name}' in {path} (have {names})")
     return name, store.read(name)
 
 

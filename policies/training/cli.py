@@ -8,7 +8,7 @@ import sys
 import time
 from typing import Any
 
-from dpaftg_ctrl.cli._overrides import add_set_argument
+from dpaftg_ctrl.config.overrides import add_set_argument
 
 __all__ = ["add_arguments", "open_log", "run"]
 
