@@ -1,7 +1,9 @@
 """Compact binary messages of the bus: fixed-layout little-endian records behind a common header.
 
-Header (32 bytes): magic ``b"DPFT"``, version u8, kind u8, flags u16, sequence u64, stamp f64 (the cell clock
-time of the content, s), sent_ns u64 (host monotonic ns at publish: hand-over latency on one machine).
+The header, the kinds and the shared checks are ``bus.header``, the task message ``bus.task_msg`` (both
+re-exported here). Header (32 bytes): magic ``b"DPFT"``, version u8, kind u8, flags u16, sequence u64, stamp
+f64 (the cell clock time of the content, s), sent_ns u64 (host monotonic ns at publish: hand-over latency on
+one machine).
 
 Every ``decode`` validates the whole record (length, magic, version, kind, counts within bounds, finite
 values, UTF-8 text) and raises :class:`DecodeError` with the reason; a value from the bus is never used
@@ -10,20 +12,47 @@ unchecked. :class:`SequenceCheck` refuses repeated or older sequence numbers per
 
 from __future__ import annotations
 
-import enum
-import json
 import math
 import struct
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from dpaftg_ctrl.bus.header import (
+    HEADER,
+    MAGIC,
+    MAX_DOF,
+    MAX_PLAN_VALUES,
+    MAX_TASK_BYTES,
+    MAX_TASK_DEPTH,
+    MAX_TASK_INT_DIGITS,
+    MAX_TEXT,
+    VERSION,
+    DecodeError,
+    Header,
+    Kind,
+    clip_text,
+    expect_len,
+    pack_header,
+    peek_header,
+    read_floats,
+    read_text,
+)
+from dpaftg_ctrl.bus.task_msg import TaskMsg
 from dpaftg_ctrl.types import SafetyEvent, SafetyEventKind, Severity
 
 __all__ = [
     "HEADER",
     "MAGIC",
+    "MAX_DOF",
+    "MAX_PLAN_VALUES",
+    "MAX_TASK_BYTES",
+    "MAX_TASK_DEPTH",
+    "MAX_TASK_INT_DIGITS",
+    "MAX_TEXT",
+    "STATUS_FILTER_ACTIVE",
+    "STATUS_HOLDING",
+    "STATUS_STOPPED",
     "VERSION",
     "DecodeError",
     "EStopMsg",
@@ -42,90 +71,6 @@ __all__ = [
     "peek_header",
 ]
 
-MAGIC = b"DPFT"
-VERSION = 2  # 2: plans carry their planner session's epoch
-HEADER = struct.Struct("<4sBBHQdQ")
-MAX_DOF = 64
-MAX_PLAN_VALUES = 1 << 16
-MAX_TEXT = 1024
-MAX_TASK_BYTES = 1 << 16
-MAX_TASK_DEPTH = 32
-MAX_TASK_INT_DIGITS = 20
-
-
-class Kind(enum.IntEnum):
-    JOINT_STATE = 1
-    WRENCH = 2
-    COMMAND = 3
-    PLAN = 4
-    EVENT = 5
-    ESTOP = 6
-    GRIPPER = 7
-    STATUS = 8
-    TASK = 9
-
-
-class DecodeError(ValueError):
-    """A message from the bus was refused; the text says why."""
-
-
-@dataclass(frozen=True, slots=True)
-class Header:
-    kind: Kind
-    seq: int
-    stamp: float
-    sent_ns: int
-    flags: int = 0
-
-
-def _header(kind: Kind, seq: int, stamp: float, flags: int = 0, sent_ns: int | None = None) -> bytes:
-    if not math.isfinite(stamp):
-        raise ValueError(f"message stamp must be finite, got {stamp}")
-    return HEADER.pack(MAGIC, VERSION, int(kind), flags, seq, stamp,
-                       time.monotonic_ns() if sent_ns is None else sent_ns)
-
-
-def peek_header(buf: bytes | memoryview, kind: Kind | None = None) -> Header:
-    if len(buf) < HEADER.size:
-        raise DecodeError(f"message of {len(buf)} bytes is shorter than the {HEADER.size}-byte header")
-    magic, version, k, flags, seq, stamp, sent_ns = HEADER.unpack_from(buf, 0)
-    if magic != MAGIC:
-        raise DecodeError(f"bad magic {magic!r} (expected {MAGIC!r})")
-    if version != VERSION:
-        raise DecodeError(f"unsupported message version {version} (this node speaks {VERSION})")
-    try:
-        k = Kind(k)
-    except ValueError:
-        raise DecodeError(f"unknown message kind {k}") from None
-    if kind is not None and k is not kind:
-        raise DecodeError(f"expected a {kind.name} message, got {k.name}")
-    if not math.isfinite(stamp):
-        raise DecodeError(f"stamp {stamp} is not finite")
-    return Header(k, seq, stamp, sent_ns, flags)
-
-
-def _floats(buf: bytes | memoryview, offset: int, n: int, what: str) -> np.ndarray:
-    arr = np.frombuffer(buf, dtype="<f8", count=n, offset=offset).astype(np.float64)
-    if not np.all(np.isfinite(arr)):
-        raise DecodeError(f"{what} contains NaN or inf")
-    return arr
-
-
-def _expect_len(buf: bytes | memoryview, n: int, what: str) -> None:
-    if len(buf) != n:
-        raise DecodeError(f"{what}: expected {n} bytes, got {len(buf)}")
-
-
-def _text(raw: bytes, what: str) -> str:
-    try:
-        return raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise DecodeError(f"{what} is not UTF-8: {exc}") from None
-
-
-def _clip_text(text: str) -> bytes:
-    raw = text.encode("utf-8")[:MAX_TEXT]
-    return raw.decode("utf-8", "ignore").encode("utf-8")
 
 
 _U16 = struct.Struct("<H")
@@ -146,7 +91,7 @@ class VectorMsg:
         v = np.ascontiguousarray(self.values, dtype="<f8")
         if v.ndim != 1 or not 0 < v.shape[0] <= MAX_DOF:
             raise ValueError(f"vector of shape {v.shape}: expected 1..{MAX_DOF} values")
-        return _header(self.kind, self.seq, self.stamp, self.flags) + _U16.pack(v.shape[0]) + v.tobytes()
+        return pack_header(self.kind, self.seq, self.stamp, self.flags) + _U16.pack(v.shape[0]) + v.tobytes()
 
     @classmethod
     def decode(cls, buf: bytes | memoryview, kind: Kind = Kind.COMMAND) -> VectorMsg:
@@ -156,8 +101,8 @@ class VectorMsg:
         (n,) = _U16.unpack_from(buf, HEADER.size)
         if not 0 < n <= MAX_DOF:
             raise DecodeError(f"vector length {n} outside 1..{MAX_DOF}")
-        _expect_len(buf, HEADER.size + 2 + 8 * n, f"{kind.name} of {n} values")
-        return cls(h.seq, h.stamp, _floats(buf, HEADER.size + 2, n, kind.name), kind, h.flags, h.sent_ns)
+        expect_len(buf, HEADER.size + 2 + 8 * n, f"{kind.name} of {n} values")
+        return cls(h.seq, h.stamp, read_floats(buf, HEADER.size + 2, n, kind.name), kind, h.flags, h.sent_ns)
 
 
 @dataclass(frozen=True, slots=True)
@@ -173,7 +118,7 @@ class JointStateMsg:
         qd = np.ascontiguousarray(self.qd, dtype="<f8")
         if q.ndim != 1 or q.shape != qd.shape or not 0 < q.shape[0] <= MAX_DOF:
             raise ValueError(f"joint state of shapes {q.shape}, {qd.shape}")
-        return _header(Kind.JOINT_STATE, self.seq, self.stamp) + _U16.pack(q.shape[0]) + q.tobytes() + qd.tobytes()
+        return pack_header(Kind.JOINT_STATE, self.seq, self.stamp) + _U16.pack(q.shape[0]) + q.tobytes() + qd.tobytes()
 
     @classmethod
     def decode(cls, buf: bytes | memoryview) -> JointStateMsg:
@@ -183,9 +128,9 @@ class JointStateMsg:
         (n,) = _U16.unpack_from(buf, HEADER.size)
         if not 0 < n <= MAX_DOF:
             raise DecodeError(f"dof {n} outside 1..{MAX_DOF}")
-        _expect_len(buf, HEADER.size + 2 + 16 * n, f"joint state of {n} joints")
+        expect_len(buf, HEADER.size + 2 + 16 * n, f"joint state of {n} joints")
         off = HEADER.size + 2
-        return cls(h.seq, h.stamp, _floats(buf, off, n, "q"), _floats(buf, off + 8 * n, n, "qd"), h.sent_ns)
+        return cls(h.seq, h.stamp, read_floats(buf, off, n, "q"), read_floats(buf, off + 8 * n, n, "qd"), h.sent_ns)
 
 
 _WRENCH = struct.Struct("<6d")
@@ -202,13 +147,13 @@ class WrenchMsg:
         w = np.ascontiguousarray(self.wrench, dtype="<f8")
         if w.shape != (6,):
             raise ValueError(f"wrench of shape {w.shape}, expected (6,)")
-        return _header(Kind.WRENCH, self.seq, self.stamp) + w.tobytes()
+        return pack_header(Kind.WRENCH, self.seq, self.stamp) + w.tobytes()
 
     @classmethod
     def decode(cls, buf: bytes | memoryview) -> WrenchMsg:
         h = peek_header(buf, Kind.WRENCH)
-        _expect_len(buf, HEADER.size + _WRENCH.size, "wrench")
-        return cls(h.seq, h.stamp, _floats(buf, HEADER.size, 6, "wrench"), h.sent_ns)
+        expect_len(buf, HEADER.size + _WRENCH.size, "wrench")
+        return cls(h.seq, h.stamp, read_floats(buf, HEADER.size, 6, "wrench"), h.sent_ns)
 
 
 _GRIPPER = struct.Struct("<dddB")
@@ -228,12 +173,12 @@ class GripperMsg:
         vals = (self.width, self.velocity, self.force)
         if not all(math.isfinite(v) for v in vals):
             raise ValueError(f"gripper state not finite: {vals}")
-        return _header(Kind.GRIPPER, self.seq, self.stamp) + _GRIPPER.pack(*vals, int(bool(self.grasped)))
+        return pack_header(Kind.GRIPPER, self.seq, self.stamp) + _GRIPPER.pack(*vals, int(bool(self.grasped)))
 
     @classmethod
     def decode(cls, buf: bytes | memoryview) -> GripperMsg:
         h = peek_header(buf, Kind.GRIPPER)
-        _expect_len(buf, HEADER.size + _GRIPPER.size, "gripper state")
+        expect_len(buf, HEADER.size + _GRIPPER.size, "gripper state")
         width, vel, force, grasped = _GRIPPER.unpack_from(buf, HEADER.size)
         if not all(math.isfinite(v) for v in (width, vel, force)):
             raise DecodeError("gripper state contains NaN or inf")
@@ -272,7 +217,7 @@ class PlanMsg:
         shape = (*p.shape, *([0] * (4 - p.ndim)))
         if not 0 <= self.epoch < 1 << 64:
             raise ValueError(f"plan epoch {self.epoch} outside 0..2**64-1")
-        return (_header(Kind.PLAN, self.seq, self.stamp) + _PLAN.pack(self.epoch, int(self.skill), p.ndim, *shape)
+        return (pack_header(Kind.PLAN, self.seq, self.stamp) + _PLAN.pack(self.epoch, int(self.skill), p.ndim, *shape)
                 + p.tobytes())
 
     @classmethod
@@ -291,8 +236,8 @@ class PlanMsg:
         n = math.prod(shape)
         if n > MAX_PLAN_VALUES:
             raise DecodeError(f"plan payload of {n} values (at most {MAX_PLAN_VALUES})")
-        _expect_len(buf, HEADER.size + _PLAN.size + 8 * n, f"plan of shape {shape}")
-        payload = _floats(buf, HEADER.size + _PLAN.size, n, "plan payload").reshape(shape)
+        expect_len(buf, HEADER.size + _PLAN.size + 8 * n, f"plan of shape {shape}")
+        payload = read_floats(buf, HEADER.size + _PLAN.size, n, "plan payload").reshape(shape)
         return cls(h.seq, h.stamp, payload, skill, h.sent_ns, epoch)
 
 
@@ -308,9 +253,9 @@ class EventMsg:
 
     def encode(self) -> bytes:
         e = self.event
-        source, message = _clip_text(e.source), _clip_text(e.message)
+        source, message = clip_text(e.source), clip_text(e.message)
         body = _EVENT.pack(int(e.severity), _KINDS.index(e.kind), len(source), len(message))
-        return _header(Kind.EVENT, self.seq, e.stamp) + body + source + message
+        return pack_header(Kind.EVENT, self.seq, e.stamp) + body + source + message
 
     @classmethod
     def decode(cls, buf: bytes | memoryview) -> EventMsg:
@@ -327,10 +272,10 @@ class EventMsg:
         if n_src > MAX_TEXT or n_msg > MAX_TEXT:
             raise DecodeError("event text too long")
         off = HEADER.size + _EVENT.size
-        _expect_len(buf, off + n_src + n_msg, "event")
+        expect_len(buf, off + n_src + n_msg, "event")
         raw = bytes(buf)
-        source = _text(raw[off:off + n_src], "event source")
-        message = _text(raw[off + n_src:off + n_src + n_msg], "event message")
+        source = read_text(raw[off:off + n_src], "event source")
+        message = read_text(raw[off + n_src:off + n_src + n_msg], "event message")
         return cls(h.seq, SafetyEvent(h.stamp, _KINDS[kind], severity, source, message), h.sent_ns)
 
 
@@ -348,8 +293,9 @@ class EStopMsg:
     sent_ns: int = 0
 
     def encode(self) -> bytes:
-        reason = _clip_text(self.reason)
-        return _header(Kind.ESTOP, self.seq, self.stamp) + _ESTOP.pack(int(bool(self.engaged)), len(reason)) + reason
+        reason = clip_text(self.reason)
+        return (pack_header(Kind.ESTOP, self.seq, self.stamp) + _ESTOP.pack(int(bool(self.engaged)), len(reason))
+                + reason)
 
     @classmethod
     def decode(cls, buf: bytes | memoryview) -> EStopMsg:
@@ -362,8 +308,8 @@ class EStopMsg:
         if n > MAX_TEXT:
             raise DecodeError("e-stop reason too long")
         off = HEADER.size + _ESTOP.size
-        _expect_len(buf, off + n, "e-stop")
-        return cls(h.seq, h.stamp, bool(engaged), _text(bytes(buf)[off:off + n], "e-stop reason"), h.sent_ns)
+        expect_len(buf, off + n, "e-stop")
+        return cls(h.seq, h.stamp, bool(engaged), read_text(bytes(buf)[off:off + n], "e-stop reason"), h.sent_ns)
 
 
 _STATUS = struct.Struct("<QiIBdd")
@@ -388,96 +334,17 @@ class StatusMsg:
 
     def encode(self) -> bytes:
         age = self.plan_age if math.isfinite(self.plan_age) else -1.0
-        return _header(Kind.STATUS, self.seq, self.stamp) + _STATUS.pack(
+        return pack_header(Kind.STATUS, self.seq, self.stamp) + _STATUS.pack(
             self.tick, self.skill, self.plan_version, self.flags, age, self.tick_cost)
 
     @classmethod
     def decode(cls, buf: bytes | memoryview) -> StatusMsg:
         h = peek_header(buf, Kind.STATUS)
-        _expect_len(buf, HEADER.size + _STATUS.size, "status")
+        expect_len(buf, HEADER.size + _STATUS.size, "status")
         tick, skill, version, flags, age, cost = _STATUS.unpack_from(buf, HEADER.size)
         if not (math.isfinite(age) and math.isfinite(cost)):
             raise DecodeError("status contains NaN or inf")
         return cls(h.seq, h.stamp, tick, skill, version, flags, age, cost, h.sent_ns)
-
-
-def _refuse_constant(name: str) -> float:
-    raise DecodeError(f"task context contains {name}")
-
-
-def _finite_float(text: str) -> float:
-    value = float(text)
-    if not math.isfinite(value):  # 1e999 parses to inf
-        raise DecodeError(f"task context number {text[:40]} is not finite")
-    return value
-
-
-def _bounded_int(text: str) -> int:
-    digits = len(text) - text.startswith("-")
-    if digits > MAX_TASK_INT_DIGITS:  # (Python refuses beyond 4300 digits with a ValueError of its own)
-        raise DecodeError(f"task context integer of {digits} digits (at most {MAX_TASK_INT_DIGITS})")
-    return int(text)
-
-
-def _depth(value: object) -> int:
-    """Nesting depth of decoded JSON, without recursion."""
-    deepest, stack = 0, [(value, 1)]
-    while stack:
-        v, d = stack.pop()
-        if isinstance(v, (dict, list)):
-            deepest = max(deepest, d)
-            stack.extend((c, d + 1) for c in (v.values() if isinstance(v, dict) else v))
-    return deepest
-
-
-def _parse_task(text: str) -> dict:
-    try:
-        context = json.loads(text, parse_constant=_refuse_constant, parse_float=_finite_float,
-                             parse_int=_bounded_int)
-    except json.JSONDecodeError as exc:
-        raise DecodeError(f"task context is not JSON: {exc}") from None
-    except RecursionError:  # the parser recurses per level: it gives up at the interpreter's limit (~1000)
-        raise DecodeError(f"task context nested deeper than {MAX_TASK_DEPTH}") from None
-    if not isinstance(context, dict):
-        raise DecodeError(f"task context is a JSON {type(context).__name__}, not an object")
-    if _depth(context) > MAX_TASK_DEPTH:
-        raise DecodeError(f"task context nested deeper than {MAX_TASK_DEPTH}")
-    return context
-
-
-@dataclass(frozen=True, slots=True)
-class TaskMsg:
-    """What the task looks like to a human demonstrator (a simulated cell's ``task_context``: workpiece
-    polygon, pose, lifted edges), for a planner in another process. A JSON object of finite numbers,
-    strings, booleans, lists and objects, at most ``MAX_TASK_BYTES``, nested at most ``MAX_TASK_DEPTH`` deep,
-    integers of at most ``MAX_TASK_INT_DIGITS`` digits."""
-
-    seq: int
-    stamp: float
-    context: dict
-    sent_ns: int = 0
-
-    def encode(self) -> bytes:
-        try:
-            body = json.dumps(self.context, separators=(",", ":"), allow_nan=False).encode("utf-8")
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"task context cannot go on the bus: {exc}") from None
-        if len(body) > MAX_TASK_BYTES:
-            raise ValueError(f"task context of {len(body)} bytes exceeds {MAX_TASK_BYTES}")
-        try:
-            _parse_task(body.decode("utf-8"))  # what the receiver would refuse is refused here, at the sender
-        except DecodeError as exc:
-            raise ValueError(f"task context cannot go on the bus: {exc}") from None
-        return _header(Kind.TASK, self.seq, self.stamp) + body
-
-    @classmethod
-    def decode(cls, buf: bytes | memoryview) -> TaskMsg:
-        h = peek_header(buf, Kind.TASK)
-        n = len(buf) - HEADER.size
-        if n > MAX_TASK_BYTES:
-            raise DecodeError(f"task context of {n} bytes exceeds {MAX_TASK_BYTES}")
-        text = _text(bytes(buf)[HEADER.size:], "task context")
-        return cls(h.seq, h.stamp, _parse_task(text), h.sent_ns)
 
 
 _DECODERS = {
