@@ -48,7 +48,9 @@ def _table(rows: list[dict]) -> str:
 
 def _demo(args: argparse.Namespace) -> int:
     from dpaftg_ctrl.cli import main
-    from dpaftg_ctrl.policies.shipped import shipped_checkpoint
+    from dpaftg_ctrl.refs import resolve
+
+    shipped_checkpoint = resolve("dpaftg_ctrl.policies.shipped:shipped_checkpoint")
 
     configs = Path(args.configs)
     if not _validate_cells(configs):

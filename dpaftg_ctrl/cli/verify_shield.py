@@ -13,6 +13,10 @@ import argparse
 import sys
 from pathlib import Path
 
+# the shield-testing kit lives with the safety package; the command names it by reference (docs/architecture.md)
+KIT = "dpaftg_ctrl.safety.testing"
+REPORT = "dpaftg_ctrl.safety.testing.report"
+
 
 def _verify(args: argparse.Namespace) -> int:
     import os
@@ -25,11 +29,12 @@ def _verify(args: argparse.Namespace) -> int:
     if not args.cell:
         print("verify-shield: --cell CELL (or --replay FILE) is required", file=sys.stderr)
         return 2
-    from dpaftg_ctrl.safety.testing import ShieldKit, verify
-    from dpaftg_ctrl.safety.testing.report import format_markdown, write_report
+    from dpaftg_ctrl.refs import resolve
 
+    verify = resolve(f"{KIT}:verify")
+    format_markdown, write_report = resolve(f"{REPORT}:format_markdown"), resolve(f"{REPORT}:write_report")
     try:
-        kit = ShieldKit.from_path(args.cell)
+        kit = resolve(f"{KIT}:ShieldKit.from_path")(args.cell)
     except ConfigError as exc:
         for fault in exc.faults:
             print(fault, file=sys.stderr)
@@ -54,10 +59,10 @@ def _verify(args: argparse.Namespace) -> int:
 
 
 def _replay(path: str) -> int:
-    from dpaftg_ctrl.safety.testing import replay
+    from dpaftg_ctrl.refs import resolve
 
     try:
-        ce, outcome = replay(path)
+        ce, outcome = resolve(f"{KIT}:replay")(path)
     except (OSError, ValueError, KeyError) as exc:
         print(f"verify-shield: cannot replay {path}: {exc}", file=sys.stderr)
         return 2
