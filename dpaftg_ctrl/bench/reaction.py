@@ -27,9 +27,12 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from dpaftg_ctrl.config.cell_config import CellConfig
 
 DEFAULT_METHODS = {"Expert": "expert", "DPA-FTG": "dpaftg", "RDP": "runs/rdp", "DP w/ Force": "runs/dp_force",
                    "DP-Vanilla": "runs/dp", "BC": "runs/bc"}
@@ -50,7 +53,7 @@ def _parse_methods(items: list[str] | None, protocol: str | None) -> dict[str, s
     return methods or dict(DEFAULT_METHODS)
 
 
-def _load(methods: dict[str, str], cell_cfg: Any, explicit: bool) -> tuple[dict[str, Any], list[str]]:
+def _load(methods: dict[str, str], cfg: CellConfig, explicit: bool) -> tuple[dict[str, Any], list[str]]:
     """Each method's policy (None: built by name per session); a checkpoint path that does not exist is
     skipped with a message, anything else that fails to load stops the command before anything runs."""
     from dpaftg_ctrl.evaluation.runner import load_entry_policy
@@ -63,7 +66,7 @@ def _load(methods: dict[str, str], cell_cfg: Any, explicit: bool) -> tuple[dict[
             skipped.append(f"{name}: no checkpoint at {spec} (skipped; train it with `dpaftg train`)")
             continue
         try:
-            loaded[name] = load_entry_policy(spec, cell_cfg, {})
+            loaded[name] = load_entry_policy(spec, cfg, {})
         except (ValueError, KeyError, OSError) as exc:
             if not explicit and name in DEFAULT_METHODS:
                 skipped.append(f"{name}: {exc} (skipped)")
@@ -84,11 +87,11 @@ def _quartiles(values: list[float]) -> dict[str, Any]:
 class ReactionBench:
     """Runs the reference, injection and release runs of every seed of one method (see the module doc)."""
 
-    def __init__(self, args: argparse.Namespace, cell_cfg: Any) -> None:
+    def __init__(self, args: argparse.Namespace, cfg: CellConfig) -> None:
         self.args = args
-        self.dt = 1.0 / cell_cfg.rates.control_hz
+        self.dt = 1.0 / cfg.rates.control_hz
         self.window = max(1, round(args.window / self.dt))
-        self.sensor = args.sensor or next(iter(s.name for s in cell_cfg.force_sensors))
+        self.sensor = args.sensor or next(iter(s.name for s in cfg.force_sensors))
 
     def _session(self, spec: str, policy: Any, shape: str) -> Any:
         from dpaftg_ctrl.runtime.session import SimSession

@@ -7,7 +7,7 @@ process and the loop polls it once per tick; given a ``session`` instead, it sub
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from dpaftg_ctrl.bus.bridge import BusBridge, TickLayout
 from dpaftg_ctrl.bus.keys import Keys
@@ -16,6 +16,10 @@ from dpaftg_ctrl.bus.telemetry import ControlTelemetry
 from dpaftg_ctrl.policy import Policy
 from dpaftg_ctrl.runtime.plan_buffer import PlanBuffer
 from dpaftg_ctrl.runtime.realtime import RealtimeRunner
+from dpaftg_ctrl.runtime.shield import SafetyFilterLike, SafetyMonitorLike
+
+if TYPE_CHECKING:
+    from dpaftg_ctrl.cell import Cell
 
 __all__ = ["ControlNode"]
 
@@ -27,8 +31,8 @@ class ControlNode:
     plans: RemotePlans
 
     @classmethod
-    def create(cls, cell: Any, policy: Policy, session: Any = None, *, safety_filter: Any = None,
-               monitor: Any = None, recorder: Any = None, hold_on_plan_timeout: bool = True,
+    def create(cls, cell: Cell, policy: Policy, session: Any = None, *, safety_filter: SafetyFilterLike | None = None,
+               monitor: SafetyMonitorLike | None = None, recorder: Any = None, hold_on_plan_timeout: bool = True,
                listen: tuple[str, ...] | None = None, connect: tuple[str, ...] | None = None) -> ControlNode:
         """``session``: an open zenoh session to use in this process; None: a bridge process opens one (with
         ``listen`` / ``connect`` overriding the bus config's endpoints)."""

@@ -23,9 +23,13 @@ import os
 import re
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from dpaftg_ctrl.evaluation.protocol import EvalProtocol, Trial
+
+if TYPE_CHECKING:
+    from dpaftg_ctrl.config.cell_config import CellConfig
+    from dpaftg_ctrl.policy import Policy
 
 __all__ = ["EvalRunner", "load_entry_policy", "load_trial_rows", "one_torch_thread", "trial_file", "write_json"]
 
@@ -114,7 +118,7 @@ def load_trial_rows(out: str | Path, trials: Sequence[Trial],
     return rows
 
 
-def load_entry_policy(spec: str, cell_cfg: Any, options: dict[str, Any]) -> Any:
+def load_entry_policy(spec: str, cfg: CellConfig, options: dict[str, Any]) -> Policy | None:
     """A checkpoint directory (its ``config.json`` names the policy) through the registry; None for a policy
     name (the session builds it)."""
     from dpaftg_ctrl.policy_registry import load_policy, policy_factory
@@ -122,7 +126,7 @@ def load_entry_policy(spec: str, cell_cfg: Any, options: dict[str, Any]) -> Any:
     if not Path(spec).is_dir():
         policy_factory(spec)  # an unknown name fails now, before any trial
         return None
-    return load_policy(spec, cell_cfg, **options)
+    return load_policy(spec, cfg, **options)
 
 
 class EvalRunner:

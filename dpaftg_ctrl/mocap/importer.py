@@ -17,13 +17,16 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from dpaftg_ctrl.mocap.calibration import ClockAlignment, MocapCalibration
 from dpaftg_ctrl.mocap.motive import MotiveTake
 from dpaftg_ctrl.mocap.tracks import CleanTrack, TrackFault, clean_track, interpolate_poses, quat_to_matrix
+
+if TYPE_CHECKING:
+    from dpaftg_ctrl.config.cell_config import CellConfig
 
 __all__ = ["ImportReport", "LogError", "estimate_tap_offset", "import_take", "read_camera_dir", "read_table"]
 
@@ -185,7 +188,7 @@ def _tool_poses(track: CleanTrack, t_mocap: np.ndarray, world_mocap: np.ndarray,
     return world_mocap @ body @ body_tool
 
 
-def import_take(cell: Any, cal: MocapCalibration, take: MotiveTake, wrenches: Mapping[str, dict[str, np.ndarray]],
+def import_take(cfg: CellConfig, cal: MocapCalibration, take: MotiveTake, wrenches: Mapping[str, dict[str, np.ndarray]],
                 *, gripper_logs: Mapping[str, dict[str, np.ndarray]] | None = None,
                 cameras: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None, store: Any = None,
                 attrs: Mapping[str, Any] | None = None) -> ImportReport:
@@ -195,11 +198,11 @@ def import_take(cell: Any, cal: MocapCalibration, take: MotiveTake, wrenches: Ma
     report = ImportReport()
     gripper_logs = dict(gripper_logs or {})
     cameras = dict(cameras or {})
-    robots = {r.name: r for r in cell.robots}
-    sensors = [s.name for s in cell.force_sensors]
+    robots = {r.name: r for r in cfg.robots}
+    sensors = [s.name for s in cfg.force_sensors]
     for s in sensors:
         if s not in wrenches:
-            raise LogError(f"no wrench log for force sensor '{s}' of cell '{cell.name}'")
+            raise LogError(f"no wrench log for force sensor '{s}' of cell '{cfg.name}'")
     # 1. tracks
     clean: dict[str, CleanTrack] = {}
     for arm, spec in cal.arms.items():
@@ -217,7 +220,7 @@ def import_take(cell: Any, cal: MocapCalibration, take: MotiveTake, wrenches: Ma
         report.alignment = {"method": "offset", "offset_s": cal.clock.offset_s, "residual_s": None,
                             "note": "offset given in the calibration file; not measured by this import"}
     else:
-        sensor_robot = {s.name: s.robot for s in cell.force_sensors}
+        sensor_robot = {s.name: s.robot for s in cfg.force_sensors}
         s0 = sensors[0]
         arm = sensor_robot[s0]
         if arm not in clean:
@@ -237,7 +240,7 @@ def import_take(cell: Any, cal: MocapCalibration, take: MotiveTake, wrenches: Ma
     starts = [tr.t[0] + offset for tr in clean.values()] + [wrenches[s]["t"][0] for s in sensors]
     ends = [tr.t[-1] + offset for tr in clean.values()] + [wrenches[s]["t"][-1] for s in sensors]
     t0, t1 = max(starts), min(ends)
-    dt = 1.0 / cell.rates.control_hz
+    dt = 1.0 / cfg.rates.control_hz
     if t1 - t0 < 10 * dt:
         report.refuse(0.0, f"the MoCap tracks and the F/T logs overlap for {max(t1 - t0, 0.0):.3f} s only "
                            f"(clock offset {offset:.3f} s)")
@@ -251,7 +254,7 @@ def import_take(cell: Any, cal: MocapCalibration, take: MotiveTake, wrenches: Ma
     cmd_all: dict[str, np.ndarray] = {}
     for name, rcfg in robots.items():
         model = rcfg.robot_model()
-        limits = IKLimits.from_cell(model, cell.safety, name)
+        limits = IKLimits.from_cell(model, cfg.safety, name)
         posture = np.asarray(cal.posture.get(name) or rcfg.initial_q
                              or 0.5 * (model.limits.q_min + model.limits.q_max), dtype=np.float64)
         if name not in cal.arms:
@@ -281,8 +284,8 @@ def import_take(cell: Any, cal: MocapCalibration, take: MotiveTake, wrenches: Ma
             "max_rotation_error_rad": float(res.rotation_error.max()),
             "initial_error": {"position_m": res.initial_error[0], "rotation_rad": res.initial_error[1]},
             "bounds": {"position_tolerance_m": tol_p, "rotation_tolerance_rad": tol_r},
-            "limits": {"velocity_fraction": cell.safety.velocity_fraction,
-                       "acceleration": limits.qdd_max.tolist(), "position_margin": cell.safety.position_margin,
+            "limits": {"velocity_fraction": cfg.safety.velocity_fraction,
+                       "acceleration": limits.qdd_max.tolist(), "position_margin": cfg.safety.position_margin,
                        "workspace": None if limits.workspace is None else [list(limits.workspace[0]),
                                                                             list(limits.workspace[1])]}}
         bad = np.flatnonzero((res.position_error > tol_p) | (res.rotation_error > tol_r))
@@ -305,7 +308,7 @@ def import_take(cell: Any, cal: MocapCalibration, take: MotiveTake, wrenches: Ma
         return report
     # 6. write
     if store is not None:
-        report.episode = _write(store, cell, cal=cal, take=take, grid=grid, t0=t0, q_all=q_all, cmd_all=cmd_all,
+        report.episode = _write(store, cfg, cal=cal, take=take, grid=grid, t0=t0, q_all=q_all, cmd_all=cmd_all,
                                 wrenches=wrenches, gripper_logs=gripper_logs, cameras=cameras, report=report,
                                 attrs=attrs or {})
     report.status = "kept"
@@ -347,19 +350,19 @@ def _limit_violation(q: np.ndarray, cmd: np.ndarray, lim: Any, dt: float) -> tup
     return None
 
 
-def _write(store: Any, cell: Any, *, cal: MocapCalibration, take: MotiveTake, grid: np.ndarray, t0: float,
+def _write(store: Any, cfg: CellConfig, *, cal: MocapCalibration, take: MotiveTake, grid: np.ndarray, t0: float,
            q_all: Mapping[str, np.ndarray], cmd_all: Mapping[str, np.ndarray],
            wrenches: Mapping[str, dict[str, np.ndarray]], gripper_logs: Mapping[str, dict[str, np.ndarray]],
            cameras: Mapping[str, tuple[np.ndarray, np.ndarray]], report: ImportReport, attrs: Mapping[str, Any]
            ) -> str:
     from dpaftg_ctrl.recording import to_json
 
-    robot_order = [r.name for r in cell.robots]
-    sensors = [s.name for s in cell.force_sensors]
-    grippers = [g for g in cell.grippers]
-    cams = [c.name for c in cell.cameras if c.name in cameras]
+    robot_order = [r.name for r in cfg.robots]
+    sensors = [s.name for s in cfg.force_sensors]
+    grippers = [g for g in cfg.grippers]
+    cams = [c.name for c in cfg.cameras if c.name in cameras]
     n = len(grid)
-    dt = 1.0 / cell.rates.control_hz
+    dt = 1.0 / cfg.rates.control_hz
     q = np.concatenate([q_all[r] for r in robot_order], axis=1)
     cmd = np.concatenate([cmd_all[r] for r in robot_order], axis=1)
     qd = np.vstack([np.zeros((1, q.shape[1])), np.diff(q, axis=0) / dt])
@@ -384,10 +387,10 @@ def _write(store: Any, cell: Any, *, cal: MocapCalibration, take: MotiveTake, gr
         idx = np.clip(np.searchsorted(w["t"], grid, side="right") - 1, 0, len(w["t"]) - 1)
         held[s] = vec[idx]
     ep_attrs = {
-        "cell": cell.name, "policy": "mocap", "seed": 0, "shape": attrs.get("shape", ""),
+        "cell": cfg.name, "policy": "mocap", "seed": 0, "shape": attrs.get("shape", ""),
         "robot_order": robot_order, "dofs": [q_all[r].shape[1] for r in robot_order],
         "force_sensor_order": sensors, "camera_order": cams, "gripper_order": [g.name for g in grippers],
-        "control_hz": cell.rates.control_hz, "planner_hz": cell.rates.planner_hz, "hidden": {},
+        "control_hz": cfg.rates.control_hz, "planner_hz": cfg.rates.planner_hz, "hidden": {},
         "phase_names": [], "source": "mocap", "operator": attrs.get("operator", ""),
         "notes": attrs.get("notes", ""), "mocap_file": take.file, "mocap_rate_hz": take.rate_hz,
         "clock_origin_host_s": float(t0),
@@ -417,7 +420,7 @@ def _write(store: Any, cell: Any, *, cal: MocapCalibration, take: MotiveTake, gr
             for k in keep:
                 writer.append(f"camera/{c}", float(t_c[k] - t0), color=color[k])
             report.streams[f"camera/{c}"] = f"{len(keep)} frames"
-        report.streams["control"] = f"{n} rows at {cell.rates.control_hz:g} Hz"
+        report.streams["control"] = f"{n} rows at {cfg.rates.control_hz:g} Hz"
         writer.set_attrs(mocap=to_json({"faults": report.faults, "alignment": report.alignment, "ik": report.ik,
                                         "streams": report.streams}))
     return writer.name

@@ -19,12 +19,15 @@ import argparse
 import csv
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from dpaftg_ctrl.mocap.motive import RigidBodyTrack, write_motive_csv
 from dpaftg_ctrl.mocap.tracks import kabsch, matrix_to_quat
+
+if TYPE_CHECKING:
+    from dpaftg_ctrl.config.cell_config import CellConfig
 
 __all__ = ["CALIBRATION", "POSTURE", "SyntheticTake", "make_take", "take_from_episode", "write_logs", "write_tracks"]
 
@@ -87,14 +90,14 @@ def make_take(out: str | Path, cell_path: str | Path = "configs/cells/lab_iiwa_p
     """A take of both arms on the known joint trajectory ``truth_q``, tool poses by the Pinocchio model."""
     from dpaftg_ctrl.config import load_cell_config
 
-    cell = load_cell_config(cell_path)
+    cfg = load_cell_config(cell_path)
     rng = np.random.default_rng(seed)
     n = round(duration * rate_hz) + 1
     t = np.arange(n) / rate_hz
     q_truth: dict[str, np.ndarray] = {}
     tools: dict[str, np.ndarray] = {}
     for i, arm in enumerate(("chisel_arm", "gripper_arm")):
-        rcfg = cell.robot(arm)
+        rcfg = cfg.robot(arm)
         model = rcfg.robot_model()
         q_truth[arm] = truth_q(t, i, speed)
         tools[arm] = np.stack([model.forward(qk, rcfg.tool_frame) for qk in q_truth[arm]])
@@ -115,7 +118,7 @@ def make_take(out: str | Path, cell_path: str | Path = "configs/cells/lab_iiwa_p
     return SyntheticTake(out / "take.csv", *logs, t + offset_s, q_truth, tools, offset_s, frames)
 
 
-def take_from_episode(episode: Any, cell: Any, out: str | Path, *, rate_hz: float = 120.0, seed: int = 0,
+def take_from_episode(episode: Any, cfg: CellConfig, out: str | Path, *, rate_hz: float = 120.0, seed: int = 0,
                       noise_m: float = 2e-4, host_offset_s: float = 1000.0, gap: bool = True, swap: bool = True,
                       outlier: bool = True, long_gap: bool = False, markers: bool = True,
                       c3d: bool = False) -> SyntheticTake:
@@ -145,7 +148,7 @@ def take_from_episode(episode: Any, cell: Any, out: str | Path, *, rate_hz: floa
         col += dof
         if arm not in BODIES:
             continue
-        rcfg = cell.robot(arm)
+        rcfg = cfg.robot(arm)
         q_truth[arm] = np.column_stack([np.interp(t + t_ep[0], t_ep, q[:, j]) for j in range(dof)])
         tools[arm] = link_poses(rcfg.base_pose.matrix(), q_truth[arm], rcfg.tool_frame, rcfg.model)
     out = Path(out)

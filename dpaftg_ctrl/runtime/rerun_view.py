@@ -21,12 +21,15 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import rerun as rr
 
 from dpaftg_ctrl.types import Severity
+
+if TYPE_CHECKING:
+    from dpaftg_ctrl.config.cell_config import CellConfig
 
 __all__ = ["TIMELINE", "CellView", "LiveView", "close", "log_recording", "open_stream", "view_live",
            "view_recording"]
@@ -145,13 +148,13 @@ def _rpy_matrix(rpy: Sequence[float]) -> list[list[float]]:
 
 
 # -- recordings -------------------------------------------------------------------------------------------
-def _robots_of(attrs: Mapping[str, Any], cell_cfg: Any) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+def _robots_of(attrs: Mapping[str, Any], cfg: CellConfig | None) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Robot placements and sensor frames: from the cell config when given, else the recording's order with
     default placements (the recording stores no poses)."""
-    if cell_cfg is not None:
+    if cfg is not None:
         robots = [{"name": r.name, "model": r.model, "xyz": r.base_pose.xyz, "rpy": r.base_pose.rpy}
-                  for r in cell_cfg.robots]
-        sensors = [{"name": s.name, "robot": s.robot, "frame": s.frame} for s in cell_cfg.force_sensors]
+                  for r in cfg.robots]
+        sensors = [{"name": s.name, "robot": s.robot, "frame": s.frame} for s in cfg.force_sensors]
         return robots, sensors
     order = list(attrs.get("robot_order", []))
     robots = [{"name": n, "model": "iiwa7", "xyz": (0.0, 0.9 * (i - (len(order) - 1) / 2), 0.0)}
@@ -161,10 +164,10 @@ def _robots_of(attrs: Mapping[str, Any], cell_cfg: Any) -> tuple[list[dict[str, 
     return robots, sensors
 
 
-def log_recording(rec: rr.RecordingStream, ep: Any, cell_cfg: Any = None) -> dict[str, int]:
+def log_recording(rec: rr.RecordingStream, ep: Any, cfg: CellConfig | None = None) -> dict[str, int]:
     """Log one recorded episode (``EpisodeStore.read``); returns rows logged per stream (for the summary)."""
     attrs = ep.attrs
-    robots, sensors = _robots_of(attrs, cell_cfg)
+    robots, sensors = _robots_of(attrs, cfg)
     view = CellView(rec, robots, sensors)
     counts: dict[str, int] = {}
     streams = set(ep.streams)
@@ -251,13 +254,13 @@ def _log_events(view: CellView, ep: Any, counts: dict[str, int]) -> None:
                    f"{m.get('plans')} plans: {end}")
 
 
-def view_recording(path: Path, episode: str | None, save: str | None, cell_cfg: Any = None) -> int:
+def view_recording(path: Path, episode: str | None, save: str | None, cfg: CellConfig | None = None) -> int:
     """``dpaftg view --recording STORE --rerun [--save FILE.rrd]``."""
     from dpaftg_ctrl.runtime.view import recorded_episode
 
     name, ep = recorded_episode(path, episode)
     rec = open_stream(save, spawn=save is None, name=name)
-    counts = log_recording(rec, ep, cell_cfg)
+    counts = log_recording(rec, ep, cfg)
     close(rec)
     where = save if save is not None else "the Rerun viewer"
     print(f"{path} {name} -> {where}: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))

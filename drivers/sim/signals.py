@@ -108,7 +108,7 @@ class TaskSignals:
         force = math.sqrt(f.dot(f))
         if self._prev_tip is not None and self.chisel_on_sheet and not on_sheet:
             speed = float(np.linalg.norm((tip - self._prev_tip)[:2])) / max(world.h, 1e-9)
-            speed /= max(1, round((1 / world.cell.rates.control_hz) / world.h))
+            speed /= max(1, round((1 / world.cfg.rates.control_hz) / world.h))
             recent_release = self.t - self._last_release_t < RELEASE_GRACE
             if self._prev_on_sheet_force > SLIP_FORCE and speed > SLIP_SPEED and not recent_release:
                 self.event(self.t, "tool_slip", force=round(self._prev_on_sheet_force, 2), speed=round(speed, 3))

@@ -26,7 +26,7 @@ import numpy as np
 import pybullet as p
 
 from dpaftg_ctrl.clock import SimClock
-from dpaftg_ctrl.config.cell import CellConfig
+from dpaftg_ctrl.config.cell_config import CellConfig
 from dpaftg_ctrl.devices import DeviceContext
 from dpaftg_ctrl.drivers.sim.arms import Arms
 from dpaftg_ctrl.drivers.sim.bodies import GRAVITY, build_substrate
@@ -55,13 +55,13 @@ InnerLoop = Callable[["PybulletWorld", Any, SheetState, int], TickPeak]
 class PybulletWorld:
     """Build with :func:`get_world` from a device context (one world per cell)."""
 
-    def __init__(self, cell: CellConfig, clock: SimClock, workpiece: Workpiece | None = None) -> None:
-        sim = cell.simulation
+    def __init__(self, cfg: CellConfig, clock: SimClock, workpiece: Workpiece | None = None) -> None:
+        sim = cfg.simulation
         if sim is None:
-            raise ValueError(f"cell '{cell.name}': pybullet devices need a 'simulation' section")
+            raise ValueError(f"cell '{cfg.name}': pybullet devices need a 'simulation' section")
         if not isinstance(clock, SimClock):
             raise TypeError("the PyBullet world needs a SimClock (simulated time)")
-        self.cell, self.sim, self.clock = cell, sim, clock
+        self.cfg, self.sim, self.clock = cfg, sim, clock
         self.workpiece = workpiece if workpiece is not None else resolve_workpiece(None, sim)
         self.h = 1.0 / sim.physics_hz
         self.t0 = clock.now()
@@ -71,15 +71,15 @@ class PybulletWorld:
         self.settle_steps = max(1, round(SETTLE_TIME / self.h))
         self.inner_loop: InnerLoop = physics_loop  # loop.reference_loop gives the same bits, slower
         self.c = PhysicsClient(p.GUI if sim.gui else p.DIRECT)
-        robots = [rc for rc in cell.robots if rc.type == "pybullet"]
+        robots = [rc for rc in cfg.robots if rc.type == "pybullet"]
         self.arms = Arms(self.c, robots, self.h)
         names = [rc.name for rc in robots]
-        chisel_arms = {f.robot for f in cell.force_sensors if f.type == "pybullet"} | {
+        chisel_arms = {f.robot for f in cfg.force_sensors if f.type == "pybullet"} | {
             rc.name for rc in robots if rc.tool_frame == "chisel_tip"}
-        substeps = max(1, round(sim.physics_hz / cell.rates.control_hz))
+        substeps = max(1, round(sim.physics_hz / cfg.rates.control_hz))
         self.chisel = (ChiselSim(self.c, self.arms, sorted(chisel_arms, key=names.index)[0], history=4 * substeps)
                        if chisel_arms else None)
-        grippers = [g for g in cell.grippers if g.type == "pybullet"]
+        grippers = [g for g in cfg.grippers if g.type == "pybullet"]
         self.gripper = (GripperSim(self.c, self.arms, grippers[0].robot, grippers[0].max_width,
                                    grippers[0].max_force, settle_steps=self.settle_steps, event=self.event)
                         if grippers else None)
