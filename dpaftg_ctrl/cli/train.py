@@ -8,8 +8,11 @@ row; the arguments are DPA-FTG's trainer's, shared by every trainer.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
+from typing import Any
 
 from dpaftg_ctrl.policy_registry import policy_names, policy_spec
+from dpaftg_ctrl.refs import Ref
 
 ARGUMENTS = "dpaftg_ctrl.policies.training.cli:add_arguments"
 DEFAULT_POLICY = "dpaftg"  # a YAML that names no trainable policy goes to its trainer, which reports the fault
@@ -32,12 +35,17 @@ def _policy_key(path: str, overrides: list[str] | None = None) -> object:
     return data.get("policy") if isinstance(data, dict) else None
 
 
-def trainer_of(name: object) -> str:
-    """The trainer reference for a YAML's ``policy`` value (the default policy's where it names none)."""
-    trainable = [n for n in policy_names() if policy_spec(n).trainer is not None]
-    spec = policy_spec(name if isinstance(name, str) and name in trainable else DEFAULT_POLICY)
+def trainer_of(name: object) -> Ref | Callable[..., Any]:
+    """The trainer for a YAML's ``policy`` value: its table row's (built-in or entry point), the default
+    policy's where it names no policy with a trainer."""
+    try:
+        spec = policy_spec(name) if isinstance(name, str) else None
+    except KeyError:
+        spec = None
+    if spec is None or spec.trainer is None:
+        spec = policy_spec(DEFAULT_POLICY)
     assert spec.trainer is not None
-    return str(spec.trainer)
+    return spec.trainer
 
 
 def _run(args: argparse.Namespace) -> int:
