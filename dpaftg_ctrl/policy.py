@@ -1,4 +1,5 @@
-"""The two-rate policy protocol (DESIGN.md): every method, baseline, ablation and the scripted expert.
+"""The two-rate policy protocol (docs/architecture.md, "The control tick"): every method, baseline, ablation
+and the scripted expert.
 
 - ``plan(slow_obs) -> Plan`` at the planner rate. DPA-FTG: a snapped codebook latent z_k; Diffusion Policy:
   an action chunk; RDP: a latent chunk; BC: nothing (``Plan.empty``).

@@ -1,6 +1,8 @@
-"""DPA-FTG under the two-rate protocol (DESIGN.md): ``plan`` = pi_task's snapped latent, ``act`` = pi_motion.
+"""DPA-FTG under the two-rate protocol (docs/architecture.md): ``plan`` = pi_task's snapped latent,
+``act`` = pi_motion.
 
-``load_policy(cell, checkpoint, **options)`` is the factory registered as BUILTIN_POLICIES["dpaftg"].
+``load_policy(cell, checkpoint, **options)`` is the loader of the ``dpaftg`` row of
+``dpaftg_ctrl.policy_registry``.
 Options: ``sampler`` ("ddim" | "ddpm"), ``ddim_steps``, ``seed``, ``device`` (planner), ``planner_threads``,
 ``plan_samples`` (latents drawn per plan, one batch; the code most of them snap to is published),
 ``fast_planner`` (default true: a one-latent plan denoises with ``SingleLatentUnet``, the U-Net as numpy

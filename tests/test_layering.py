@@ -158,7 +158,7 @@ def test_library_code_never_imports_the_cli():
 
 def test_the_core_reaches_drivers_safety_and_policies_only_by_reference():
     """Core modules (the CLI included) name that code through ``dpaftg_ctrl.refs`` -- the registry's tables,
-    the runtime's default shield -- and never import it (DESIGN.md, docs/architecture.md)."""
+    the runtime's default shield -- and never import it (docs/architecture.md)."""
     bad = [f"{name}:{line} imports {base}" for name in modules() if not any(_within(name, p) for p in PARTS)
            for base, line, _ in imports(name) if any(_within(base, p) for p in PARTS)]
     assert bad == []

@@ -1,4 +1,4 @@
-"""Episodes on disk as zarr (DESIGN.md "Data and checkpoints").
+"""Episodes on disk as zarr (docs/architecture.md, "Data").
 
 One group per episode (``episode_000000``, ...), one sub-group per stream, arrays at the stream's native rate
 with a ``t`` array of time stamps. Rows are buffered and appended in blocks; an episode is marked

@@ -7,7 +7,8 @@ payload (a flat float vector, so a plan computed in a planner process reaches th
 bus); ``act`` runs the MLP on them and the current fast observation, deterministic, every control tick.
 Without cameras ``plan`` publishes nothing and ``act`` needs no plan.
 
-``load_policy(cell, checkpoint, **options)`` is BUILTIN_POLICIES["bc"]. Options: ``device``, ``seed``.
+``load_policy(cell, checkpoint, **options)`` is the loader of the ``bc`` row of ``dpaftg_ctrl.policy_registry``.
+Options: ``device``, ``seed``.
 """
 
 from __future__ import annotations

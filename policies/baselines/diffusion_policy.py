@@ -7,7 +7,8 @@ chunk starts at the observation time. ``act`` plays it back open-loop with a tim
 current control time, whatever the force does, until the next plan becomes visible; past the chunk's end the
 arms are commanded to stand still. That open-loop window is the "open-loop commitment" the paper analyses.
 
-``load_policy(cell, checkpoint, **options)`` is BUILTIN_POLICIES["dp"] and ["dp_force"]. Options:
+``load_policy(cell, checkpoint, **options)`` is the loader of the ``dp`` and ``dp_force`` rows of
+``dpaftg_ctrl.policy_registry``. Options:
 ``sampler`` ("ddim" | "ddpm"), ``ddim_steps``, ``seed``, ``device``, ``planner_threads``.
 """
 

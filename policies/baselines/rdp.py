@@ -8,7 +8,8 @@
 - Fast policy at ``fast_hz`` (20 Hz, ``requirements.act_hz``: the runtime calls ``act`` every third 60 Hz tick
   and holds the action): decodes the step of the current control time with the newest wrench.
 
-``load_policy(cell, checkpoint, **options)`` is BUILTIN_POLICIES["rdp"]; options as for DP.
+``load_policy(cell, checkpoint, **options)`` is the loader of the ``rdp`` row of ``dpaftg_ctrl.policy_registry``;
+options as for DP.
 """
 
 from __future__ import annotations
