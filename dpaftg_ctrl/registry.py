@@ -1,4 +1,5 @@
-"""Driver registry: a device ``type`` name -> its config model and its device class.
+"""Driver registry: one table row per driver -- a device ``type`` name -> its config model, its device
+factory and its emulator.
 
 Built-in drivers are listed here by import string and imported only when used (validating a config imports
 only the pydantic config modules, never pybullet or pyrealsense2). Third-party packages add drivers through
@@ -8,51 +9,41 @@ callable returning either. A config file only ever names a registered type, neve
 
 from __future__ import annotations
 
-import importlib
-import json
 import threading
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib.metadata import entry_points
-from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any
+
+from dpaftg_ctrl.config.devices import KINDS, Kind
+from dpaftg_ctrl.refs import Ref, resolve
 
 if TYPE_CHECKING:
-    from dpaftg_ctrl.clock import Clock
-    from dpaftg_ctrl.config.cell import CellConfig
     from dpaftg_ctrl.config.devices import DeviceConfig
-    from dpaftg_ctrl.devices import Device
 
-__all__ = ["ENTRY_POINT_GROUP", "LIMIT_ENTRY_POINT_GROUP", "DeviceContext", "DriverSpec", "Registry",
-           "default_registry", "limit_class", "limit_types"]
+__all__ = ["ENTRY_POINT_GROUP", "LIMIT_ENTRY_POINT_GROUP", "DriverSpec", "Registry", "default_registry",
+           "limit_class", "limit_types"]
 
-Kind = Literal["robot", "force_sensor", "camera", "gripper"]
-KINDS: tuple[Kind, ...] = ("robot", "force_sensor", "camera", "gripper")
 ENTRY_POINT_GROUP = "dpaftg.drivers"
 
 
 @dataclass(frozen=True)
 class DriverSpec:
-    """``config`` and ``factory`` are "module:attribute" strings or the objects themselves.
+    """One driver: ``config``, ``factory`` and ``emulator`` are references (``dpaftg_ctrl.refs``) or the
+    objects themselves.
 
-    The factory is called as ``factory(config, context)`` and returns a connected-on-demand Device.
+    The factory is called as ``factory(config, context)`` and returns a connected-on-demand Device. The
+    emulator, where the driver has one, is ``emulator(config, exit_stack, workdir)``: it starts an emulated
+    device on loopback (entered into the stack) and returns the config pointing the driver at it
+    (``dpaftg check-hw --emulate``, ``record --emulate``, ``replay --emulate``).
     """
 
     kind: Kind
     type: str
-    config: str | type
-    factory: str | Callable[..., Any]
+    config: Ref | type
+    factory: Ref | Callable[..., Any]
     description: str = ""
-
-
-def _resolve(ref: str | Any) -> Any:
-    if not isinstance(ref, str):
-        return ref
-    module, _, attr = ref.partition(":")
-    obj = importlib.import_module(module)
-    for part in attr.split("."):
-        obj = getattr(obj, part)
-    return obj
+    emulator: Ref | Callable[..., Any] | None = None
 
 
 _SIM = "dpaftg_ctrl.drivers.sim"
@@ -66,35 +57,19 @@ BUILTIN_DRIVERS: tuple[DriverSpec, ...] = (
     DriverSpec("gripper", "pybullet", f"{_SIM}.config:PybulletGripperConfig",
                f"{_SIM}.devices:PybulletGripper", "simulated parallel gripper"),
     DriverSpec("robot", "kuka_fri", "dpaftg_ctrl.drivers.fri.config:KukaFriConfig",
-               "dpaftg_ctrl.drivers.fri.robot:KukaFriRobot", "KUKA LBR iiwa over FRI (UDP)"),
+               "dpaftg_ctrl.drivers.fri.robot:KukaFriRobot", "KUKA LBR iiwa over FRI (UDP)",
+               "dpaftg_ctrl.drivers.fri.emulate:emulate_device"),
     DriverSpec("force_sensor", "ati_netft", "dpaftg_ctrl.drivers.ati.config:AtiNetFtConfig",
-               "dpaftg_ctrl.drivers.ati.sensor:AtiNetFtSensor", "ATI Axia / Net F/T over RDT (UDP)"),
+               "dpaftg_ctrl.drivers.ati.sensor:AtiNetFtSensor", "ATI Axia / Net F/T over RDT (UDP)",
+               "dpaftg_ctrl.drivers.ati.emulator:emulate_device"),
     DriverSpec("camera", "realsense", "dpaftg_ctrl.drivers.realsense.config:RealsenseConfig",
-               "dpaftg_ctrl.drivers.realsense.camera:RealsenseCamera", "Intel RealSense D4xx by serial"),
+               "dpaftg_ctrl.drivers.realsense.camera:RealsenseCamera", "Intel RealSense D4xx by serial",
+               "dpaftg_ctrl.drivers.realsense.recording:emulate_device"),
     DriverSpec("gripper", "can_gripper", "dpaftg_ctrl.drivers.can_gripper.config:CanGripperConfig",
                "dpaftg_ctrl.drivers.can_gripper.gripper:CanGripper",
-               "parallel gripper on an ODrive over CAN (CANSimple)"),
+               "parallel gripper on an ODrive over CAN (CANSimple)",
+               "dpaftg_ctrl.drivers.can_gripper.emulator:emulate_device"),
 )
-
-
-@dataclass
-class DeviceContext:
-    """What a driver factory gets besides its own config: the clock, the whole cell, shared resources.
-
-    ``shared(key, build)`` returns one object per key for the whole cell (e.g. the PyBullet world that all
-    sim devices live in, or a CAN bus shared by several nodes).
-    """
-
-    clock: Clock
-    cell: CellConfig | None = None
-    resources: dict[str, Any] = field(default_factory=dict)
-    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
-
-    def shared(self, key: str, build: Callable[[], Any]) -> Any:
-        with self._lock:
-            if key not in self.resources:
-                self.resources[key] = build()
-            return self.resources[key]
 
 
 class Registry:
@@ -135,14 +110,19 @@ class Registry:
             raise KeyError(f"no {kind} driver of type '{type_}'; registered: {self.types(kind)}") from None
 
     def config_class(self, kind: str, type_: str) -> type[DeviceConfig]:
-        return _resolve(self.spec(kind, type_).config)
+        return resolve(self.spec(kind, type_).config)
 
     def config_classes(self, kind: str) -> list[type[DeviceConfig]]:
         return [self.config_class(kind, t) for t in self.types(kind)]
 
-    def create(self, config: DeviceConfig, context: DeviceContext) -> Device:
-        factory = _resolve(self.spec(config.kind, config.type).factory)
-        return factory(config, context)
+    def emulator(self, kind: str, type_: str) -> Ref | Callable[..., Any] | None:
+        """The driver's emulator reference (not imported), None when it has none."""
+        return self.spec(kind, type_).emulator
+
+    def factory(self, kind: str, type_: str) -> Callable[..., Any]:
+        """The driver's device factory, ``factory(config, context) -> Device`` (imported now);
+        ``dpaftg_ctrl.cell.build_device`` calls it and checks what it built."""
+        return resolve(self.spec(kind, type_).factory)
 
 
 _default: Registry | None = None
@@ -155,57 +135,6 @@ def default_registry() -> Registry:
         if _default is None:
             _default = Registry()
         return _default
-
-
-# -- policies -------------------------------------------------------------------------------------------
-POLICY_ENTRY_POINT_GROUP = "dpaftg.policies"
-
-# name -> "module:callable"; the callable is ``factory(cell: CellConfig, checkpoint: Path | None, **options)``
-# and returns a dpaftg_ctrl.policy.Policy. A checkpoint directory names its policy in its JSON file.
-BUILTIN_POLICIES: dict[str, str] = {
-    "expert": "dpaftg_ctrl.policies.expert:make_expert",
-    "dpaftg": "dpaftg_ctrl.policies.dpaftg:load_policy",
-    "dp": "dpaftg_ctrl.policies.baselines.diffusion_policy:load_policy",
-    "dp_force": "dpaftg_ctrl.policies.baselines.diffusion_policy:load_policy",
-    "rdp": "dpaftg_ctrl.policies.baselines.rdp:load_policy",
-    "bc": "dpaftg_ctrl.policies.baselines.bc:load_policy",
-}
-
-
-def policy_factory(name: str) -> Callable[..., Any]:
-    """Resolve a policy name (built-in or from the ``dpaftg.policies`` entry points) to its factory."""
-    if name in BUILTIN_POLICIES:
-        return _resolve(BUILTIN_POLICIES[name])
-    for ep in entry_points(group=POLICY_ENTRY_POINT_GROUP):
-        if ep.name == name:
-            return ep.load()
-    known = sorted(BUILTIN_POLICIES) + sorted(ep.name for ep in entry_points(group=POLICY_ENTRY_POINT_GROUP))
-    raise KeyError(f"unknown policy '{name}'; known: {known}")
-
-
-def load_policy(spec: str | Path, cell: Any, **options: Any) -> Any:
-    """Build a policy from a registered name (``expert``) or a checkpoint directory.
-
-    A checkpoint directory holds ``config.json`` whose ``policy`` key names the registered factory; the
-    factory loads its weights from the directory. Raises ``ValueError`` with the reason otherwise.
-    """
-    path = Path(spec)
-    if path.is_dir():
-        meta_path = path / "config.json"
-        if not meta_path.is_file():
-            raise ValueError(f"{path}: not a checkpoint directory (no config.json)")
-        try:
-            name = json.loads(meta_path.read_text()).get("policy")
-        except (OSError, ValueError) as exc:
-            raise ValueError(f"{meta_path}: unreadable ({exc})") from None
-        if not isinstance(name, str):
-            raise ValueError(f"{meta_path} names no policy")
-        return policy_factory(name)(cell, path, **options)
-    try:
-        factory = policy_factory(str(spec))
-    except KeyError as exc:
-        raise ValueError(f"policy '{spec}': neither a checkpoint directory nor {exc.args[0]}") from None
-    return factory(cell, None, **options)
 
 
 # -- user limits of the safety filter --------------------------------------------------------------------

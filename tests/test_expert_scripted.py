@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from dpaftg_ctrl.config import load_cell_config
-from dpaftg_ctrl.registry import policy_factory
+from dpaftg_ctrl.policy_registry import policy_factory
 
 ROOT = Path(__file__).resolve().parents[1]
 CELL = ROOT / "configs/cells/sim_pair.yaml"
@@ -27,7 +27,7 @@ class _State:  # test-only stand-ins for the shield: the expert, not the filter,
 class _Result:
     command: dict
     modified: bool = False
-    active: bool = False
+    active: tuple = ()
     event: object = None
 
 
@@ -43,10 +43,16 @@ class _ClipFilter:
     def brake(self, state):
         return _Result({k: np.zeros(len(v)) for k, v in state.q.items()})
 
+    def reset(self):
+        pass
+
 
 class _NoMonitor:
     def check(self, obs, command):
         return []
+
+    def reset(self):
+        pass
 
 
 def test_registry_builds_the_expert_with_its_protocol():
@@ -76,7 +82,7 @@ def test_strategies_are_drawn_per_episode_and_repeat_with_the_seed():
 
 
 def test_expert_approaches_and_chisels_under_the_edge():
-    from dpaftg_ctrl.cli.sim import SimSession
+    from dpaftg_ctrl.runtime.session import SimSession
 
     session = SimSession(CELL, "expert", "square")
     limits = {n: r.velocity_limits * 0.8 for n, r in session.cell.robots.items()}

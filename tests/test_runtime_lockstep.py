@@ -216,9 +216,9 @@ def test_episode_record_streams_and_attrs() -> None:
 
 def test_runner_refuses_to_run_without_a_shield_or_a_world() -> None:
     cell = make_cell(clock=SimClock())
-    cell.context.resources.pop("stepper")
+    cell.context.world = None  # the world's hooks gone: nothing steps the cell
     r = LockstepRunner(cell, SinePolicy(), safety_filter=ClipFilter(), monitor=ForceMonitor())
-    with pytest.raises(RuntimeError, match="stepper"):
+    with pytest.raises(RuntimeError, match="needs a simulated world"):
         r.run_episode(1.0)
     with pytest.raises(ValueError, match="planner_latency"):
         LockstepRunner(cell, SinePolicy(), safety_filter=ClipFilter(), monitor=ForceMonitor(),
@@ -254,3 +254,13 @@ def test_recording_keeps_every_camera_even_when_the_policy_reads_none() -> None:
     with cell:
         r.run_episode(1.0, seed=0)
     assert "camera/wrist" not in r.writer.rows
+
+
+def test_each_episode_starts_with_the_shield_reset() -> None:
+    cell, _, r = runner()
+    flt, mon = r.core.shield
+    with cell:
+        for seed in (0, 1):
+            r.run_episode(0.3, seed=seed)
+    assert mon.log == ["reset", "check", "reset", "check"]
+    assert flt.resets == 2

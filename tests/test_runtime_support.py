@@ -28,6 +28,7 @@ from dpaftg_ctrl.types import (
     Severity,
     Wrench,
 )
+from dpaftg_ctrl.world import WorldHooks
 
 VEL_LIMIT = 1.5
 
@@ -74,16 +75,24 @@ class MemWorld:
     def task_context(self) -> dict[str, Any]:
         return {"edge_xyz": [0.5, 0.0, 0.01]}
 
+    def task_hidden(self) -> dict[str, Any]:
+        return {}
+
+    def task_signals(self) -> Any:
+        raise NotImplementedError("the memory world has no task")
+
     def close(self) -> None:
         self.closed = True
 
 
 def _world(ctx: Any) -> MemWorld:
-    world = ctx.shared("world", lambda: MemWorld(ctx.clock))
-    ctx.resources.setdefault("stepper", world)
-    ctx.resources.setdefault("episode_reset", world.episode_reset)
-    ctx.resources.setdefault("task_context", world.task_context)
-    return world
+    def build() -> MemWorld:
+        world = MemWorld(ctx.clock)
+        ctx.offer_world(WorldHooks(world, world.episode_reset, world.task_context, world.task_hidden,
+                                   world.task_signals))
+        return world
+
+    return ctx.shared("world", build)
 
 
 class MemRobot(Robot):
@@ -245,7 +254,7 @@ class FilterState:
 class FilterResult:
     command: dict
     modified: bool = False
-    active: bool = False
+    active: tuple[str, ...] = ()
     event: SafetyEvent | None = None
     braking: bool = False
     solve_time_s: float = 0.0
@@ -258,7 +267,11 @@ class ClipFilter:
 
     def __init__(self) -> None:
         self.calls = 0
+        self.resets = 0
         self.fail_at: int | None = None
+
+    def reset(self) -> None:
+        self.resets += 1
 
     def filter(self, state: FilterState, nominal: dict) -> FilterResult:
         self.calls += 1
@@ -266,7 +279,7 @@ class ClipFilter:
             raise RuntimeError("solver exploded")
         cmd = {k: np.clip(v, -0.8 * VEL_LIMIT, 0.8 * VEL_LIMIT) for k, v in nominal.items()}
         modified = any(not np.array_equal(cmd[k], nominal[k]) for k in nominal)
-        return FilterResult(cmd, modified=modified, active=modified)
+        return FilterResult(cmd, modified=modified, active=("velocity",) if modified else ())
 
     def brake(self, state: FilterState) -> FilterResult:
         return FilterResult({k: np.zeros_like(v) for k, v in state.qd_prev.items()}, braking=True)
@@ -277,8 +290,14 @@ class ForceMonitor:
 
     def __init__(self, force_abort: float = 60.0) -> None:
         self.force_abort = force_abort
+        self.log: list[str] = []  # "reset" / "check", in call order
+
+    def reset(self) -> None:
+        self.log.append("reset")
 
     def check(self, obs: Any, command: dict) -> list[SafetyEvent]:
+        if not self.log or self.log[-1] != "check":
+            self.log.append("check")  # one entry per run of checks
         for name, w in obs.wrenches.items():
             if w.force_norm > self.force_abort:
                 return [SafetyEvent(obs.stamp, SafetyEventKind.FORCE_ABORT, Severity.STOP, name,

@@ -9,9 +9,9 @@ BENCH = "dpaftg_ctrl.policies.baselines.bench:bench_baselines"
 
 
 def _run(args: argparse.Namespace) -> int:
-    from dpaftg_ctrl.registry import _resolve
+    from dpaftg_ctrl.refs import resolve
 
-    res = _resolve(BENCH)(args.cell, plans=args.plans, ticks=args.ticks,
+    res = resolve(BENCH)(args.cell, plans=args.plans, ticks=args.ticks,
                           names=tuple(args.policy) if args.policy else None)
     print(f"baselines on {res['cell']} (torch {res['torch']}, {res['threads']} threads), untrained weights:")
     for name, r in res["policies"].items():
@@ -20,7 +20,7 @@ def _run(args: argparse.Namespace) -> int:
               f"median {a['median']:8.1f} us  p99 {a['p99']:8.1f} us | payload {r['payload_shape']}, "
               f"{r['parameters'] / 1e6:.2f} M parameters")
     if args.train_step:
-        step = _resolve("dpaftg_ctrl.policies.baselines.bench:train_step_seconds")
+        step = resolve("dpaftg_ctrl.policies.baselines.bench:train_step_seconds")
         res["train_step"] = {}
         for name in res["policies"]:
             r = step(name, args.cell)
@@ -34,9 +34,12 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("baselines", help="plan and act cost of the baselines (dp, dp_force, rdp, bc)")
+    from dpaftg_ctrl.policy_registry import policy_names
+
+    baselines = policy_names("baseline")
+    p = sub.add_parser("baselines", help=f"plan and act cost of the baselines ({', '.join(baselines)})")
     p.add_argument("--cell", default="configs/cells/sim_pair.yaml")
-    p.add_argument("--policy", action="append", choices=("dp", "dp_force", "rdp", "bc"))
+    p.add_argument("--policy", action="append", choices=baselines)
     p.add_argument("--plans", type=int, default=20)
     p.add_argument("--ticks", type=int, default=2000)
     p.add_argument("--train-step", action="store_true", help="also time one training step per policy")

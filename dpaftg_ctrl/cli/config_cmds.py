@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from dpaftg_ctrl.cli._overrides import add_set_argument
+from dpaftg_ctrl.config.overrides import add_set_argument
 
 
 def _version(args: argparse.Namespace) -> int:
@@ -29,8 +29,9 @@ def _check_config(args: argparse.Namespace) -> int:
             status = 2
             continue
         if not args.quiet:
-            kinds = ", ".join(f"{len(getattr(cfg, s))} {s}" for s in ("robots", "force_sensors", "cameras",
-                                                                        "grippers"))
+            from dpaftg_ctrl.config.devices import DEVICE_SECTIONS
+
+            kinds = ", ".join(f"{len(getattr(cfg, s))} {s}" for s in DEVICE_SECTIONS)
             print(f"{path}: ok: cell '{cfg.name}', {kinds}, control {cfg.rates.control_hz:g} Hz, "
                   f"planner {cfg.rates.planner_hz:g} Hz")
             from dpaftg_ctrl.robot_model import urdf_path

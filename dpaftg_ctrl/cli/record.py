@@ -58,15 +58,17 @@ def emulate_fri_hand_guided(config: Any, stack: contextlib.ExitStack, workdir: P
     """The FRI controller emulator of ``dpaftg check-hw --emulate``, in hand-guiding mode: the session held
     at MONITORING_READY, the joints moved by ``guided_motion`` from the arm's ``initial_q`` (else
     GUIDED_POSTURE)."""
-    from dpaftg_ctrl.cli.hw import FRI_EMULATOR, _free_udp_port, _resolve
+    from dpaftg_ctrl.cli.hw import FRI_EMULATOR
+    from dpaftg_ctrl.net import free_udp_port
+    from dpaftg_ctrl.refs import resolve
 
     q0 = config.initial_q if config.initial_q is not None else GUIDED_POSTURE
-    port = _free_udp_port()
+    port = free_udp_port()
     # catch_up_s: a stall of the emulator's thread (a loaded host) delays its cycles, it does not drop them,
     # as the controller's real-time clock would not: the recorded rate is then the driver's and the recorder's
-    emu = _resolve(FRI_EMULATOR)(("127.0.0.1", port), version=config.fri_version,
-                                 send_period_ms=config.send_period_ms, initial_q=q0, stage_cycles=3,
-                                 catch_up_s=1.0)
+    emu = resolve(FRI_EMULATOR)(("127.0.0.1", port), version=config.fri_version,
+                                send_period_ms=config.send_period_ms, initial_q=q0, stage_cycles=3,
+                                catch_up_s=1.0)
     emu.hand_guide(guided_motion(q0, seed=config.port))
     stack.enter_context(emu)
     return config.model_copy(update={"bind_host": "127.0.0.1", "port": port, "controller_host": "127.0.0.1"})
@@ -98,7 +100,6 @@ def _wait_first_samples(cell: Any, timeout: float) -> list[str]:
 def _episode_attrs(cfg: Any, args: argparse.Namespace) -> dict[str, Any]:
     from datetime import datetime
 
-    from dpaftg_ctrl.robot_model import RobotModel
 
     native = {}
     for r in cfg.robots:
@@ -113,7 +114,7 @@ def _episode_attrs(cfg: Any, args: argparse.Namespace) -> dict[str, Any]:
     return {
         "cell": cfg.name, "policy": "hand-guided", "seed": 0, "shape": args.shape, "operator": args.operator,
         "notes": args.notes, "source": "hand-guided", "robot_order": [r.name for r in cfg.robots],
-        "dofs": [RobotModel(name=r.model).dof for r in cfg.robots],
+        "dofs": [r.robot_model(placed=False).dof for r in cfg.robots],
         "force_sensor_order": [s.name for s in cfg.force_sensors], "camera_order": [c.name for c in cfg.cameras],
         "gripper_order": [g.name for g in cfg.grippers], "control_hz": cfg.rates.control_hz,
         "planner_hz": cfg.rates.planner_hz, "hidden": {}, "phase_names": [], "configured_rates_hz": native,
@@ -158,12 +159,12 @@ def cmd_record(args: argparse.Namespace) -> int:
         if old_handler is not None:
             stack.callback(signal.signal, signal.SIGTERM, old_handler)
         if args.emulate:
-            from dpaftg_ctrl.cli.hw import EMULATORS, emulated_cell
+            from dpaftg_ctrl.cli.hw import emulated_cell
 
             workdir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="dpaftg-record-")))
             try:
                 cfg = emulated_cell(cfg, stack, workdir, emulators={
-                    **EMULATORS, "kuka_fri": "dpaftg_ctrl.cli.record:emulate_fri_hand_guided"})
+                    "kuka_fri": "dpaftg_ctrl.cli.record:emulate_fri_hand_guided"})
             except Exception as exc:
                 print(f"dpaftg record: cannot start the emulators: {type(exc).__name__}: {exc}", file=sys.stderr)
                 return 1
@@ -187,9 +188,9 @@ def cmd_record(args: argparse.Namespace) -> int:
             return 2
         button = None
         if button_cfg is not None:
-            from dpaftg_ctrl.registry import _resolve
+            from dpaftg_ctrl.refs import resolve
 
-            button = _resolve("dpaftg_ctrl.drivers.can_gripper.button:open_button")(button_cfg, args.button_can_id)
+            button = resolve("dpaftg_ctrl.drivers.can_gripper.button:open_button")(button_cfg, args.button_can_id)
             stack.callback(button.close)
         keys = None
         if args.start != "now" or args.duration is None:

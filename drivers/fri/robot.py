@@ -29,14 +29,13 @@ from typing import Any
 
 import numpy as np
 
-from dpaftg_ctrl.devices import DeviceError, ErrorCounters, Robot
+from dpaftg_ctrl.devices import DeviceContext, DeviceError, ErrorCounters, Robot
 from dpaftg_ctrl.drivers.fri import channel as ch_mod
 from dpaftg_ctrl.drivers.fri.channel import ERROR_COUNTERS, STAT_COUNTERS, Channel
 from dpaftg_ctrl.drivers.fri.config import KukaFriConfig
 from dpaftg_ctrl.drivers.fri.messages import ConnectionQuality, SessionState
 from dpaftg_ctrl.drivers.fri.reply_loop import ReplyLoop, ReplyLoopSpec, spec_to_json
 from dpaftg_ctrl.drivers.fri.session import IntegratorLimits
-from dpaftg_ctrl.registry import DeviceContext
 from dpaftg_ctrl.types import JointState, SafetyEvent, SafetyEventKind, Severity
 
 __all__ = ["KukaFriRobot"]
@@ -76,16 +75,15 @@ class _ChannelCounters(ErrorCounters):
 
 class KukaFriRobot(Robot):
     def __init__(self, config: KukaFriConfig, context: DeviceContext) -> None:
-        from dpaftg_ctrl.robot_model import RobotModel
 
         if config.controller_host is None:
             raise DeviceError(f"{config.name}: a KUKA FRI robot needs its controller_host (the KONI address of "
                               f"its controller): datagrams from any other sender are dropped")
-        model = RobotModel(config.base_pose.matrix(), name=config.model)
+        model = config.robot_model()
         super().__init__(config.name, context.clock, model.dof, model.limits.qd_max)
         self.config = config
         self.version = config.fri_version
-        control_hz = context.cell.rates.control_hz if context.cell is not None else 60.0
+        control_hz = context.cfg.rates.control_hz if context.cfg is not None else 60.0
         self.control_period_s = 1.0 / control_hz
         margin = config.joint_limit_margin
         limits = IntegratorLimits(q_min=model.limits.q_min + margin, q_max=model.limits.q_max - margin,

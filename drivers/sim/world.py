@@ -9,9 +9,9 @@ concern each.
 - ``loop``: the substeps of a tick (the tuned loop the world runs, and its plain reference).
 
 Physics runs at ``simulation.physics_hz`` in fixed substeps; :meth:`PybulletWorld.advance` runs one control
-tick of them. Every episode rebuilds the scene from scratch. The world registers itself in the device context
-as ``stepper`` (advance), ``task_context``, ``task_hidden`` (bond strengths, for records only),
-``episode_reset`` and ``task_signals``.
+tick of them. Every episode rebuilds the scene from scratch. The world offers the runtime its
+:class:`~dpaftg_ctrl.world.WorldHooks` through the device context (stepping, episode reset, task context,
+hidden parameters for records, task signals), which the runtime reads through ``Cell``.
 """
 
 from __future__ import annotations
@@ -26,7 +26,8 @@ import numpy as np
 import pybullet as p
 
 from dpaftg_ctrl.clock import SimClock
-from dpaftg_ctrl.config.cell import CellConfig
+from dpaftg_ctrl.config.cell_config import CellConfig
+from dpaftg_ctrl.devices import DeviceContext
 from dpaftg_ctrl.drivers.sim.arms import Arms
 from dpaftg_ctrl.drivers.sim.bodies import GRAVITY, build_substrate
 from dpaftg_ctrl.drivers.sim.client import PhysicsClient
@@ -36,6 +37,7 @@ from dpaftg_ctrl.drivers.sim.sensing import ChiselSim, task_context
 from dpaftg_ctrl.drivers.sim.sheet import Sheet, SheetState
 from dpaftg_ctrl.drivers.sim.signals import TaskSignals
 from dpaftg_ctrl.drivers.sim.workpiece import EpisodeDraw, Workpiece, resolve_workpiece
+from dpaftg_ctrl.world import WorldHooks
 
 __all__ = ["PybulletWorld", "get_world"]
 
@@ -53,13 +55,13 @@ InnerLoop = Callable[["PybulletWorld", Any, SheetState, int], TickPeak]
 class PybulletWorld:
     """Build with :func:`get_world` from a device context (one world per cell)."""
 
-    def __init__(self, cell: CellConfig, clock: SimClock, workpiece: Workpiece | None = None) -> None:
-        sim = cell.simulation
+    def __init__(self, cfg: CellConfig, clock: SimClock, workpiece: Workpiece | None = None) -> None:
+        sim = cfg.simulation
         if sim is None:
-            raise ValueError(f"cell '{cell.name}': pybullet devices need a 'simulation' section")
+            raise ValueError(f"cell '{cfg.name}': pybullet devices need a 'simulation' section")
         if not isinstance(clock, SimClock):
             raise TypeError("the PyBullet world needs a SimClock (simulated time)")
-        self.cell, self.sim, self.clock = cell, sim, clock
+        self.cfg, self.sim, self.clock = cfg, sim, clock
         self.workpiece = workpiece if workpiece is not None else resolve_workpiece(None, sim)
         self.h = 1.0 / sim.physics_hz
         self.t0 = clock.now()
@@ -69,15 +71,15 @@ class PybulletWorld:
         self.settle_steps = max(1, round(SETTLE_TIME / self.h))
         self.inner_loop: InnerLoop = physics_loop  # loop.reference_loop gives the same bits, slower
         self.c = PhysicsClient(p.GUI if sim.gui else p.DIRECT)
-        robots = [rc for rc in cell.robots if rc.type == "pybullet"]
+        robots = [rc for rc in cfg.robots if rc.type == "pybullet"]
         self.arms = Arms(self.c, robots, self.h)
         names = [rc.name for rc in robots]
-        chisel_arms = {f.robot for f in cell.force_sensors if f.type == "pybullet"} | {
+        chisel_arms = {f.robot for f in cfg.force_sensors if f.type == "pybullet"} | {
             rc.name for rc in robots if rc.tool_frame == "chisel_tip"}
-        substeps = max(1, round(sim.physics_hz / cell.rates.control_hz))
+        substeps = max(1, round(sim.physics_hz / cfg.rates.control_hz))
         self.chisel = (ChiselSim(self.c, self.arms, sorted(chisel_arms, key=names.index)[0], history=4 * substeps)
                        if chisel_arms else None)
-        grippers = [g for g in cell.grippers if g.type == "pybullet"]
+        grippers = [g for g in cfg.grippers if g.type == "pybullet"]
         self.gripper = (GripperSim(self.c, self.arms, grippers[0].robot, grippers[0].max_width,
                                    grippers[0].max_force, settle_steps=self.settle_steps, event=self.event)
                         if grippers else None)
@@ -179,26 +181,31 @@ class PybulletWorld:
         out["workpiece"] = self.workpiece.name
         return out
 
-    def register(self, resources: dict[str, Any]) -> None:
-        resources["stepper"] = self
-        resources["task_context"] = self.task_context
-        resources["task_hidden"] = self.task_hidden
-        resources["episode_reset"] = self.reset_episode
-        resources["task_signals"] = lambda: self.signals
+    def current_signals(self) -> TaskSignals:
+        """The task signals of the current episode (a new object after each reset)."""
+        return self.signals
+
+    def hooks(self) -> WorldHooks:
+        """What this world offers the runtime (read through ``Cell``)."""
+        return WorldHooks(stepper=self, reset=self.reset_episode, task_context=self.task_context,
+                          task_hidden=self.task_hidden, task_signals=self.current_signals)
 
     def close(self) -> None:
         with contextlib.suppress(Exception):  # already gone
             self.c.disconnect()
 
 
-def get_world(context: Any, workpiece: Workpiece | None = None) -> PybulletWorld:
-    """The cell's one world, built on first use and registered in ``context.resources``."""
+def get_world(context: DeviceContext, workpiece: Workpiece | None = None) -> PybulletWorld:
+    """The cell's one world, built on first use, shared in ``context.resources``; its hooks offered to the
+    runtime (``context.offer_world``)."""
 
     def build() -> PybulletWorld:
-        if context.cell is None:
+        if context.cfg is None:
             raise ValueError("pybullet devices need the cell config in their DeviceContext")
-        world = PybulletWorld(context.cell, context.clock, workpiece)
-        world.register(context.resources)
+        if not isinstance(context.clock, SimClock):
+            raise TypeError("the PyBullet world needs a SimClock (simulated time)")
+        world = PybulletWorld(context.cfg, context.clock, workpiece)
+        context.offer_world(world.hooks())
         return world
 
     return context.shared("pybullet_world", build)
