@@ -136,8 +136,9 @@ class SafetyFilter:
                 arm_a, arm_b = self.arms[a], self.arms[b]
                 self.limits.append(ArmDistance(
                     arm_a, arm_b, iiwa_capsules(arm_a.tool_frame), iiwa_capsules(arm_b.tool_frame),
-                    min_distance=config.min_arm_distance, rate=config.distance_rate, count=config.distance_rows,
-                    activation=config.distance_activation))
+                    min_distance=config.min_arm_distance, rate=config.distance_rate,
+                    accel=(self.brakes[a].acceleration.accel, self.brakes[b].acceleration.accel),
+                    share=config.distance_braking, relax=config.acceleration_relax))
         self.limits += build_user_limits(config.limits, self.arms, config)  # the cell's own (safety.limits)
         self.limits += list(extra_limits)
         tol = config.limit_tolerance

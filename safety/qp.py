@@ -12,6 +12,7 @@ problem, better conditioned for first-order solvers.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -20,8 +21,9 @@ import numpy as np
 from dpaftg_ctrl.safety.backends import QPBackend, QPData, SolveOutcome
 from dpaftg_ctrl.safety.context import TickContext
 from dpaftg_ctrl.safety.limits.base import Limit
+from dpaftg_ctrl.safety.rows import INACTIVE
 
-__all__ = ["Assembled", "SafetyQP"]
+__all__ = ["Assembled", "CompactingBackend", "SafetyQP"]
 
 
 @dataclass(slots=True)
@@ -68,6 +70,81 @@ def _rows_min(m: np.ndarray, start: int, stop: int) -> np.ndarray:
     for i in range(start + 1, stop):
         np.minimum(out, m[i], out=out)
     return out
+
+
+OFF = 0.1 * INACTIVE  # a general row with both bounds beyond this is off this tick
+
+
+class CompactingBackend(QPBackend):
+    """Solves on a compact copy of the problem whenever it can. Some limits have many rows of which only a few
+    are on at a time (``Limit.sparse_slots``: the arm-distance rows, one pair of rows per capsule pair): their
+    rows that are off this tick (both bounds infinite) drop out together with their slack, which is exact (an
+    unbounded row never binds, and its free, penalised slack is 0 at the optimum), and the compact problem
+    keeps ``sparse_slots`` rows of each such limit: the rows that are on, in row order, then off ones. A tick
+    with more rows on than that solves the full problem. Each is a persistent problem of fixed sparsity
+    pattern, warm-started from its own last solve. OSQP's work per iteration grows with the rows (30 mostly
+    empty distance rows made every solve ~3x slower); the active-set solvers do not care either way."""
+
+    def __init__(self, full: QPBackend, compact: QPBackend, size: int, groups: Sequence[tuple[int, int, int]]) -> None:
+        self.full, self.compact, self.size = full, compact, size
+        self.groups = [(int(a), int(k), int(slots)) for a, k, slots in groups]  # (first row, rows, slots)
+        self.name = full.name
+
+    def _setup(self) -> None:
+        size, mask = self.size, self.g_mask
+        self.full.setup(self.p_diag, mask)
+        grouped = np.zeros(self.m, dtype=bool)
+        for start, count, _ in self.groups:
+            grouped[start:start + count] = True
+        self._fixed = np.flatnonzero(~grouped)  # the other limits' rows, always there
+        # the compact rows: those, then each group's slots (shaped like any of its rows)
+        template = np.concatenate([self._fixed] + [np.arange(a, a + slots) for a, _, slots in self.groups])
+        slack_col = np.full(self.m, -1)  # the slack column of each soft row of the full problem
+        rows, cols = np.nonzero(mask[:, size:])
+        slack_col[rows] = size + cols
+        soft = np.flatnonzero(slack_col[template] >= 0)  # compact rows with a slack
+        mc, nc = template.shape[0], size + soft.shape[0]
+        cmask = np.zeros((mc, nc), dtype=bool)
+        cmask[:, :size] = mask[template, :size]  # a limit's rows all share its columns
+        cmask[soft, size + np.arange(soft.shape[0])] = True
+        self._soft, self._soft_cols, self._slack_col = soft, size + np.arange(soft.shape[0]), slack_col
+        self.compact.setup(np.concatenate([self.p_diag[:size], self.p_diag[slack_col[template[soft]]]]), cmask)
+        self._G = np.zeros((mc, nc))
+        self._c = np.zeros(nc)
+        self._lb = np.full(nc, -np.inf)
+        self._ub = np.full(nc, np.inf)
+
+    def select(self, gl: np.ndarray, gu: np.ndarray) -> np.ndarray | None:
+        """The full problem's rows that make up the compact one this tick, or None (too many rows on)."""
+        parts = [self._fixed]
+        for start, count, slots in self.groups:
+            on = (gl[start:start + count] > -OFF) | (gu[start:start + count] < OFF)
+            idx = np.flatnonzero(on)
+            if idx.shape[0] > slots:
+                return None
+            if idx.shape[0] < slots:
+                idx = np.concatenate((idx, np.flatnonzero(~on)[: slots - idx.shape[0]]))
+            parts.append(start + idx)
+        return np.concatenate(parts)
+
+    def solve(self, data: QPData) -> SolveOutcome:
+        rows = self.select(data.gl, data.gu)
+        if rows is None:
+            return self.full.solve(data)
+        n, G = self.size, self._G
+        G[:, :n] = data.G[rows, :n]
+        soft = rows[self._soft]
+        G[self._soft, self._soft_cols] = data.G[soft, self._slack_col[soft]]
+        self._c[:n], self._lb[:n], self._ub[:n] = data.c[:n], data.lb[:n], data.ub[:n]
+        return self.compact.solve(QPData(self._c, self._lb, self._ub, G, data.gl[rows], data.gu[rows]))
+
+    def reset(self) -> None:
+        self.full.reset()
+        self.compact.reset()
+
+    def forget(self) -> None:
+        self.full.forget()
+        self.compact.forget()
 
 
 class SafetyQP:
@@ -120,6 +197,10 @@ class SafetyQP:
                 self._box_lo[i, r.columns] = r.lo
                 self._box_hi[i, r.columns] = r.hi
         self._general_starts = np.array(self.offsets, dtype=np.int64)
+        sparse = [(self.offsets[i], lim.count, lim.sparse_slots) for i, lim in enumerate(self.general_limits)
+                  if getattr(lim, "sparse_slots", None) is not None and lim.sparse_slots < lim.count]
+        if sparse:
+            backend = CompactingBackend(backend, copy.copy(backend), size, sparse)
         self.backend = backend
         backend.setup(np.concatenate([self.weights, np.ones(n_slack)]), mask)
 

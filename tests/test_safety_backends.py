@@ -7,8 +7,9 @@ import pytest
 
 from dpaftg_ctrl.config.cell import load_cell_config
 from dpaftg_ctrl.safety import SafetyFilter
-from dpaftg_ctrl.safety.backends import OsqpBackend, available_backends, make_backend
+from dpaftg_ctrl.safety.backends import OsqpBackend, QPData, available_backends, make_backend
 from dpaftg_ctrl.safety.benchmark import random_samples, trajectory_samples
+from dpaftg_ctrl.safety.qp import CompactingBackend
 
 CELL = load_cell_config("configs/cells/sim_pair.yaml")
 
@@ -72,3 +73,34 @@ def test_shortcuts_give_the_qp_optimum() -> None:
         x = np.concatenate([res.command[n] for n in f.robot_names])
         np.testing.assert_allclose(x, out.x, atol=1e-6)
     assert shortcut > 100
+
+
+def test_the_compact_problem_has_the_full_problems_optimum() -> None:
+    """The arm-distance rows that are off drop out (with their slack) into a compact problem of 8 of them; its
+    optimum is the full problem's, and a tick with more rows on solves the full problem."""
+    f = SafetyFilter.from_config(CELL, backend="daqp")  # exact active-set answers: compare to 1e-9
+    backend = f.qp.backend
+    assert isinstance(backend, CompactingBackend) and backend.groups[0][1:] == (30, 8)
+    seen = []
+    solve = backend.solve
+
+    def capture(data: QPData):
+        seen.append(QPData(*(np.array(v, copy=True) for v in (data.c, data.lb, data.ub, data.G, data.gl,
+                                                                   data.gu))))
+        return solve(data)
+
+    backend.solve = capture
+    for s in random_samples(CELL, 400, seed=5):
+        f.filter(s.state, s.nominal)
+    backend.solve = solve
+    start, count, slots = backend.groups[0]
+    on = [int(((d.gl[start:start + count] > -1e19) | (d.gu[start:start + count] < 1e19)).sum()) for d in seen]
+    assert sum(1 <= k <= slots for k in on) > 20 and any(k > slots for k in on)  # both paths taken
+    full = make_backend("daqp")
+    full.setup(backend.p_diag, backend.g_mask)
+    for data, k in zip(seen, on, strict=True):
+        rows = backend.select(data.gl, data.gu)
+        assert (rows is None) == (k > slots)
+        a, b = backend.solve(data), full.solve(data)
+        assert a.ok and b.ok
+        np.testing.assert_allclose(a.x[:14], b.x[:14], atol=1e-9)

@@ -20,8 +20,10 @@ from dpaftg_ctrl.safety.limits import (
     LowPassForce,
     WorkspaceBox,
     barrier_rate,
+    braking_velocity,
     segment_distances,
 )
+from dpaftg_ctrl.safety.limits.distance import closest_and_other_end
 from dpaftg_ctrl.safety.rows import Rows
 from dpaftg_ctrl.types import Wrench
 
@@ -64,26 +66,135 @@ def _limit(f: SafetyFilter, kind: type):
     return next(lim for lim in f.limits if isinstance(lim, kind))
 
 
-def test_distance_row_is_the_distance_rate() -> None:
+def _toward_each_other(f: SafetyFilter, q: dict, speed: float) -> np.ndarray:
+    """Joint velocities driving both tool points at each other at ``speed`` m/s each."""
+    out = []
+    models = {r.name: RobotModel(r.base_pose.matrix()) for r in CELL.robots}
+    tips = {}
+    for n, m in models.items():
+        m.update(q[n])
+        tips[n] = m.frame_position(f.arms[n].tool_frame)
+    u = tips["gripper_arm"] - tips["chisel_arm"]
+    u /= np.linalg.norm(u)
+    for n, sign in (("chisel_arm", 1.0), ("gripper_arm", -1.0)):
+        out.append(np.linalg.pinv(models[n].frame_jacobian(f.arms[n].tool_frame)[:3]) @ (sign * speed * u))
+    return np.concatenate(out)
+
+
+def _point_gaps(dist: ArmDistance, s: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Surface gap of every row's point pair at fixed segment parameters (after ``dist`` was updated)."""
+    m = dist._points[dist._plus] - dist._points[dist._minus]
+    gap = m[:, 2] + s[:, :, None] * m[:, 0] - t[:, :, None] * m[:, 1]
+    return (np.linalg.norm(gap, axis=-1) - dist._radii).reshape(-1) - dist.min_distance
+
+
+def test_distance_rows_are_the_rates_of_their_point_gaps() -> None:
+    """Each on row's A qd is the rate of its point pair's gap (at the closest points: of the capsules' gap)."""
     f = SafetyFilter.from_config(CELL)
     dist = _limit(f, ArmDistance)
     rng = np.random.default_rng(2)
     q = {n: v.copy() for n, v in HOME.items()}
     q["chisel_arm"][0], q["gripper_arm"][0] = 0.5, -0.5  # swing both arms toward each other (17 cm apart)
-    rows = dist.rows(_context(f, q))
-    assert np.isfinite(rows.lo[0]) and rows.lo[0] > -1e19  # close enough for an active row
-    d0 = dist.last_distance
-    qd = rng.normal(size=14) * 0.3
-    h = 1e-6
-    q2 = {"chisel_arm": q["chisel_arm"] + h * qd[:7], "gripper_arm": q["gripper_arm"] + h * qd[7:]}
-    dist.rows(_context(f, q2))
-    assert (dist.last_distance - d0) / h == pytest.approx(rows.A[0] @ qd, rel=1e-4, abs=1e-7)
+    ctx = _context(f, q)
+    ctx.qd_prev = _toward_each_other(f, q, 0.5)  # closing fast: the near rows cannot be left off
+    rows = dist.rows(ctx)
+    n = dist.count // 2
+    on = np.flatnonzero(rows.lo > -1e19)
+    assert on.size >= 3 and np.any(on < n) and np.any(on >= n)  # several pairs, and other ends too
+    closest = dist.last_gaps[:n].copy()
+    s, t, *_ = closest_and_other_end(dist._points[dist._plus] - dist._points[dist._minus])
+    h0 = _point_gaps(dist, s, t)
+    np.testing.assert_allclose(h0, dist.last_gaps, atol=1e-12)
+    for _ in range(3):
+        qd = rng.normal(size=14) * 0.3
+        eps = 1e-6
+        _context(f, {"chisel_arm": q["chisel_arm"] + eps * qd[:7], "gripper_arm": q["gripper_arm"] + eps * qd[7:]})
+        dist._update_points()
+        rate = (_point_gaps(dist, s, t) - h0) / eps
+        np.testing.assert_allclose(rows.A[on] @ qd, rate[on], rtol=1e-4, atol=1e-7)
+        dist.rows(_context(f, {"chisel_arm": q["chisel_arm"] + eps * qd[:7],
+                               "gripper_arm": q["gripper_arm"] + eps * qd[7:]}))
+        on_closest = on[on < n]
+        np.testing.assert_allclose((dist.last_gaps[:n] - closest)[on_closest] / eps, rate[on_closest], rtol=1e-4,
+                                   atol=1e-7)
+
+
+def test_distance_bound_is_the_barrier_and_the_braking_bound() -> None:
+    f = SafetyFilter.from_config(CELL)
+    dist = _limit(f, ArmDistance)
+    h = np.array([-0.01, 0.0, 1e-5, 0.005, 0.02, 0.1, 0.3])
+    decel = np.full(h.shape, 2.0)
+    bound = dist.bound(h, decel, f.dt)
+    gain = barrier_rate(CELL.safety.distance_rate, f.dt)
+    assert bound[0] == pytest.approx(gain * h[0])  # beyond: the barrier's return
+    inside = h >= 0
+    assert np.all(bound[inside] >= 0.0)  # standing still is always allowed
+    np.testing.assert_allclose(bound[inside], np.maximum(np.minimum(gain * h, braking_velocity(h, decel, f.dt)),
+                                                         0.0)[inside])
+    assert bound[-1] == pytest.approx(braking_velocity(h, decel, f.dt)[-1])  # far: braking, not the barrier
 
 
 def test_far_apart_arms_get_no_distance_row() -> None:
     f = SafetyFilter.from_config(CELL)
     rows = _limit(f, ArmDistance).rows(_context(f, HOME))
     assert np.all(rows.lo <= -1e19) and np.all(rows.A == 0)
+
+
+def _gap_jacobian(f: SafetyFilter, dist: ArmDistance, q: dict, eps: float = 1e-7) -> tuple[np.ndarray, np.ndarray]:
+    """Every capsule pair's gap and its Jacobian over both arms' joints, by finite differences of the exact
+    segment distances (nothing of the rows' own algebra)."""
+    _context(f, q)
+    h0 = dist.surface_distances()[0] - dist.min_distance
+    jac = np.zeros((h0.shape[0], 14))
+    for j in range(14):
+        qj = {"chisel_arm": q["chisel_arm"].copy(), "gripper_arm": q["gripper_arm"].copy()}
+        (qj["chisel_arm"] if j < 7 else qj["gripper_arm"])[j % 7] += eps
+        _context(f, qj)
+        jac[:, j] = (dist.surface_distances()[0] - dist.min_distance - h0) / eps
+    return h0, jac
+
+
+def test_every_pair_that_can_close_faster_than_its_bound_has_a_row() -> None:
+    """The old defect: only the nearest ``distance_rows`` pairs had rows, so a third pair closing fast was
+    unconstrained. Now a pair's closest-point row is off only where the acceleration box alone keeps its gap
+    from closing faster than its braking bound (the row could not bind)."""
+    f = SafetyFilter.from_config(CELL)
+    dist = _limit(f, ArmDistance)
+    n = dist.count // 2
+    step = dist.accel * f.dt * (1.0 + CELL.safety.acceleration_relax)
+    rng = np.random.default_rng(5)
+    needed = 0
+    for _ in range(40):
+        q = {n_: v.copy() for n_, v in HOME.items()}
+        q["chisel_arm"][0], q["gripper_arm"][0] = rng.uniform(0.3, 0.6), -rng.uniform(0.3, 0.6)
+        q = {k: v + rng.normal(0, 0.1, 7) for k, v in q.items()}
+        h, jac = _gap_jacobian(f, dist, q)
+        ctx = _context(f, q)
+        ctx.qd_prev = _toward_each_other(f, q, rng.uniform(0.0, 0.8)) + rng.normal(0, 0.05, 14)
+        rows = dist.rows(ctx)
+        reach = jac @ ctx.qd_prev - np.abs(jac) @ step  # the fastest the gap can shrink this tick
+        decel = dist.share * (np.abs(jac) @ dist.accel)
+        must = reach < -dist.bound(h, decel, f.dt) - 1e-3  # clearly able to close faster than allowed
+        needed += int(must.sum())
+        assert np.all(rows.lo[:n][must] > -1e19), (np.flatnonzero(must), rows.lo[:n])
+    assert needed > 40  # several pairs at once in most draws (before, at most two had a row)
+
+
+def test_the_other_end_of_a_near_parallel_overlap_gets_its_own_row() -> None:
+    # two 0.3 m segments, parallel but tilted 2 degrees, 10 cm apart: closest at one end, the other end next
+    tilt = np.deg2rad(2.0)
+    p1, q1 = np.array([0.0, 0.0, 0.0]), np.array([0.3, 0.0, 0.0])
+    p2, q2 = np.array([0.05, 0.1, 0.0]), np.array([0.05 + 0.3 * np.cos(tilt), 0.1 + 0.3 * np.sin(tilt), 0.0])
+    m = np.stack((q1 - p1, q2 - p2, p1 - p2))[None]
+    s, t, _, _, other = closest_and_other_end(m)
+    assert other[0]
+    assert (s[0, 0], t[0, 0]) == pytest.approx((0.05 / 0.3, 0.0))  # b's start, straight across from a
+    # the other end: a's end, over b
+    assert (s[1, 0], t[1, 0]) == pytest.approx((1.0, (0.25 * np.cos(tilt) - 0.1 * np.sin(tilt)) / 0.3))
+    # crossing segments: the closest points are inside both; no end is near them
+    m = np.stack((q1 - p1, np.array([0.0, 0.0, 0.3]), p1 - np.array([0.15, 0.1, -0.15])))[None]
+    s, t, *_ = closest_and_other_end(m)
+    assert (s[0, 0], t[0, 0]) == pytest.approx((0.5, 0.5))
 
 
 def test_force_row_blocks_pushing_and_allows_retreat() -> None:
@@ -160,21 +271,6 @@ def test_bench_command_writes_the_json_contract(tmp_path) -> None:
             m = data["backends"][backend][label]
             assert {"median_us", "p99_us", "max_violation", "modified_share"} <= set(m)
             assert m["max_violation"] <= 1e-6
-
-
-def test_distance_cull_never_drops_a_pair_within_the_activation_distance() -> None:
-    f = SafetyFilter.from_config(CELL)
-    dist = _limit(f, ArmDistance)
-    rng = np.random.default_rng(5)
-    checked = 0
-    for _ in range(400):
-        q = {n: HOME[n] + rng.uniform(-1.2, 1.2, 7) for n in HOME}
-        _context(f, q)
-        surface = dist.surface_distances()[0]  # exact, every pair
-        near = set(np.flatnonzero(surface - dist.min_distance <= dist.activation))
-        assert near <= set(dist.candidates())
-        checked += len(near)
-    assert checked > 100
 
 
 class _ElbowSum(Limit):

@@ -17,11 +17,19 @@ import shield_example
 from dpaftg_ctrl.cli import main
 from dpaftg_ctrl.config import ConfigError, parse_cell_config
 from dpaftg_ctrl.safety.filter import FilterResult, FilterState
-from dpaftg_ctrl.safety.limits import JointPositionLimit, JointVelocityLimit
+from dpaftg_ctrl.safety.limits import ArmDistance, JointPositionLimit, JointVelocityLimit, barrier_rate
 from dpaftg_ctrl.safety.rows import Rows
 from dpaftg_ctrl.safety.testing import ShieldCheckError, ShieldKit, assert_result_safe, replay, runner, verify
-from dpaftg_ctrl.safety.testing.counterexample import decode, encode, make_wrench
+from dpaftg_ctrl.safety.testing.counterexample import (
+    Counterexample,
+    decode,
+    encode,
+    make_wrench,
+    write_counterexample,
+)
 from dpaftg_ctrl.safety.testing.report import report_data
+from dpaftg_ctrl.safety.testing.rollouts import ArmDistanceRollouts
+from dpaftg_ctrl.safety.testing.sampling import NumpySource
 
 SIM = Path("configs/cells/sim_pair.yaml")
 
@@ -129,6 +137,76 @@ def test_a_sign_error_in_a_user_limit_fails_its_declared_property(example, monke
     failure = _failure_replays(report.properties[0], tmp_path)
     assert failure["limit"] == "keep_out[chisel_arm]"
     assert "inside what keep_out[chisel_arm] keeps it out of" in failure["message"]
+
+
+LAB = Path("configs/cells/lab_iiwa_pair.yaml")
+
+
+def _distance_case(kit: ShieldKit, index: int, seed: int = 0) -> tuple[ArmDistanceRollouts, dict]:
+    prop = ArmDistanceRollouts()
+    return prop, prop.draw(kit, NumpySource(runner.case_rng(seed, prop.name, index)))
+
+
+@pytest.mark.parametrize("index", [632, 425])
+def test_the_arms_stay_apart_in_the_lab_cells_old_counterexamples(index: int) -> None:
+    """Seed 0 of the lab cell. Case 632: three capsule pairs closing at once; with rows for only the two
+    nearest, the third (the wrists) closed 6 mm in one tick and ended 5.66 mm inside min_arm_distance at tick
+    14. Case 425: nearly parallel wrists whose far ends closed at 0.56 m/s while their closest points closed at
+    0.07 m/s; with a row at the closest points only, 3.1 mm inside. Both now stay outside (docs/safety.md)."""
+    kit = ShieldKit.from_path(LAB)
+    prop, case = _distance_case(kit, index)
+    outcome = prop.check(kit, case)
+    assert outcome.failure is None and not outcome.vacuous
+    assert outcome.margins["arm_distance[chisel_arm,gripper_arm]"] >= 0.0
+
+
+def _only_nearest_two(rows_of):
+    def rows(self: ArmDistance, ctx) -> Rows:  # the rule of before: the two nearest pairs' closest points only
+        r = rows_of(self, ctx)
+        off = np.ones(self.count, dtype=bool)
+        off[np.argsort(self.last_gaps[: self.count // 2])[:2]] = False
+        return Rows(r.name, r.columns, np.where(off, -1e20, r.lo), r.hi, soft=True, A=np.where(off[:, None], 0.0, r.A))
+
+    return rows
+
+
+def test_distance_rows_for_the_nearest_two_pairs_only_fail_naming_the_distance_limit(monkeypatch,
+                                                                                      tmp_path: Path) -> None:
+    """A planted missing row (the old ``distance_rows: 2``): the lab cell's case 632 fails again, exactly as
+    it did, and its counterexample file replays to the same failure."""
+    monkeypatch.setattr(ArmDistance, "rows", _only_nearest_two(ArmDistance.rows))
+    kit = ShieldKit.from_path(LAB)
+    prop, case = _distance_case(kit, 632)
+    outcome = prop.check(kit, case)
+    assert outcome.failure is not None and outcome.failure.limit == "arm_distance[chisel_arm,gripper_arm]"
+    assert outcome.failure.message.startswith("tick 14: the arms' capsules are 114.34 mm apart, 5.66 mm inside")
+    path = tmp_path / "ce.json"
+    write_counterexample(path, Counterexample(prop.name, outcome.failure.limit, outcome.failure.message, 0, 632,
+                                              kit.path, kit.text, case))
+    ce, again = replay(path)
+    assert again.failure is not None and (again.failure.limit, again.failure.message) == (ce.limit, ce.message)
+
+
+def _first_order_only(self: ArmDistance, gap, decel, dt):
+    """A planted wrong braking bound: the first-order barrier g h alone, whatever the acceleration limit."""
+    self._dt, self._gain, self._step = dt, barrier_rate(self.rate, dt), self.accel * dt * (1.0 + self.relax)
+    return self._gain * gap
+
+
+def test_a_first_order_distance_bound_fails_where_the_arms_cannot_brake_that_fast(monkeypatch,
+                                                                                  tmp_path: Path) -> None:
+    """With a low acceleration limit and a fast barrier (2 rad/s^2, distance_rate 100 /s: a cell the loader
+    accepts) the barrier alone lets the arms approach faster than they can stop; the braking-aware row holds."""
+    text = LAB.read_text().replace("  acceleration_limit: 5.0\n", "  acceleration_limit: 2.0\n  distance_rate: 100.0\n")
+    cell = tmp_path / "fast_barrier.yaml"
+    cell.write_text(text)
+    only = ["arm_distance_rollouts"]
+    assert verify(ShieldKit.from_path(cell), 3, only=only).passed
+    monkeypatch.setattr(ArmDistance, "bound", _first_order_only)
+    report = verify(ShieldKit.from_path(cell), 3, report_dir=tmp_path, only=only)
+    failure = _failure_replays(report.properties[0], tmp_path)
+    assert failure["limit"] == "arm_distance[chisel_arm,gripper_arm]" and failure["index"] == 0
+    assert "inside min_arm_distance" in failure["message"]
 
 
 def test_the_command_fails_on_a_planted_defect_and_replays_it(tmp_path: Path) -> None:

@@ -56,6 +56,9 @@ class SafetyConfig(StrictModel):
     min_arm_distance: float = Field(0.10, ge=0, le=0.5, description="between the two arms' capsules (m); > 0 "
                                                                    "for a pair")
     distance_rate: float = Field(10.0, gt=0, le=100, description="barrier rate of the distance rows (1/s)")
+    distance_braking: float = Field(
+        0.5, gt=0, le=1, description="share of the deceleration the acceleration limit gives a distance row that "
+                                     "its braking bound counts on")
     slack_penalty: float = Field(1.0e4, ge=1.0, le=1.0e6, description="weight of the soft rows' slack (beyond "
                                                                        "1e6 the solver's tolerances break down)")
     tracking_error_limit: float = Field(0.15, gt=0, le=0.5, description="|q_cmd - q| that stops the cell (rad)")
@@ -76,9 +79,6 @@ class SafetyConfig(StrictModel):
     solver_time_limit_s: float = Field(
         0.0, ge=0, le=1.0, description="OSQP solves running longer fail (and brake); 0: no limit (deterministic); "
                                        "at most one control period")
-    distance_activation: float = Field(
-        0.3, gt=0, le=1.0, description="capsule pairs further than min_arm_distance + this (m) get no distance row")
-    distance_rows: int = Field(2, ge=1, le=16, description="closest capsule pairs that get a distance row")
     monitor_joint_margin: float = Field(
         0.01, ge=0, le=0.2, description="safety monitor: q this close to the model's joint limit (rad) stops the "
                                         "cell")

@@ -1,7 +1,7 @@
 """The limit classes of the safety filter: each contributes constraint rows for one tick."""
 
 from dpaftg_ctrl.safety.limits.base import Limit, barrier_rate
-from dpaftg_ctrl.safety.limits.distance import ArmDistance, Capsule, iiwa_capsules, segment_distances
+from dpaftg_ctrl.safety.limits.distance import ArmDistance, Capsule, iiwa_capsules, pair_distances, segment_distances
 from dpaftg_ctrl.safety.limits.force import ContactForceBarrier, LowPassForce
 from dpaftg_ctrl.safety.limits.joint import (
     JointAccelerationLimit,
@@ -27,5 +27,6 @@ __all__ = [
     "braking_velocity",
     "build_user_limits",
     "iiwa_capsules",
+    "pair_distances",
     "segment_distances",
 ]

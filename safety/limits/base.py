@@ -30,6 +30,10 @@ class Limit(abc.ABC):
     count: int
     soft: bool = False
     is_box: bool = False
+    # General rows only: at most this many of the rows are usually on at once (the others have both bounds
+    # at +-INACTIVE); the QP then solves a compact problem with that many of them, the full one on ticks with
+    # more on (exact either way: qp.CompactingBackend). None: every row is kept.
+    sparse_slots: int | None = None
 
     @abc.abstractmethod
     def rows(self, ctx: TickContext) -> Rows:

@@ -8,6 +8,7 @@ whose limits' rows can be evaluated at any state without touching the first one'
 
 from __future__ import annotations
 
+import functools
 import hashlib
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -19,7 +20,7 @@ from dpaftg_ctrl.config.cell import CellConfig, load_cell_config, parse_cell_con
 from dpaftg_ctrl.robot_model import RobotModel
 from dpaftg_ctrl.safety.context import TickContext
 from dpaftg_ctrl.safety.filter import FilterState, SafetyFilter
-from dpaftg_ctrl.safety.limits import Limit, UserLimit, iiwa_capsules, segment_distances
+from dpaftg_ctrl.safety.limits import Limit, UserLimit, iiwa_capsules, pair_distances
 from dpaftg_ctrl.safety.monitor import SafetyMonitor
 from dpaftg_ctrl.safety.rows import Rows
 
@@ -40,6 +41,11 @@ class JointEnvelope:
     @property
     def dof(self) -> int:
         return int(self.lower.shape[0])
+
+    @functools.cached_property
+    def accel2(self) -> np.ndarray:
+        """``accel`` twice (both sides of every joint at once)."""
+        return np.tile(self.accel, 2)
 
 
 class ShieldKit:
@@ -75,7 +81,7 @@ class ShieldKit:
         self.flat = JointEnvelope(*(np.concatenate([getattr(e, k) for e in envs])
                                     for k in ("q_min", "q_max", "lower", "upper", "vmax", "accel")))
         self.offsets = np.cumsum([0] + [e.dof for e in envs[:-1]])  # where each arm starts in ``flat``
-        self._placed: dict[str, np.ndarray] = {}
+        self._placed: dict[str, bytes] = {}  # per robot: the q its model was last updated at
         self._tool_ids = {n: m.frame_id(self.tool_frames[n]) for n, m in self.models.items()}
         for r in cell.robots:
             env = self.joints[r.name]
@@ -85,12 +91,16 @@ class ShieldKit:
         self._capsule_ids = {n: [m.frame_id(f) for c in caps[n] for f in (c.start, c.end)]
                              for n, m in self.models.items()}
         self._capsule_radii = {n: np.array([c.radius for c in caps[n]]) for n in self.models}
-        self._capsule_pairs = {}
+        self._capsule_pairs = {}  # per (a, b): gathers of [d1, d2, p1 - p2] per capsule pair, and its radii
         for a in self.models:
             for b in self.models:
                 pairs = [(i, j) for i, ca in enumerate(caps[a]) for j, cb in enumerate(caps[b])
                          if ca.carrier is not None or cb.carrier is not None]
-                self._capsule_pairs[(a, b)] = (np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs]))
+                ia, ib = np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
+                nb = 2 * len(caps[a])  # b's endpoints come after a's
+                p1, q1, p2, q2 = 2 * ia, 2 * ia + 1, nb + 2 * ib, nb + 2 * ib + 1
+                self._capsule_pairs[(a, b)] = (np.stack((q1, q2, p1), axis=1), np.stack((p1, p2, p2), axis=1),
+                                               self._capsule_radii[a][ia] + self._capsule_radii[b][ib])
 
     # -- construction ---------------------------------------------------------------------------------
     @classmethod
@@ -127,10 +137,10 @@ class ShieldKit:
         """The kit's own model of ``robot`` updated at ``q`` (skipped when it already is: rollouts ask for the
         same q twice per tick)."""
         model = self.models[robot]
-        last = self._placed.get(robot)
-        if last is None or not np.array_equal(last, q):
+        key = np.asarray(q, dtype=np.float64).tobytes()  # (bytes compare: a tenth of np.array_equal's cost)
+        if self._placed.get(robot) != key:
             model.update(q)
-            self._placed[robot] = np.array(q, dtype=np.float64)
+            self._placed[robot] = key
         return model
 
     def _working_pose(self, robot: str, samples: int = 400) -> np.ndarray:
@@ -167,21 +177,20 @@ class ShieldKit:
         """Joint velocities that move the tool point at ``velocity`` (m/s): a nominal a policy might send
         (minimum norm, slightly damped so that a singular pose gives a large command, not an error)."""
         jac = self.tool_jacobian(robot, q)
-        return jac.T @ np.linalg.solve(jac @ jac.T + 1e-4 * np.eye(3), np.asarray(velocity, dtype=np.float64))
+        return jac.T @ _solve_spd3(jac @ jac.T, np.asarray(velocity, dtype=np.float64), 1e-4)
 
     def capsule_distance(self, a: str, b: str, q: Mapping[str, np.ndarray]) -> float:
         """Smallest surface distance between two arms' capsules, from the kit's own models (the shield's capsule
         geometry, docs/safety.md; static-static pairs excluded, as the shield does)."""
-        ends: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        pts = []
         for name in (a, b):
             model = self.place(name, q[name])
             oMf = model.data.oMf
-            pts = np.array([oMf[i].translation for i in self._capsule_ids[name]]) @ model.base[:3, :3].T \
-                + model.base[:3, 3]
-            ends[name] = pts[0::2], pts[1::2]
-        ia, ib = self._capsule_pairs[(a, b)]
-        dist, _, _ = segment_distances(ends[a][0][ia], ends[a][1][ia], ends[b][0][ib], ends[b][1][ib])
-        return float((dist - self._capsule_radii[a][ia] - self._capsule_radii[b][ib]).min())
+            pts.append(np.array([oMf[i].translation for i in self._capsule_ids[name]]) @ model.base[:3, :3].T
+                       + model.base[:3, 3])
+        plus, minus, radii = self._capsule_pairs[(a, b)]
+        points = np.concatenate(pts)  # a's endpoints (start, end per capsule), then b's
+        return float((pair_distances(points[plus] - points[minus]) - radii).min())
 
     # -- rows, evaluated on the reference instance ------------------------------------------------------
     def general_rows(self, state: FilterState) -> list[tuple[Limit, Rows]]:
@@ -197,3 +206,15 @@ class ShieldKit:
 
     def join(self, per_robot: Mapping[str, np.ndarray]) -> np.ndarray:
         return self.reference.layout.join(dict(per_robot))
+
+
+def _solve_spd3(m: np.ndarray, v: np.ndarray, damping: float) -> np.ndarray:
+    """``(m + damping I)^-1 v`` for a symmetric positive semi-definite 3x3 ``m`` (Cramer's rule in floats:
+    np.linalg.solve's checks cost ten times the arithmetic at this size)."""
+    (a, b, c), (_, e, f), (_, _, i) = m.tolist()
+    a, e, i = a + damping, e + damping, i + damping
+    x, y, z = v.tolist()
+    ca, cb, cc = e * i - f * f, c * f - b * i, b * f - c * e  # cofactors (symmetric)
+    ce, cf, ci = a * i - c * c, b * c - a * f, a * e - b * b
+    det = a * ca + b * cb + c * cc
+    return np.array((ca * x + cb * y + cc * z, cb * x + ce * y + cf * z, cc * x + cf * y + ci * z)) / det

@@ -64,7 +64,7 @@ def position_bound(d: np.ndarray, accel: np.ndarray, dt: float) -> np.ndarray:
 def position_interval(env: JointEnvelope, q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """The velocities the position rows allow at ``q`` (both sides in one pass)."""
     n = env.dof
-    b = position_bound(np.concatenate((env.upper - q, q - env.lower)), np.tile(env.accel, 2), dt)
+    b = position_bound(np.concatenate((env.upper - q, q - env.lower)), env.accel2, dt)
     return -b[n:], b[:n]
 
 

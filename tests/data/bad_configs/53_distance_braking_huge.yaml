@@ -1,4 +1,4 @@
-# expect: 62 safety.distance_rows less than or equal
+# expect: 62 safety.distance_braking less than or equal
 # The simulated bimanual cell: two iiwa 7 in a PyBullet world, chisel + F/T sensor on one, gripper on the
 # other, four cameras, the magnet-bond workpiece between them. Validate with: dpaftg check-config THIS_FILE
 name: sim_pair
@@ -59,7 +59,7 @@ safety:
   position_margin: 0.05
   force_limit: 35.0
   force_abort: 60.0
-  distance_rows: 100
+  distance_braking: 5
   workspace:
     chisel_arm: {min: [0.2, -0.6, 0.005], max: [0.95, 0.45, 0.9]}
     gripper_arm: {min: [0.2, -0.45, 0.005], max: [0.95, 0.6, 0.9]}
