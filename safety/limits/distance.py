@@ -132,7 +132,8 @@ class PointPairs:
         g = (m @ m.transpose(0, 2, 1)).reshape(-1, 9)
         a, b, c, e, f = g[:, 0], g[:, 1], g[:, 2], g[:, 4], g[:, 5]
         s, t, st = self.s, self.t, self._st
-        ratio = (_COEF @ g[:, (1, 2, 5)].T) / g[:, (4, 4, 0, 0)].T  # t0, t1, s2, s3 (unclipped)
+        # t0, t1, s2, s3 (unclipped; a zero-length segment gives 0, not NaN)
+        ratio = (_COEF @ g[:, (1, 2, 5)].T) / np.maximum(g[:, (4, 4, 0, 0)].T, 1e-300)
         t[:2], s[2:4] = ratio[:2], ratio[2:]
         denom = np.maximum(a * e - b * b, 1e-300)  # (nearly) parallel: a huge stationary point, clipped below
         s[4], t[4] = (b * f - c * e) / denom, (a * f - b * c) / denom
