@@ -14,7 +14,7 @@ Checks on every reply (counted in the log): decodable, command identifier, clien
 counter of a message actually sent, joint positions only in COMMANDING_ACTIVE (in COMMANDING_WAIT only the
 echo of the ipo position), no position step faster than the joint velocity limits.
 
-Run it alone: ``python -m dpaftg_ctrl.drivers.fri.emulator --client-port 30200 --period-ms 5``.
+Run it alone: ``python -m dpaftg_ctrl.drivers.fri.emulator_cli --client-port 30200 --period-ms 5``.
 """
 
 from __future__ import annotations
@@ -25,7 +25,6 @@ import math
 import random
 import select
 import socket
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -450,9 +449,3 @@ class FriControllerEmulator:
         self._last_active_cmd = q_cmd
         self.q_target = q_cmd.copy()
         self.log.position_commands += 1
-
-
-if __name__ == "__main__":  # python -m dpaftg_ctrl.drivers.fri.emulator (the command line: emulator_cli.py)
-    from dpaftg_ctrl.drivers.fri.emulator_cli import main
-
-    sys.exit(main())

@@ -1,4 +1,4 @@
-"""The FRI controller emulator alone, for one arm: ``python -m dpaftg_ctrl.drivers.fri.emulator``."""
+"""The FRI controller emulator alone, for one arm: ``python -m dpaftg_ctrl.drivers.fri.emulator_cli``."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ __all__ = ["main"]
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m dpaftg_ctrl.drivers.fri.emulator",
+    p = argparse.ArgumentParser(prog="python -m dpaftg_ctrl.drivers.fri.emulator_cli",
                                 description="Emulate a KUKA Sunrise controller's FRI side for one arm.")
     p.add_argument("--client-host", default="127.0.0.1", help="where the FRI client listens")
     p.add_argument("--client-port", type=int, default=30200)
@@ -67,3 +67,7 @@ def main(argv: list[str] | None = None) -> int:
             json.dump(summary, f, indent=1)
     print(json.dumps({k: v for k, v in summary.items() if k != "state_changes"}), flush=True)
     return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
