@@ -185,10 +185,10 @@ _ARMS: list = []  # the FRI emulators standing in for the arms in the --hardware
 def _emulated_arm(config, stack, workdir):
     """An FRI controller emulator in this process (its joints can be looked at), at ``initial_q``; each on an
     address of its own (127.0.0.N: a cell file refuses two arms behind one controller)."""
-    from dpaftg_ctrl.cli.hw import _free_udp_port
     from dpaftg_ctrl.drivers.fri.emulator import FriControllerEmulator
+    from dpaftg_ctrl.net import free_udp_port
 
-    port = _free_udp_port()
+    port = free_udp_port()
     host = f"127.0.0.{len(_ARMS) + 1}"
     emu = FriControllerEmulator(("127.0.0.1", port), version=config.fri_version, bind=(host, 0),
                                 send_period_ms=config.send_period_ms, initial_q=np.array(config.initial_q),
@@ -202,7 +202,7 @@ def _emulated_arm(config, stack, workdir):
 def _hardware_cell(lab_small, episode_store, tmp_path, offset=0.0):
     """A cell file whose devices are emulators (the arms at the episode's first posture, + ``offset`` rad on
     the chisel arm's first joint), as a real cell's file points at the hardware."""
-    from dpaftg_ctrl.cli.hw import EMULATORS, emulated_cell
+    from dpaftg_ctrl.cli.hw import emulated_cell
     from dpaftg_ctrl.cli.replay import _with_start
     from dpaftg_ctrl.config.cell import load_cell_config
 
@@ -215,7 +215,7 @@ def _hardware_cell(lab_small, episode_store, tmp_path, offset=0.0):
                                                 *cfg.robots[1:])})
     _ARMS.clear()
     with contextlib.ExitStack() as stack:
-        emu_cfg = emulated_cell(cfg, stack, tmp_path, emulators={**EMULATORS, "kuka_fri": f"{__name__}:_emulated_arm"})
+        emu_cfg = emulated_cell(cfg, stack, tmp_path, emulators={"kuka_fri": f"{__name__}:_emulated_arm"})
         data = emu_cfg.model_dump(mode="json", exclude_none=True)
         data["runtime"]["realtime_priority"] = None  # no SCHED_FIFO for a test process
         path = tmp_path / "hardware.yaml"

@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
         settle = 1.0
         with robot:  # up before the emulator sends: its first datagrams find the client listening
             emu = subprocess.Popen(
-                [sys.executable, "-m", "dpaftg_ctrl.drivers.fri.emulator", "--client-port", str(port),
+                [sys.executable, "-m", "dpaftg_ctrl.drivers.fri.emulator_cli", "--client-port", str(port),
                  "--period-ms", str(args.period_ms), "--version", args.version,
                  "--duration", str(args.duration + settle), "--json", str(log_path),
                  "--realtime-priority", str(args.emulator_priority)]

@@ -56,7 +56,7 @@ def emulate_fri_process(config: Any, stack: contextlib.ExitStack, workdir: Path)
     from dpaftg_ctrl.net import free_udp_port
 
     port = free_udp_port()
-    argv = [sys.executable, "-m", "dpaftg_ctrl.drivers.fri.emulator", "--client-port", str(port), "--version",
+    argv = [sys.executable, "-m", "dpaftg_ctrl.drivers.fri.emulator_cli", "--client-port", str(port), "--version",
             config.fri_version, "--period-ms", str(config.send_period_ms), "--stage-cycles", "3"]
     if config.initial_q is not None:  # "--initial-q=...": the first value may start with "-"
         argv.append("--initial-q=" + ",".join(repr(float(v)) for v in config.initial_q))
