@@ -163,7 +163,7 @@ def test_every_pair_that_can_close_faster_than_its_bound_has_a_row() -> None:
     n = dist.count // 2
     step = dist.accel * f.dt * (1.0 + CELL.safety.acceleration_relax)
     rng = np.random.default_rng(5)
-    needed = 0
+    needed = crowded = 0
     for _ in range(40):
         q = {n_: v.copy() for n_, v in HOME.items()}
         q["chisel_arm"][0], q["gripper_arm"][0] = rng.uniform(0.3, 0.6), -rng.uniform(0.3, 0.6)
@@ -176,8 +176,9 @@ def test_every_pair_that_can_close_faster_than_its_bound_has_a_row() -> None:
         decel = dist.share * (np.abs(jac) @ dist.accel)
         must = reach < -dist.bound(h, decel, f.dt) - 1e-3  # clearly able to close faster than allowed
         needed += int(must.sum())
+        crowded += int(must.sum() > 2)
         assert np.all(rows.lo[:n][must] > -1e19), (np.flatnonzero(must), rows.lo[:n])
-    assert needed > 40  # several pairs at once in most draws (before, at most two had a row)
+    assert needed > 40 and crowded >= 5  # three or more pairs at once in 14 of the 40 (before: two rows at most)
 
 
 def test_the_other_end_of_a_near_parallel_overlap_gets_its_own_row() -> None:

@@ -281,6 +281,7 @@ class ArmDistance(Limit):
         self.accel[self._cols_a] = np.broadcast_to(np.asarray(accel[0], dtype=np.float64), (arm_a.dof,))
         self.accel[self._cols_b] = np.broadcast_to(np.asarray(accel[1], dtype=np.float64), (arm_b.dof,))
         self.relax = float(relax)
+        self._own = np.r_[np.arange(width)[self._cols_a], np.arange(width)[self._cols_b]]
         self.last_distance = np.inf  # smallest surface distance at the last tick (inf: not computed)
         self.last_gaps = np.full(self.count, np.inf)  # per row: its points' surface distance less min_distance
         self._dt, self._gain, self._step = 0.0, 0.0, np.zeros(width)
@@ -324,7 +325,8 @@ class ArmDistance(Limit):
         reach = np.maximum(e[0], e[1]) + np.maximum(e[2], e[3])
         e = (col @ self.accel)[self._ends]
         decel = self.share * (np.maximum(e[0], e[1]) + np.maximum(e[2], e[3]))
-        return reach, decel, float(_max((np.abs(qd) + self._step) / self.accel)) / self.share
+        own = self._own  # the two arms' joints (a third arm's columns may lie between them)
+        return reach, decel, float(_max((np.abs(qd[own]) + self._step[own]) / self.accel[own])) / self.share
 
     def _all_off(self, h: np.ndarray, speeds: tuple[np.ndarray, np.ndarray, float]) -> bool:
         """Whether no row can bind this tick, from bounds that need no rows (sound: where it says so, every
