@@ -79,6 +79,7 @@ class NativeRecorder:
         self.on_poll = on_poll
         self.t0 = math.nan
         self._counts: dict[str, StreamCount] = {}
+        self._from: dict[str, float] = {}  # per device: its stream keeps samples stamped from here on
         self._errors: dict[str, int] = {}
         self._halt = threading.Event()
         self._thread: threading.Thread | None = None
@@ -97,14 +98,13 @@ class NativeRecorder:
         return dict(self._counts)
 
     def start(self) -> None:
-        # the capture first, then the counters, then the origin: a sample stamped before the origin is no
-        # part of this episode. Reading the counters before the origin means a sample that arrives while
-        # they are read (health() of every device: tens of ms on a loaded machine) is counted as delivered
-        # and dropped as early, never recorded without being counted: recorded <= delivered holds
+        # the capture first, then the origin, then each device's counters: a device's stream keeps only the
+        # samples stamped after its counters were read, so that "delivered" (counters) and "recorded" (rows)
+        # cover the same samples however long reading every device's health takes on a loaded machine
         for _, dev, _ in self._streams:
             dev.start_capture()
-        self._counters_start = self._counters()
         self.t0 = self.cell.clock.now()
+        self._counters_start = self._counters(self._from)
         self.writer.set_attrs(clock_origin_s=self.t0, status="recording")
         self._thread = threading.Thread(target=self._run, name="dpaftg-record", daemon=True)
         self._thread.start()
@@ -136,8 +136,9 @@ class NativeRecorder:
             except Exception:
                 self._errors[stream] = self._errors.get(stream, 0) + 1
                 continue
+            first = self._from.get(dev.name, t0)
             for s in samples:
-                if s.stamp < t0:
+                if s.stamp < first:
                     continue
                 t = s.stamp - t0
                 row(stream, dev.name, t, s)
@@ -205,10 +206,13 @@ class NativeRecorder:
         self.writer.close(complete=complete, status=status, recording=summary, **attrs)
         return summary
 
-    def _counters(self) -> dict[str, dict[str, float]]:
-        """Every device's numeric health counters and figures (received, frames, commands sent, ...)."""
+    def _counters(self, read_at: dict[str, float] | None = None) -> dict[str, dict[str, float]]:
+        """Every device's numeric health counters and figures (received, frames, commands sent, ...);
+        ``read_at`` gets the clock's time at which each device's were read."""
         out: dict[str, dict[str, float]] = {}
         for dev in self.cell.devices():
+            if read_at is not None:
+                read_at[dev.name] = self.cell.clock.now()
             try:
                 h = dev.health()
             except Exception:
