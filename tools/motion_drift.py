@@ -25,8 +25,8 @@ from dpaftg_ctrl.config import load_cell_config
 from dpaftg_ctrl.policies.data.episodes import load_episodes
 from dpaftg_ctrl.policies.data.normalizer import NormalizerSet
 from dpaftg_ctrl.policies.data.windows import build_windows
-from dpaftg_ctrl.policies.training.stages import window_latents
-from dpaftg_ctrl.registry import load_policy
+from dpaftg_ctrl.policies.training.stages import fast_inputs, window_latents
+from dpaftg_ctrl.policy_registry import load_policy
 from dpaftg_ctrl.robot_model import RobotModel
 
 CELL = "configs/cells/sim_pair.yaml"
@@ -41,8 +41,7 @@ def predicted_actions(policy: Any, norms: NormalizerSet, episode: Any, net: str)
         if net == "decoder":
             pred, _ = model.vqvae.decoder(z[:, 0], horizon)
         else:
-            fast = torch.cat(([ws.force] if model.dims.use_force_fast else []) + [ws.q, ws.qd], dim=-1)
-            pred, _ = model.motion(z.repeat_interleave(horizon, dim=1), fast)
+            pred, _ = model.motion(z.repeat_interleave(horizon, dim=1), fast_inputs(model, ws))
     dofs = episode.action.shape[1]
     return norms["action"].denormalize(pred[..., :dofs].reshape(-1, dofs).numpy())
 

@@ -22,7 +22,8 @@ from dpaftg_ctrl.policies.model import DpaftgModel
 from dpaftg_ctrl.policies.training.trainer import StageResult, train_loop
 from dpaftg_ctrl.policies.vqvae import codebook_usage
 
-__all__ = ["STAGES", "StageData", "motion_loss", "train_motion", "train_planner", "train_vqvae", "window_latents"]
+__all__ = ["STAGES", "StageData", "fast_inputs", "motion_loss", "train_motion", "train_planner", "train_vqvae",
+           "window_latents"]
 
 STAGES = ("vqvae", "planner", "motion")
 
@@ -162,9 +163,13 @@ def _motion_set(model: DpaftgModel, data: StageData, cfg: DpaftgConfig, episodes
     ws = build_windows(episodes, data.norms, w * h, cfg.data.window_stride)
     starts = ws.start[:, None] + h * torch.arange(w)[None, :]
     z, _ = window_latents(model, episodes, data.norms, starts, ws.episode, device=device)
-    z_steps = z.repeat_interleave(h, dim=1)
+    return ws, z.repeat_interleave(h, dim=1), fast_inputs(model, ws)
+
+
+def fast_inputs(model: DpaftgModel, ws: WindowSet) -> torch.Tensor:
+    """pi_motion's inputs for every step of the windows, in its order: [F_t (unless no_force), q_t, qdot_t]."""
     parts = ([ws.force] if model.dims.use_force_fast else []) + [ws.q, ws.qd]
-    return ws, z_steps, torch.cat(parts, dim=-1)
+    return torch.cat(parts, dim=-1)
 
 
 def motion_loss(pred: torch.Tensor, target: torch.Tensor, horizon: int, drift_weight: float
