@@ -9,6 +9,7 @@ Frames are fed at the stream's rate, because playback replays the recorder's arr
 from __future__ import annotations
 
 import contextlib
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -89,11 +90,17 @@ CLIP_S = 2.0  # the emulated camera's clip: a loop of N frames plays at fps x N 
 
 
 def emulate_device(config: Any, stack: contextlib.ExitStack, workdir: Path) -> Any:
-    """Record a synthetic clip at ``config``'s size and rate (once per size, rate and depth in ``workdir``: the
-    cameras of a cell share it); return the config playing it in a loop."""
+    """Record a synthetic clip at ``config``'s size and rate (once per size, rate and depth in ``workdir``),
+    copy it for this camera, and return the config playing the copy in a loop. Each camera plays a file of its
+    own: several playback pipelines on one file, stopped while the others read it, once aborted the process
+    inside librealsense."""
     frames = max(10, round(config.fps * CLIP_S))
     depth = "_depth" if config.depth else ""
-    path = Path(workdir) / f"synthetic_{config.width}x{config.height}_{config.fps:g}fps{depth}.db3"
+    stem = f"synthetic_{config.width}x{config.height}_{config.fps:g}fps{depth}"
+    clip = Path(workdir) / f"{stem}.db3"
+    if not clip.is_file():
+        record_synthetic(clip, config.width, config.height, config.fps, frames, depth=config.depth)
+    path = Path(workdir) / f"{stem}_{config.name}.db3"
     if not path.is_file():
-        record_synthetic(path, config.width, config.height, config.fps, frames, depth=config.depth)
+        shutil.copyfile(clip, path)
     return config.model_copy(update={"playback_file": str(path), "playback_repeat": True})
