@@ -70,3 +70,40 @@ def test_plot_writes_joints_wrench_with_phases_and_the_camera_strip(store, tmp_p
         assert np.any(np.all(np.abs(rgb - colour) <= 2, axis=1)), colour
     assert main(["data", "plot", str(store), "--episode", "9"]) == 2  # bad input
     assert "no episode '9'" in capsys.readouterr().err
+
+
+def _demo_store(path, seeds, disturbance=0.0):
+    s = EpisodeStore(path, mode="w")
+    for seed in seeds:
+        w = s.create_episode({"shape": "square", "seed": seed, "command_disturbance_std": disturbance})
+        for k in range(30):
+            w.append("control", k / 60, q=np.full(2, seed + k / 100), action=np.zeros(2))
+        w.close()
+    return path
+
+
+def test_merge_copies_complete_episodes_and_skips_ones_already_there(tmp_path, store, capsys):
+    clean = _demo_store(tmp_path / "clean", [0, 1])
+    dart = _demo_store(tmp_path / "dart", [500], disturbance=0.004)
+    out = tmp_path / "all"
+    assert main(["data", "merge", str(clean), str(dart), str(store), "--out", str(out)]) == 0
+    merged = EpisodeStore(out, mode="r")
+    # the hand-made store's incomplete episode stays behind; its complete one (no seed) comes along
+    assert len(merged) == 4
+    eps = [merged.read(n) for n in merged.episodes()]
+    assert [e.attrs.get("seed") for e in eps] == [0, 1, 500, None]
+    assert eps[2].attrs["copied_from"] == {"store": str(dart), "episode": "episode_000000"}
+    source = EpisodeStore(dart, mode="r").read("episode_000000")
+    np.testing.assert_array_equal(eps[2]["control"]["q"], source["control"]["q"])
+    # again: the seeded episodes are there already
+    assert main(["data", "merge", str(clean), str(dart), "--out", str(out)]) == 0
+    assert len(EpisodeStore(out, mode="r")) == 4
+    assert "3 already there" in capsys.readouterr().out
+
+
+def test_merge_refuses_a_missing_source_and_its_own_destination(tmp_path, capsys):
+    clean = _demo_store(tmp_path / "clean", [0])
+    assert main(["data", "merge", str(tmp_path / "nowhere"), "--out", str(tmp_path / "x")]) == 2
+    assert main(["data", "merge", str(clean), "--out", str(clean)]) == 2
+    assert "one of the sources" in capsys.readouterr().err
+    assert len(EpisodeStore(clean, mode="r")) == 1

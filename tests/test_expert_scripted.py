@@ -100,3 +100,58 @@ def test_expert_approaches_and_chisels_under_the_edge():
     assert chiseling.max() > 2.0  # the chisel works against the substrate and the sheet edge ...
     assert chiseling.max() < 40.0  # ... under force regulation
     assert np.all(np.isfinite(rec.force))
+
+
+def test_glide_point_is_a_smoothstep_with_its_own_velocity():
+    from dpaftg_ctrl.policies.expert.expert import glide_point
+
+    start, goal, duration = np.array([0.1, 0.2, 0.0]), np.array([0.1, 0.16, 0.004]), 0.6
+    p0, v0 = glide_point(start, goal, 0.0, duration)
+    p1, v1 = glide_point(start, goal, 1.0, duration)
+    np.testing.assert_allclose(p0, start)
+    np.testing.assert_allclose(p1, goal)
+    assert np.allclose(v0, 0.0) and np.allclose(v1, 0.0)  # no velocity step at either end
+    us = np.linspace(0.0, 1.0, 601)
+    pts = np.array([glide_point(start, goal, u, duration)[0] for u in us])
+    vel = np.array([glide_point(start, goal, u, duration)[1] for u in us])
+    numeric = np.gradient(pts, us * duration, axis=0)
+    np.testing.assert_allclose(vel[5:-5], numeric[5:-5], atol=1e-4)  # the feed-forward is the path's rate
+    mean_speed = np.linalg.norm(goal - start) / duration
+    assert np.isclose(np.linalg.norm(vel, axis=1).max(), 1.5 * mean_speed, rtol=1e-3)
+    np.testing.assert_allclose(glide_point(start, goal, 1.7, duration)[0], goal)  # clamped past the end
+
+
+def test_the_blade_glides_between_edges():
+    """Between two edges the chisel tip moves on a smooth path at a bounded speed over the whole move (not a
+    0.2 s jump at the position gain's cap), so the skill spans several planner windows."""
+    from dpaftg_ctrl.runtime.session import SimSession
+
+    session = SimSession(CELL, "expert", "square")
+    expert = session.policy
+    act = expert.act
+    log: list[tuple[bool, np.ndarray]] = []
+
+    def logged(plan, obs):
+        out = act(plan, obs)
+        q = obs.joints[expert.chisel_arm].q
+        log.append((expert.moving > 0 and expert.retract_t <= 0,
+                    expert.ctl[expert.chisel_arm].pose(q)[:3, 3].copy()))
+        return out
+
+    expert.act = logged
+    try:
+        out = session.run(seed=1, max_duration=9.0)
+    finally:
+        session.close()
+    assert not out.result.aborted
+    gliding = np.array([g for g, _ in log])
+    tip = np.array([p for _, p in log])
+    speed = np.linalg.norm(np.diff(tip, axis=0), axis=1) * 60.0
+    starts = np.flatnonzero(np.diff(gliding.astype(int)) == 1) + 1
+    ends = np.flatnonzero(np.diff(gliding.astype(int)) == -1) + 1
+    assert len(starts) >= 1 and len(ends) >= 1  # the expert moved on from its first edge
+    a, b = starts[0], ends[ends > starts[0]][0]
+    travel = np.linalg.norm(tip[b] - tip[a])
+    assert travel > 0.02  # a real move to the next edge ...
+    assert b - a >= 24  # ... over at least two planner windows
+    assert speed[a:b].max() < 0.16  # GLIDE_SPEED's 1.5x peak and the tracking lag, not the 0.2 m/s cap

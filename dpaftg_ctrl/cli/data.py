@@ -4,6 +4,8 @@
 hand-guided recording the samples its device delivered against those recorded; ``--json`` writes it all.
 ``plot``: joints, the chisel wrench with the task's phases shaded where labelled, a camera strip
 (dpaftg_ctrl.recording.inspect).
+``merge``: the complete episodes of several stores copied into one (e.g. clean and DART-style demonstrations
+for one training run); an episode with the same shape, seed and disturbance as one already there is skipped.
 """
 
 from __future__ import annotations
@@ -61,6 +63,40 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _key(attrs: dict) -> tuple:
+    return (attrs.get("shape"), attrs.get("seed"), attrs.get("command_disturbance_std"))
+
+
+def cmd_merge(args: argparse.Namespace) -> int:
+    from dpaftg_ctrl.recording import EpisodeStore
+
+    try:
+        sources = [EpisodeStore(s, mode="r") for s in args.stores]
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"dpaftg data merge: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    if any(out.resolve() == s.path.resolve() for s in sources):
+        print(f"dpaftg data merge: {out} is one of the sources", file=sys.stderr)
+        return 2
+    dest = EpisodeStore(out, mode="a")
+    have = {_key(dict(dest.read(n).attrs)) for n in dest.episodes()}
+    copied = skipped = 0
+    for src in sources:
+        for name in src.episodes():
+            key = _key(dict(src.read(name).attrs))
+            if key[1] is not None and key in have:
+                skipped += 1
+                continue
+            dest.copy_episode(src, name)
+            have.add(key)
+            copied += 1
+        for name, why in src.skipped.items():
+            print(f"dpaftg data merge: {src.path}/{name} not copied: {why}", file=sys.stderr)
+    print(f"{copied} episodes -> {out} ({len(dest)} in all" + (f", {skipped} already there)" if skipped else ")"))
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     from dpaftg_ctrl.cli import command_group
 
@@ -76,3 +112,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", help="PNG path (default: <episode>.png)")
     p.add_argument("--frames", type=int, default=6, help="camera frames per camera in the strip")
     p.set_defaults(func=cmd_plot)
+    m = dsub.add_parser("merge", help="copy the complete episodes of several stores into one")
+    m.add_argument("stores", nargs="+", help="source episode stores")
+    m.add_argument("--out", required=True, help="destination store (created, or appended to)")
+    m.set_defaults(func=cmd_merge)

@@ -16,6 +16,7 @@ import logging
 import math
 import queue
 import re
+import shutil
 import threading
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -304,6 +305,24 @@ class EpisodeStore:
             group = self.root.create_group(f"episode_{index:06d}")
         group.attrs.update(to_json({**(attrs or {}), "complete": False}))
         return EpisodeWriter(group, flush_rows=flush_rows, background=background)
+
+    def copy_episode(self, source: EpisodeStore, name: str) -> str:
+        """Copy the complete episode ``name`` of ``source`` into this store under the next free number, its
+        files as they are (no re-encoding), with ``copied_from`` (the source store and episode) in its attrs.
+        Returns the new episode's name."""
+        if source.path.resolve() == self.path.resolve():
+            raise ValueError(f"copy_episode: {self.path} is both the source and the destination")
+        group, complete = source._check(name)
+        if group is None or not complete:
+            raise ValueError(f"episode {name} in {source.path} is not complete: not copied")
+        with self._lock:
+            names = self._names()
+            index = int(_EPISODE_RE.match(names[-1]).group(1)) + 1 if names else 0  # type: ignore[union-attr]
+            new = f"episode_{index:06d}"
+            shutil.copytree(source.path / name, self.path / new)
+        copied = zarr.open_group(str(self.path / new), mode="a")
+        copied.attrs["copied_from"] = {"store": str(source.path), "episode": name}
+        return new
 
     def episodes(self, include_incomplete: bool = False) -> list[str]:
         """Names of the complete episodes (with ``include_incomplete``: of every readable one); episodes whose

@@ -45,6 +45,10 @@ RETRACT_SPEED = 0.04  # m/s (below the 0.08 m/s of a tool slip)
 FLAP_TIMEOUT = 5.0  # s on one edge without a release: move on to the next one, come back later
 CLEAR_WAIT = 1.0  # s of the chisel arm's swing home before the gripper comes down
 CLEAR_HEIGHT = 0.05  # m above the substrate before the chisel arm swings back to its home posture
+# the blade glides from one edge to the next along a smoothstep over the whole move, instead of jumping its
+# target there (a 3-4 cm step at the position gain's speed cap is a 0.2 s burst at 0.2 m/s: one planner window
+# out of ~15 per edge, which a 16-code skill book merged with stationary chiseling; docs/learning.md)
+GLIDE_SPEED = 0.08  # m/s mean (peak 1.5x): a long move, round a corner or across the band, takes longer
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -113,6 +117,7 @@ class ScriptedExpert(Policy):
         self.pry = 0.0
         self.done_flaps: list[int] = []
         self.moving = 0.0  # time left sliding to the next flap
+        self.glide: tuple[np.ndarray, float | None] | None = None  # (tip target where the move began, duration)
         self.grip_width = 0.085
         self.grip_t = 0.0
         self.peel = 0.0
@@ -294,9 +299,10 @@ class ScriptedExpert(Policy):
             # loaded edge skids off it), then travel to the next one
             self.retract_t -= self.dt
             self.depth = max(self.depth - RETRACT_SPEED * self.dt, -0.006)
+            target = _xyz(self.prev_edge + self.prev_heading * self.depth, ctx["surface_z"] + self.z_off)
             if self.retract_t <= 0:
                 self.depth = self.next_depth
-            target = _xyz(self.prev_edge + self.prev_heading * self.depth, ctx["surface_z"] + self.z_off)
+                self.glide = (target, None)
             rot = tool_rotation(self.prev_heading, math.radians(s.attack_deg) - self.pry)
             return self.ctl[self.chisel_arm].velocities(q, target, rot, max_lin=0.05)
         edge, heading_flap = self._edge_frame()
@@ -355,6 +361,16 @@ class ScriptedExpert(Policy):
             osc = s.osc_amp * math.sin(2 * math.pi * s.osc_hz * self.t)
         target = _xyz(edge + heading * (self.depth + osc), surface + self.z_off + 0.0015 * (self.pry > 0))
         rot = tool_rotation(heading, attack - self.pry)
+        if self.moving > 0 and self.glide is not None and not self.clear:
+            start, total = self.glide
+            if total is None:  # the move's first tick: its length sets its duration
+                dist = float(np.linalg.norm(target - start))
+                total = self.moving = max(self.moving + self.dt, dist / GLIDE_SPEED)
+                self.moving -= self.dt
+                self.glide = (start, total)
+            target, v_ff = glide_point(start, target, 1.0 - self.moving / total, total)
+            return self.ctl[self.chisel_arm].velocities(q, target, rot, v_ff, max_lin=0.2)
+        self.glide = None
         v_ff = _xyz(heading * (2 * math.pi * s.osc_hz * s.osc_amp * math.cos(2 * math.pi * s.osc_hz * self.t)),
                     0.0) if osc else None
         return self.ctl[self.chisel_arm].velocities(q, target, rot, v_ff, max_lin=0.2)
@@ -418,6 +434,15 @@ class ScriptedExpert(Policy):
             return ctl.velocities(q, pose[:3, 3], rot, max_lin=0.05)
         target = _xyz(pose[:3, 3][:2], min(pose[2, 3] + 0.05, surface + 0.14))
         return ctl.velocities(q, target, rot, max_lin=0.08)
+
+
+def glide_point(start: np.ndarray, goal: np.ndarray, progress: float,
+                duration: float) -> tuple[np.ndarray, np.ndarray]:
+    """The point ``progress`` (0..1) of a smoothstep from ``start`` to ``goal`` taking ``duration`` s, and its
+    velocity (the feed-forward): zero speed at both ends, 1.5x the mean speed in the middle."""
+    u = min(max(progress, 0.0), 1.0)
+    span = goal - start
+    return start + span * (u * u * (3.0 - 2.0 * u)), span * (6.0 * u * (1.0 - u) / duration)
 
 
 def _down_rotation(normal: np.ndarray, tilt: float = 0.0, near: np.ndarray | None = None) -> np.ndarray:
