@@ -66,6 +66,10 @@ class VqvaeConfig(StrictModel):
     kmeans_iters: int = Field(20, ge=1)
     dead_code_threshold: float = Field(1.0, ge=0.0, description="EMA assignments below which a code is restarted")
     restart_every: int = Field(50, ge=1, description="optimiser steps between dead-code checks")
+    drift_weight: float = Field(
+        0.0, ge=0.0, description="weight of the error in each window's mean action, beside the per-step "
+        "reconstruction: a skill's displacement (the chisel's insertion, a slow drift under its 12 Hz stroke) "
+        "then decides which code a window gets, not the stroke's phase")
     train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=30, batch_size=256, lr=2e-3))
 
 

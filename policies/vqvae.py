@@ -185,8 +185,10 @@ class VQVAE(nn.Module):
         z_q, idx = self.codebook.snap(z_e)
         return z_q, idx
 
-    def forward(self, act: torch.Tensor, force: torch.Tensor, *, force_weight: float, commitment: float
-                ) -> dict[str, torch.Tensor]:
+    def forward(self, act: torch.Tensor, force: torch.Tensor, *, force_weight: float, commitment: float,
+                drift_weight: float = 0.0) -> dict[str, torch.Tensor]:
+        """The loss terms of a batch of windows; ``drift_weight``: weight of the error in each window's mean
+        action (where the skill takes the arm), beside the per-step reconstruction."""
         z_e = self.encode(act, force)
         if self.quantize:
             z_q, idx = self.codebook.snap(z_e)
@@ -205,9 +207,13 @@ class VQVAE(nn.Module):
         loss = rec_a + force_weight * rec_f + commitment * commit_loss
         if self.quantize and not self.codebook.ema:
             loss = loss + codebook_loss
-        return {"loss": loss, "rec_action": rec_a.detach(), "rec_force": rec_f.detach(),
-                "codebook": codebook_loss.detach(), "commitment": commit_loss.detach(), "z_e": z_e.detach(),
-                "indices": idx}
+        out = {"rec_action": rec_a.detach(), "rec_force": rec_f.detach(), "codebook": codebook_loss.detach(),
+               "commitment": commit_loss.detach(), "z_e": z_e.detach(), "indices": idx}
+        if drift_weight > 0.0:
+            drift = F.mse_loss(a_hat.mean(dim=1), act.mean(dim=1))
+            loss = loss + drift_weight * drift
+            out["drift"] = drift.detach()
+        return {"loss": loss, **out}
 
 
 @torch.no_grad()

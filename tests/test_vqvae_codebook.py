@@ -130,3 +130,20 @@ def test_disturbed_demonstrations_train_the_planner_only(tmp_path):
     assert meta["stage_info"]["vqvae"]["codebook_usage"]["counts"] and sum(
         meta["stage_info"]["vqvae"]["codebook_usage"]["counts"]) == len(build_windows(
             [e for e in eps if not e.disturbed], norms, 12, 12))
+
+
+def test_drift_weight_adds_the_error_of_each_windows_mean_action():
+    torch.manual_seed(0)
+    vq = VQVAE(2, 1, 12, codebook_size=4, latent_dim=3, encoder_channels=8, hidden_dim=8, head_hidden=8,
+               ema=False, ema_decay=0.9)
+    t = torch.arange(12, dtype=torch.float32)
+    act = (0.3 + torch.sin(2 * torch.pi * t / 5))[None, :, None].repeat(5, 1, 2)  # a drift under a stroke
+    force = torch.zeros(5, 12, 1)
+    plain = vq(act, force, force_weight=0.5, commitment=0.25)
+    weighted = vq(act, force, force_weight=0.5, commitment=0.25, drift_weight=10.0)
+    assert "drift" not in plain
+    a_hat, _ = vq.decoder(vq.codebook.snap(vq.encode(act, force))[0], 12)
+    expected = torch.nn.functional.mse_loss(a_hat.mean(1), act.mean(1))
+    assert torch.allclose(weighted["drift"], expected)
+    assert torch.allclose(weighted["loss"], plain["loss"] + 10.0 * expected)
+    assert torch.allclose(weighted["rec_action"], plain["rec_action"])

@@ -84,9 +84,10 @@ def run(cell: str, policy_path: str, data: str, index: int, *, use_planner: bool
     finally:
         session.close()
     m = episode_metrics(out.record)
+    releases = [round(float(e.get("t", 0.0)), 2) for e in out.record.events if e.get("kind") == "bond_release"]
     agree = float(np.mean([o == p for _, o, p in log])) if log else float("nan")
     return {"policy": policy_path, "episode": index, "shape": attrs["shape"], "seed": attrs["seed"],
-            "driver": "planner" if use_planner else "oracle", "released": m.get("released"),
+            "driver": "planner" if use_planner else "oracle", "released": len(releases), "release_times": releases,
             "success": m["success"], "completed": m["completed"], "peak_force_n": m["peak_force_n"],
             "duration_s": m["duration_s"], "outcome": m.get("outcome"), "abort_reason": m.get("abort_reason"),
             "agreement": agree, "plans": [list(r) for r in log]}
@@ -114,7 +115,7 @@ def main() -> int:
         rows.append(r)
         print(f"episode {index} ({r['shape']} seed {r['seed']}, {r['driver']}): released {r['released']}, "
               f"success {r['success']}, peak {r['peak_force_n']} N, {r['duration_s']} s {r['outcome']} "
-              f"{r['abort_reason']}; agreement with the oracle {r['agreement']:.0%}")
+              f"{r['abort_reason']}; agreement with the oracle {r['agreement']:.0%}; releases at {r['release_times']}")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
     return 0

@@ -58,7 +58,7 @@ def train_vqvae(model: DpaftgModel, data: StageData, cfg: DpaftgConfig, device: 
     def step_on(ws: WindowSet) -> Any:
         def step(idx: torch.Tensor) -> dict[str, torch.Tensor]:
             return vq(_to(ws.act[idx], device), _to(ws.force[idx], device), force_weight=v.force_weight,
-                      commitment=v.commitment)
+                      commitment=v.commitment, drift_weight=v.drift_weight)
         return step
 
     restarts = [0]
