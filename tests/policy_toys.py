@@ -33,10 +33,12 @@ def skill_window(mode: int, rng: np.random.Generator) -> tuple[np.ndarray, np.nd
 
 
 def write_toy_store(path: Path, episodes: int = 6, windows: int = 10, seed: int = 0, camera: bool = False, *,
-                    success: list[bool] | None = None, disturbed: list[bool] | None = None) -> list[list[int]]:
+                    success: list[bool] | None = None, disturbed: list[bool] | None = None,
+                    grip_force: list[float | None] | None = None) -> list[list[int]]:
     """Episodes of ``windows`` skills each (aligned to H); returns the mode sequence of each episode.
     ``success``: per episode, the ``metrics.success`` the episode is closed with (none written by default);
-    ``disturbed``: per episode, whether it is marked as recorded under a command disturbance."""
+    ``disturbed``: per episode, whether it is marked as recorded under a command disturbance; ``grip_force``:
+    per episode, the ``gripper_force`` attr the recorder writes (None: not recorded)."""
     rng = np.random.default_rng(seed)
     store = EpisodeStore(path, mode="w")
     modes_all = []
@@ -58,10 +60,12 @@ def write_toy_store(path: Path, episodes: int = 6, windows: int = 10, seed: int 
                          q=q.copy(), qd=act[i], wrench=wrench[i], phase=m, skill=-1)
                 q = q + act[i] / 60.0
                 t = (k * H + i + 1) / 60.0
-        if success is None:
-            w.close()
-        else:
-            w.close(metrics={"success": success[n]})
+        extra: dict = {}
+        if success is not None:
+            extra["metrics"] = {"success": success[n]}
+        if grip_force is not None and grip_force[n] is not None:
+            extra["gripper_force"] = {"grip": grip_force[n]}
+        w.close(**extra)
         modes_all.append(modes)
     return modes_all
 

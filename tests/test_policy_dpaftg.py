@@ -184,3 +184,22 @@ def test_no_path_means_the_shipped_checkpoint_and_a_missing_or_corrupt_one_is_re
     (tmp_path / "dpaftg" / "model.safetensors").write_bytes(blob[: len(blob) // 2])
     with pytest.raises(CheckpointError, match=r"model\.safetensors"):
         load_policy(None, None)
+
+
+def test_the_policy_grips_with_the_force_its_demonstrations_commanded(tmp_path):
+    from dpaftg_ctrl.policies.data import load_episodes
+
+    write_toy_store(tmp_path / "store", episodes=3, windows=4, grip_force=[90.0, 110.0, None])
+    spec, _ = load_episodes(tmp_path / "store")
+    assert spec.gripper_force == (110.0,)  # the largest any episode recorded
+    assert spec.to_dict()["gripper_force"] == [110.0]
+    run_training(toy_config(**FAST_EPOCHS), tmp_path / "store", tmp_path / "ckpt", progress=False)
+    policy = load_policy(None, tmp_path / "ckpt")
+    slow, fast = _obs()
+    policy.reset(seed=0)
+    assert policy.act(None, fast).gripper["grip"].max_force == 110.0  # holding before the first plan, too
+    assert policy.act(policy.plan(slow), fast).gripper["grip"].max_force == 110.0
+    # demonstrations that recorded no force: the command's default, and the dataset dict keeps its old form
+    write_toy_store(tmp_path / "plain", episodes=2, windows=4)
+    spec, _ = load_episodes(tmp_path / "plain")
+    assert spec.gripper_force is None and "gripper_force" not in spec.to_dict()

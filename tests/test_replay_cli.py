@@ -265,3 +265,11 @@ def test_hardware_at_a_reduced_speed_plays_the_episode(short, lab_small, tmp_pat
     assert kin["ticks"] - 2 <= hw["ticks"] <= kin["ticks"] + 2 and kin["ticks"] >= 2 * SHORT_S * 60 - 2
     assert hw["tracking_max_rad"] <= kin["tracking_max_rad"] + EMULATED_TRACKING_RAD
     assert moved > 0.01  # the arms followed the episode
+
+
+def test_a_recorded_demonstration_keeps_the_grip_force_it_was_commanded_with(expert):
+    from dpaftg_ctrl.config import load_cell_config
+    from dpaftg_ctrl.policies.expert.expert import GRIP_FORCE
+
+    gripper = load_cell_config(SIM).grippers[0].name
+    assert EpisodeStore(expert, mode="r").read("episode_000000").attrs["gripper_force"] == {gripper: GRIP_FORCE}

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pybullet as p
+import pytest
 
 from dpaftg_ctrl.clock import SimClock
 from dpaftg_ctrl.config import load_cell_config
@@ -123,3 +124,35 @@ def test_the_tuned_loop_gives_the_reference_loops_bits_tick_by_tick():
     finally:
         tuned.close()
         plain.close()
+
+
+def test_a_held_sheet_keeps_the_fingers_apart_and_only_a_real_opening_lets_go():
+    """The fingers close on the sheet and no further; a width command a hair above zero (a learned policy's
+    wobble) squeezes on, one wider than the held width by OPENING opens the grasp."""
+    from dpaftg_ctrl.drivers.sim.grasp import GRIP_FRICTION, OPENING
+
+    w = PybulletWorld(load_cell_config(CELL), SimClock())
+    try:
+        w.reset_episode(4)
+        w.sheet.release(np.flatnonzero(w.sheet.bonds.held))
+        _hold_flap_in_gripper(w, 3)
+        g = w.gripper
+        g.command(0.0, 110.0)
+        for _ in range(10):
+            w.advance(1 / 60)
+            if g.holding:
+                break
+        assert g.holding
+        held = g.grip_width
+        assert held > 0.0
+        assert g.capacity == pytest.approx(2 * GRIP_FRICTION * 110.0)  # the commanded force sets the hold
+        for width in (0.0, 0.002, held + 0.5 * OPENING):
+            g.command(width, 110.0)
+            w.advance(1 / 60)
+            assert g.holding, width
+            assert g.width() > held - 0.001  # the sheet between the fingers
+        g.command(held + 2 * OPENING, 110.0)
+        assert not g.holding
+        assert "gripper_slip" not in [e["kind"] for e in w.signals.events]  # opened, not slipped
+    finally:
+        w.close()

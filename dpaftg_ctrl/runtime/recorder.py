@@ -2,8 +2,9 @@
 
 Streams: ``control`` (each tick), ``wrench/<sensor>`` (native rate, from the sensors' ``drain()``), ``gripper/<name>``,
 ``camera/<name>`` (frames the planner read), ``plan``, ``timing``, ``shield`` (each tick: ``active``, a bit mask of
-the filter's active limits, bit i for the i-th name of the episode attribute ``shield_rows``). A failing write is
-counted and never stops the control loop (the robot matters more than its log).
+the filter's active limits, bit i for the i-th name of the episode attribute ``shield_rows``). The episode
+attribute ``gripper_force`` holds the largest force each gripper was commanded with (widths are in ``control``).
+A failing write is counted and never stops the control loop (the robot matters more than its log).
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ class TickRecorder:
         self.sensor_order = sensor_order
         self.gripper_order = gripper_order
         self._last_width = {name: float(gripper_max[name]) for name in gripper_order}
+        self._grip_force: dict[str, float] = {}  # the largest force each gripper was commanded with
         self._last_wrench_stamp: dict[str, float] = {}
         self._row_bits: dict[str, int] = {}  # shield row name -> bit, in order of first appearance
         self.errors = 0
@@ -67,6 +69,7 @@ class TickRecorder:
                 gripper_cmd: Mapping[str, Any], phase: int, skill: int) -> None:
         for name, cmd in gripper_cmd.items():
             self._last_width[name] = float(cmd.width)
+            self._grip_force[name] = max(self._grip_force.get(name, 0.0), float(cmd.max_force))
         joints = obs.joints
         wrenches = obs.wrenches
         row = {
@@ -131,4 +134,6 @@ class TickRecorder:
                    skill=int(skill), latency=float(latency))
 
     def close(self, **attrs: Any) -> None:
+        if self._grip_force:
+            attrs = {"gripper_force": dict(self._grip_force), **attrs}
         self._safe(self.writer.close, complete=True, shield_rows=list(self._row_bits), **attrs)

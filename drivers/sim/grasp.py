@@ -40,6 +40,7 @@ class GripperSim:
         self.force_cmd = IDLE_FORCE  # the commanded grip force (kept from episode to episode)
         self.grasp: int | None = None  # the grasp's constraint while the sheet is held
         self.held_body = -1  # the sheet's body while held
+        self.grip_width = 0.0  # the fingers' width when the current grasp was made
         self.capacity = 0.0  # the load the grasp holds
         self.load = 0.0  # its newest load
         self.blocked = False  # after a slip, no new grasp until the fingers open
@@ -56,6 +57,7 @@ class GripperSim:
         self.constraint = self.arms.attach_tool(self.arm, "iiwa_flange", self.body, tool.mass)
         self.command_fingers(self.max_width, IDLE_FORCE)
         self.grasp = None
+        self.grip_width = 0.0  # the fingers' width when the current grasp was made
 
     def reset(self) -> None:
         """Back at the flange, at rest, fingers open."""
@@ -69,14 +71,20 @@ class GripperSim:
 
     # -- commands ---------------------------------------------------------------------------------
     def command(self, width: float, max_force: float) -> None:
-        """Move the fingers to ``width`` with at most ``max_force``; opening lets go of a grasp."""
+        """Move the fingers to ``width`` with at most ``max_force``; opening lets go of a grasp.
+
+        While holding, the sheet keeps the fingers at the width they closed on (its contacts with the gripper
+        are off, so nothing else would stop them): a command narrower than that squeezes, one wider than it
+        by ``OPENING`` opens. Measured from the fingers' own width instead, a held grasp closed through the
+        sheet to 0 and a 2 mm wobble of a learned width command let go of it."""
         self.target = float(width)
         self.force_cmd = float(min(max_force, self.max_force))
-        self.command_fingers(width, self.force_cmd)
-        if width > self.width() + OPENING:
-            if self.grasp is not None:
+        held = self.grasp is not None
+        if width > (self.grip_width if held else self.width()) + OPENING:
+            if held:
                 self.release(slip=False)
             self.blocked = False
+        self.command_fingers(max(width, self.grip_width) if self.grasp is not None else width, self.force_cmd)
 
     def command_fingers(self, width: float, force: float) -> None:
         for j in self.fingers:
@@ -115,6 +123,8 @@ class GripperSim:
                                  rel_orn, [0, 0, 0, 1])
         c.changeConstraint(cid, maxForce=1e4)
         self.grasp, self.held_body = cid, sheet.body
+        self.grip_width = self.width()  # the sheet between the fingers: they close no further
+        self.command_fingers(max(self.target, self.grip_width), self.force_cmd)
         self._sheet_collisions(False)
         self.capacity = 2 * GRIP_FRICTION * self.force_cmd
         self._settle = self.settle_steps

@@ -7,7 +7,7 @@ one code path serves any cell; ``DatasetSpec.check_cell`` refuses a cell that do
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +26,10 @@ class DatasetSpec:
     camera_order: tuple[str, ...]
     control_hz: float
     planner_hz: float
+    # the grip force (N) each gripper was commanded while closing in the demonstrations (the largest of any
+    # episode; episode attr ``gripper_force``), which the policy commands with its learned widths; None: not
+    # recorded (the GripperCommand default). Not a dimension: episodes may differ in it.
+    gripper_force: tuple[float, ...] | None = field(default=None, compare=False)
 
     @property
     def action_dim(self) -> int:
@@ -43,13 +47,21 @@ class DatasetSpec:
         return {"robot_order": list(self.robot_order), "dofs": list(self.dofs),
                 "force_sensor_order": list(self.force_sensor_order), "gripper_order": list(self.gripper_order),
                 "camera_order": list(self.camera_order), "control_hz": self.control_hz,
-                "planner_hz": self.planner_hz}
+                "planner_hz": self.planner_hz,
+                **({"gripper_force": list(self.gripper_force)} if self.gripper_force is not None else {})}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> DatasetSpec:
         return cls(tuple(d["robot_order"]), tuple(int(x) for x in d["dofs"]), tuple(d["force_sensor_order"]),
                    tuple(d.get("gripper_order", ())), tuple(d.get("camera_order", ())), float(d["control_hz"]),
-                   float(d["planner_hz"]))
+                   float(d["planner_hz"]),
+                   tuple(float(f) for f in d["gripper_force"]) if d.get("gripper_force") is not None else None)
+
+    def grip_force(self, gripper: str) -> float | None:
+        """The force to command ``gripper`` with (what its demonstrations used), or None when not recorded."""
+        if self.gripper_force is None or gripper not in self.gripper_order:
+            return None
+        return self.gripper_force[self.gripper_order.index(gripper)]
 
     def check_cell(self, cell: Any) -> None:
         """Refuse a cell whose robots, dofs, force sensors, grippers or cameras differ from the data's."""
@@ -159,9 +171,13 @@ def load_episodes(path: str | Path, *, cameras: Sequence[str] | None = None,
             raise ValueError(f"no successful episodes in {path} (data.episodes: successful)")
     spec: DatasetSpec | None = None
     out: list[EpisodeArrays] = []
+    forces: list[dict[str, float]] = []
     for name in names:
         ep = store.read(name)
         ep_spec = _spec_of(ep.attrs, ep.streams)
+        recorded = ep.attrs.get("gripper_force")
+        if isinstance(recorded, Mapping):
+            forces.append({str(g): float(f) for g, f in recorded.items()})
         if cameras is not None:
             missing = sorted(set(cameras) - set(ep_spec.camera_order))
             if missing:
@@ -188,6 +204,10 @@ def load_episodes(path: str | Path, *, cameras: Sequence[str] | None = None,
             arrays.frames[cam] = resize_images(np.asarray(stream["color"]), image_size)
         out.append(arrays)
     assert spec is not None
+    if forces and spec.gripper_order:
+        grip = [max((f[g] for f in forces if g in f), default=float("nan")) for g in spec.gripper_order]
+        if all(np.isfinite(grip)):
+            spec = replace(spec, gripper_force=tuple(grip))
     return spec, out
 
 
