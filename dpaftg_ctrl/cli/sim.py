@@ -102,8 +102,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
         if args.video and outcomes[0].frames:
             _write_video(outcomes[0].frames, out / "episode.gif", 10.0)
     s = summarize(rows)
+    peak = s["mean_peak_force_n"]  # over completed episodes only: none completed, none to average
+    peak_text = f"{peak:.1f} N" if peak is not None else "n/a (no episode completed)"
     print(f"{s['trials']} episodes of {shape_name}: completion {s['completion']:.0%}, success {s['success']:.0%}, "
-          f"mean quality {s['mean_quality']:.2f}, mean peak force {s['mean_peak_force_n']} N -> {out}")
+          f"mean quality {s['mean_quality']:.2f}, mean peak force {peak_text} -> {out}")
     return 0
 
 
