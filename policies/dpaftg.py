@@ -28,7 +28,7 @@ from dpaftg_ctrl.policies.model import DpaftgModel
 from dpaftg_ctrl.policies.motion import MotionStepper
 from dpaftg_ctrl.policies.nets.unet1d_fast import SingleLatentUnet
 from dpaftg_ctrl.policy import Plan, Policy, PolicyRequirements
-from dpaftg_ctrl.types import Action, FastObservation, GripperCommand, SlowObservation
+from dpaftg_ctrl.types import Action, FastObservation, SlowObservation
 
 __all__ = ["DpaftgPolicy", "load_policy", "load_trained"]
 
@@ -219,17 +219,10 @@ class DpaftgPolicy(Policy):
         parts += [j.q for j in joints] + [j.qd for j in joints]
         return (np.concatenate(parts) - self._fast_mean) / self._fast_std
 
-    def _grip_force(self, gripper: str) -> tuple[float, ...]:
-        """The demonstrations' grip force for ``gripper`` as GripperCommand's second argument (none: its
-        default). Widths are learned; the force is what the demonstrator closed with (a weaker grasp slips
-        out during the peel)."""
-        force = self.spec.grip_force(gripper)
-        return () if force is None else (force,)
-
     def act(self, plan: Plan | None, fast_obs: FastObservation) -> Action:
         spec = self.spec
         if plan is None or plan.payload is None:
-            grip = {g: GripperCommand(fast_obs.grippers[g].width, *self._grip_force(g)) for g in spec.gripper_order
+            grip = {g: spec.gripper_command(g, fast_obs.grippers[g].width) for g in spec.gripper_order
                     if g in fast_obs.grippers}
             return Action({r: np.zeros(d) for r, d in zip(spec.robot_order, spec.dofs, strict=True)}, grip)
         if plan is not self._active_plan:
@@ -253,7 +246,7 @@ class DpaftgPolicy(Policy):
             vel[r] = out[i:i + d]
             i += d
         widths = np.clip(out[a:], 0.0, self._max_width)
-        return Action(vel, {g: GripperCommand(float(w), *self._grip_force(g))
+        return Action(vel, {g: spec.gripper_command(g, float(w))
                             for g, w in zip(spec.gripper_order, widths, strict=True)})
 
 

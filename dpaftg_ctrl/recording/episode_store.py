@@ -297,12 +297,16 @@ class EpisodeStore:
         self.skipped.pop(name, None)
         return group, complete
 
+    def _next_name(self) -> str:
+        """The next episode's group name, one past the highest on disk (call with the lock held)."""
+        names = self._names()
+        index = int(_EPISODE_RE.match(names[-1]).group(1)) + 1 if names else 0  # type: ignore[union-attr]
+        return f"episode_{index:06d}"
+
     def create_episode(self, attrs: Mapping[str, Any] | None = None, *, flush_rows: int = 600,
                        background: bool = False) -> EpisodeWriter:
         with self._lock:
-            names = self._names()
-            index = int(_EPISODE_RE.match(names[-1]).group(1)) + 1 if names else 0  # type: ignore[union-attr]
-            group = self.root.create_group(f"episode_{index:06d}")
+            group = self.root.create_group(self._next_name())
         group.attrs.update(to_json({**(attrs or {}), "complete": False}))
         return EpisodeWriter(group, flush_rows=flush_rows, background=background)
 
@@ -316,9 +320,7 @@ class EpisodeStore:
         if group is None or not complete:
             raise ValueError(f"episode {name} in {source.path} is not complete: not copied")
         with self._lock:
-            names = self._names()
-            index = int(_EPISODE_RE.match(names[-1]).group(1)) + 1 if names else 0  # type: ignore[union-attr]
-            new = f"episode_{index:06d}"
+            new = self._next_name()
             shutil.copytree(source.path / name, self.path / new)
         copied = zarr.open_group(str(self.path / new), mode="a")
         copied.attrs["copied_from"] = {"store": str(source.path), "episode": name}

@@ -21,7 +21,7 @@ from dpaftg_ctrl.policies.checkpoint import CheckpointError, check_state, read_c
 from dpaftg_ctrl.policies.data.episodes import DatasetSpec, resize_images
 from dpaftg_ctrl.policies.data.normalizer import NormalizerSet
 from dpaftg_ctrl.policies.data.windows import history_rows
-from dpaftg_ctrl.types import Action, FastObservation, GripperCommand, SlowObservation
+from dpaftg_ctrl.types import Action, FastObservation, SlowObservation
 
 __all__ = ["IoAdapter", "chunk_index", "load_header"]
 
@@ -170,16 +170,10 @@ class IoAdapter:
         return out
 
     # -- output -------------------------------------------------------------------------------------
-    def _grip_force(self, gripper: str) -> tuple[float, ...]:
-        """The demonstrations' grip force for ``gripper`` as GripperCommand's second argument (none: its
-        default)."""
-        force = self.spec.grip_force(gripper)
-        return () if force is None else (force,)
-
     def hold(self, obs: FastObservation) -> Action:
         """Zero joint velocities, each gripper holding its measured width (before the first plan)."""
         spec = self.spec
-        grip = {g: GripperCommand(min(max(obs.grippers[g].width, 0.0), float(w)), *self._grip_force(g))
+        grip = {g: spec.gripper_command(g, min(max(obs.grippers[g].width, 0.0), float(w)))
                 for g, w in zip(spec.gripper_order, self.max_width, strict=True) if g in obs.grippers}
         return Action({r: np.zeros(d) for r, d in zip(spec.robot_order, spec.dofs, strict=True)}, grip)
 
@@ -198,5 +192,5 @@ class IoAdapter:
             vel[r] = out[i:i + d]
             i += d
         widths = np.clip(out[spec.action_dim:], 0.0, self.max_width)
-        return Action(vel, {g: GripperCommand(float(w), *self._grip_force(g))
+        return Action(vel, {g: spec.gripper_command(g, float(w))
                             for g, w in zip(spec.gripper_order, widths, strict=True)})

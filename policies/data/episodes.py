@@ -14,6 +14,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from dpaftg_ctrl.types import GripperCommand
+
 __all__ = ["DatasetSpec", "EpisodeArrays", "load_episodes", "resize_images", "split_episodes"]
 
 
@@ -57,11 +59,13 @@ class DatasetSpec:
                    float(d["planner_hz"]),
                    tuple(float(f) for f in d["gripper_force"]) if d.get("gripper_force") is not None else None)
 
-    def grip_force(self, gripper: str) -> float | None:
-        """The force to command ``gripper`` with (what its demonstrations used), or None when not recorded."""
+    def gripper_command(self, gripper: str, width: float) -> GripperCommand:
+        """``width`` for ``gripper`` with the force its demonstrations closed with (GripperCommand's default
+        when they recorded none). Widths are learned; the force is the demonstrator's, since a weaker grasp
+        slips out during the peel."""
         if self.gripper_force is None or gripper not in self.gripper_order:
-            return None
-        return self.gripper_force[self.gripper_order.index(gripper)]
+            return GripperCommand(width)
+        return GripperCommand(width, self.gripper_force[self.gripper_order.index(gripper)])
 
     def check_cell(self, cell: Any) -> None:
         """Refuse a cell whose robots, dofs, force sensors, grippers or cameras differ from the data's."""
