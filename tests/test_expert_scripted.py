@@ -155,3 +155,70 @@ def test_the_blade_glides_between_edges():
     assert travel > 0.02  # a real move to the next edge ...
     assert b - a >= 24  # ... over at least two planner windows
     assert speed[a:b].max() < 0.16  # GLIDE_SPEED's 1.5x peak and the tracking lag, not the 0.2 m/s cap
+
+
+def test_glide_rotation_turns_about_one_axis_along_the_smoothstep():
+    import pinocchio as pin
+
+    from dpaftg_ctrl.policies.expert.expert import glide_rotation
+
+    start = pin.exp3(np.array([0.1, -0.4, 1.2]))
+    goal = pin.exp3(np.array([0.0, 0.3, -0.2]))
+    duration = 1.5
+    r0, w0 = glide_rotation(start, goal, 0.0, duration)
+    r1, w1 = glide_rotation(start, goal, 1.0, duration)
+    np.testing.assert_allclose(r0, start, atol=1e-12)
+    np.testing.assert_allclose(r1, goal, atol=1e-9)
+    assert np.allclose(w0, 0.0) and np.allclose(w1, 0.0)  # no angular velocity step at either end
+    dt = 1e-5
+    for u in (0.2, 0.5, 0.8):
+        ra, w = glide_rotation(start, goal, u, duration)
+        rb, _ = glide_rotation(start, goal, u + dt / duration, duration)
+        np.testing.assert_allclose(pin.log3(rb @ ra.T) / dt, w, atol=1e-4)  # the feed-forward is the path's rate
+    axis = pin.log3(goal @ start.T)
+    mean_rate = np.linalg.norm(axis) / duration
+    assert np.isclose(np.linalg.norm(glide_rotation(start, goal, 0.5, duration)[1]), 1.5 * mean_rate)
+
+
+@pytest.mark.parametrize("approach", ["glide", "pull"])
+def test_the_glide_approach_reaches_the_first_edge_at_bounded_joint_rates(approach):
+    """With ``approach: glide`` the chisel turns and travels from home to its first edge along one smooth move
+    at bounded joint rates, where the default ``pull`` (the pose gains alone) peaks near 1.9 rad/s a joint; both
+    arrive with the blade level, no roll about the shaft."""
+    from dpaftg_ctrl.runtime.session import SimSession
+
+    session = SimSession(CELL, "expert", "square", {"approach": approach})
+    expert = session.policy
+    act = expert.act
+    log: list[tuple[int, np.ndarray, np.ndarray]] = []
+
+    def logged(plan, obs):
+        out = act(plan, obs)
+        q = obs.joints[expert.chisel_arm].q
+        log.append((expert.phase, out.joint_velocities[expert.chisel_arm].copy(),
+                    expert.ctl[expert.chisel_arm].pose(q)))
+        return out
+
+    expert.act = logged
+    try:
+        out = session.run(seed=2, max_duration=5.0)
+    finally:
+        session.close()
+    assert not out.result.aborted
+    phases = np.array([p for p, _, _ in log])
+    approaching = phases == 0
+    assert approaching.any() and (phases == 1).any()  # it reached the edge and began chiseling
+    peak = np.abs(np.array([v for _, v, _ in log])[approaching]).max()
+    assert peak < 1.2 if approach == "glide" else peak > 1.5
+    pose = log[int(np.flatnonzero(phases == 1)[0])][2]
+    shaft, up = pose[:3, 2], pose[:3, 0]
+    side = np.cross([0.0, 0.0, 1.0], shaft)
+    roll = np.degrees(np.arcsin(np.dot(up, side / np.linalg.norm(side))))
+    assert abs(roll) < 1.0
+
+
+def test_an_unknown_approach_is_refused():
+    from dpaftg_ctrl.policies.expert.strategy import sample_strategy
+
+    with pytest.raises(ValueError, match="approach"):
+        sample_strategy(np.random.default_rng(0), approach="teleport")

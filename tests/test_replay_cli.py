@@ -273,3 +273,14 @@ def test_a_recorded_demonstration_keeps_the_grip_force_it_was_commanded_with(exp
 
     gripper = load_cell_config(SIM).grippers[0].name
     assert EpisodeStore(expert, mode="r").read("episode_000000").attrs["gripper_force"] == {gripper: GRIP_FORCE}
+
+
+def test_a_windowed_disturbance_is_recorded_and_needs_its_std(tmp_path, capsys):
+    out = tmp_path / "dart"
+    assert main(["collect", "--cell", SIM, "--shapes", "square", "--episodes-per-shape", "1", "--max-duration", "1",
+                 "--disturbance", "0.01", "--disturbance-window", "0", "0.5", "--out", str(out), "--quiet"]) == 0
+    attrs = EpisodeStore(out, mode="r").read("episode_000000").attrs
+    assert attrs["command_disturbance_std"] == 0.01 and attrs["command_disturbance_window"] == [0.0, 0.5]
+    assert main(["collect", "--cell", SIM, "--shapes", "square", "--episodes-per-shape", "1", "--max-duration", "1",
+                 "--disturbance-window", "0", "0.5", "--out", str(tmp_path / "no"), "--quiet"]) == 2
+    assert "needs --disturbance" in capsys.readouterr().err

@@ -50,3 +50,18 @@ def test_the_offset_moves_the_arm_within_a_few_std_and_depends_on_the_seed_only(
 def test_an_offset_beyond_its_bound_is_refused():
     with pytest.raises(ConfigError, match="joint_offset_std"):
         parse_cell_config(CELL % ", command_disturbance: {joint_offset_std: 0.5}")
+
+
+def test_a_window_moves_the_offset_only_inside_it_and_holds_it_after():
+    extra = ", command_disturbance: {joint_offset_std: 0.01, correlation_s: 0.3, window_s: [0.5, 1.0]}"
+    q = _hold(extra, 0, ticks=120)  # 2 s
+    before, inside, after = q[:28], q[32:58], q[66:]  # a few ticks of the arm's own lag at each edge left out
+    assert np.abs(before - q[0]).max() < 2e-3  # no offset before the window
+    assert np.abs(inside - q[0]).max() > 3e-3  # it moves inside the window
+    assert np.abs(after - after[0]).max() < 2e-3  # held after it: the arm stays where it was pushed
+    assert np.abs(after[0] - q[0]).max() > 1e-3
+
+
+def test_a_window_that_ends_before_it_starts_is_refused():
+    with pytest.raises(ConfigError, match="window_s"):
+        parse_cell_config(CELL % ", command_disturbance: {joint_offset_std: 0.01, window_s: [2.0, 1.0]}")

@@ -64,7 +64,9 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _key(attrs: dict) -> tuple:
-    return (attrs.get("shape"), attrs.get("seed"), attrs.get("command_disturbance_std"))
+    window = attrs.get("command_disturbance_window")
+    return (attrs.get("shape"), attrs.get("seed"), attrs.get("command_disturbance_std"),
+            tuple(window) if window is not None else None)
 
 
 def cmd_merge(args: argparse.Namespace) -> int:

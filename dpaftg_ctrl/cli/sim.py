@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -117,6 +118,9 @@ def cmd_collect(args: argparse.Namespace) -> int:
     from dpaftg_ctrl.runtime.session import SimSession, parse_policy_options
 
     shapes = [s.strip() for s in args.shapes.split(",") if s.strip()]
+    if args.disturbance_window and not args.disturbance:
+        print("dpaftg collect: --disturbance-window needs --disturbance (the offset's std)", file=sys.stderr)
+        return 2
     store = EpisodeStore(args.out, mode="a")
     # --resume: a (shape, seed) already recorded whole is not recorded again (an interrupted episode is left
     # incomplete in the store, and readers skip it)
@@ -126,7 +130,8 @@ def cmd_collect(args: argparse.Namespace) -> int:
     try:
         for shape in shapes:
             options = {"cameras": True, **parse_policy_options(args.option)}
-            disturbance = ({"command_disturbance": {"joint_offset_std": args.disturbance}}
+            window = list(args.disturbance_window) if args.disturbance_window else None
+            disturbance = ({"command_disturbance": {"joint_offset_std": args.disturbance, "window_s": window}}
                            if args.disturbance else None)
             session = SimSession(args.cell, "expert", shape, options, simulation=disturbance,
                                  overrides=args.overrides)
@@ -138,7 +143,8 @@ def cmd_collect(args: argparse.Namespace) -> int:
                         bar.update(1)
                         continue
                     writer = store.create_episode({"shape": shape, "seed": seed,
-                                                   "command_disturbance_std": float(args.disturbance)})
+                                                   "command_disturbance_std": float(args.disturbance),
+                                                   **({"command_disturbance_window": window} if window else {})})
                     outcome = session.run(seed, args.max_duration, recorder=writer)
                     m = episode_metrics(outcome.record)
                     writer.set_attrs(shape=shape, metrics=m, strategy=session.policy.strategy.to_dict(),
@@ -184,6 +190,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--disturbance", type=float, default=0.0, metavar="RAD",
                    help="a random joint offset on the arms while demonstrating (DART): its std per joint, rad "
                         "(simulation.command_disturbance); the recorded actions stay the expert's")
+    c.add_argument("--disturbance-window", type=float, nargs=2, metavar=("START", "STOP"),
+                   help="move the offset only in this span of episode time, s (e.g. 0 2.6: the approach); "
+                        "after it the offset is held and the expert recovers from it")
     c.add_argument("--resume", action="store_true",
                    help="record only the (shape, seed) episodes the store lacks (a restart after an interruption)")
     c.add_argument("--quiet", action="store_true")

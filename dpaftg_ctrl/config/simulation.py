@@ -7,7 +7,7 @@ evenly along its perimeter. ``bonds``, ``sheet`` and ``jitter`` are the cell's d
 
 from __future__ import annotations
 
-from pydantic import Field
+from pydantic import Field, NonNegativeFloat, model_validator
 
 from dpaftg_ctrl.config.base import PositiveFloat, StrictModel, Vec3
 
@@ -87,6 +87,17 @@ class DisturbanceConfig(StrictModel):
 
     joint_offset_std: float = Field(0.0, ge=0.0, le=0.05, description="stationary std per joint (rad); 0: off")
     correlation_s: float = Field(0.5, gt=0.0, le=10.0, description="correlation time of the process (s)")
+    window_s: tuple[NonNegativeFloat, PositiveFloat] | None = Field(
+        None, description="[start, stop) of episode time (s) in which the offset moves; before it the offset is "
+        "zero, after it held where it is (the expert then recovers from it); None: the whole episode. A learned "
+        "policy's largest errors build up in the fast free-space approach, where a disturbance this large in "
+        "contact would break the sheet")
+
+    @model_validator(mode="after")
+    def _window_ordered(self) -> DisturbanceConfig:
+        if self.window_s is not None and self.window_s[1] <= self.window_s[0]:
+            raise ValueError(f"window_s: stop ({self.window_s[1]}) must come after start ({self.window_s[0]})")
+        return self
 
 
 class SimulationConfig(StrictModel):

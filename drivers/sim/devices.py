@@ -80,6 +80,7 @@ class PybulletRobot(_WorldDevice, Robot):
         self._command_dt = 1.0 / context.cfg.rates.control_hz if context.cfg is not None else 1.0 / 60.0
         self._dist_key: tuple[int, int] | None = None
         self._dist = np.zeros(self.dof)
+        self._dist_t = 0.0  # episode time of the next command (s)
         self._dist_rng = np.random.default_rng(0)
 
     def _open(self) -> None:
@@ -109,6 +110,12 @@ class PybulletRobot(_WorldDevice, Robot):
             self._dist_rng = np.random.default_rng([key[0] & 0xFFFFFFFF, arm_index, 0xD15C])
             self._dist = np.zeros(self.dof)
             self._dist_key = key
+            self._dist_t = 0.0
+        t = self._dist_t
+        self._dist_t += self._command_dt
+        window = self.disturbance.window_s
+        if window is not None and not window[0] <= t < window[1]:
+            return qd  # outside the window the offset stays where it is (zero before it)
         a = np.exp(-self._command_dt / self.disturbance.correlation_s)
         std = self.disturbance.joint_offset_std
         before = self._dist

@@ -72,7 +72,11 @@ class CartesianController:
         return self.model.frame_rotation(fid)
 
     def velocities(self, q: np.ndarray, target_pos: np.ndarray, target_rot: np.ndarray,
-                   v_ff: np.ndarray | None = None, *, max_lin: float = 0.25) -> np.ndarray:
+                   v_ff: np.ndarray | None = None, *, max_lin: float = 0.25, w_ff: np.ndarray | None = None
+                   ) -> np.ndarray:
+        """Joint velocities driving the frame to the target pose: proportional on the position (capped at
+        ``max_lin``) and the orientation error, plus the feed-forward velocities ``v_ff`` and ``w_ff`` (world,
+        m/s and rad/s) of a moving target; the null space pulls toward the home posture."""
         pose = self.pose(q)
         err_p = target_pos - pose[:3, 3]
         v = self.k_pos * err_p
@@ -82,6 +86,8 @@ class CartesianController:
         if v_ff is not None:
             v = v + v_ff
         w = self.k_rot * pin.log3(target_rot @ pose[:3, :3].T)
+        if w_ff is not None:
+            w = w + w_ff
         jac = self.model.frame_jacobian(self.frame)
         pinv = jac.T @ np.linalg.inv(jac @ jac.T + self._damp)
         qd = pinv @ np.concatenate([v, w])

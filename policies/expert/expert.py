@@ -14,6 +14,7 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 
 from dpaftg_ctrl.config.cell import CellConfig
 from dpaftg_ctrl.policies.expert.cartesian import CartesianController, tool_rotation
@@ -49,6 +50,15 @@ CLEAR_HEIGHT = 0.05  # m above the substrate before the chisel arm swings back t
 # target there (a 3-4 cm step at the position gain's speed cap is a 0.2 s burst at 0.2 m/s: one planner window
 # out of ~15 per edge, which a 16-code skill book merged with stationary chiseling; docs/learning.md)
 GLIDE_SPEED = 0.08  # m/s mean (peak 1.5x): a long move, round a corner or across the band, takes longer
+# Strategy.approach "glide": the approach from home glides too, position and orientation along one smoothstep
+# to the point above the first edge. Pulled by the pose gains ("pull", the default), the tool turns 87 deg in
+# 0.7 s at up to 1.9 rad/s a joint, and a learned pi_motion, replaying the mean of such windows, arrived 8 deg
+# off in yaw and 4.5 deg in roll on every episode, its blade on one corner, short of the edge
+# (docs/learning.md, fifth round)
+APPROACH_SPEED = 0.2  # m/s mean
+APPROACH_TURN = 0.9  # rad/s mean
+APPROACH_HOVER = 0.02  # m above the substrate at the end of the glide, before the descent
+APPROACH_DESCENT = 1.2  # s from the hover height down to the substrate
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -131,6 +141,7 @@ class ScriptedExpert(Policy):
         self.t_flap = 0.0  # when the chisel started on its current edge
         self.retract_t = 0.0  # time left backing out of the edge just left
         self.grasp_frame: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.approach_glide: tuple[np.ndarray, np.ndarray, float] | None = None  # (start pos, start rot, s)
         self.peel_lever = 0.15
         self.next_depth = -0.006
 
@@ -317,12 +328,33 @@ class ScriptedExpert(Policy):
         attack = math.radians(s.attack_deg)
         f_up = float(force[2])
         f_norm = float(np.linalg.norm(force))
-        if self.phase == APPROACH:
+        if self.phase == APPROACH and s.approach == "pull":
             self.depth = -0.008
             self.z_off = max(0.0015, 0.02 - 0.02 * self.t_phase / 1.2) if self.t_phase > 1.0 else 0.02
             pos = self.ctl[self.chisel_arm].pose(q)[:3, 3]
             goal = _xyz(edge + heading * self.depth, surface + 0.0015)
             if self.t_phase > 2.2 and np.linalg.norm(pos - goal) < 0.004:
+                self._set_phase(CHISELING)
+                self.t_flap = self.t
+        elif self.phase == APPROACH:
+            self.depth = -0.008
+            rot = tool_rotation(heading, attack - self.pry)
+            hover = _xyz(edge + heading * self.depth, surface + APPROACH_HOVER)
+            pose = self.ctl[self.chisel_arm].pose(q)
+            if self.approach_glide is None:  # the first tick: the move's length and turn set its duration
+                turn = float(np.linalg.norm(pin.log3(rot @ pose[:3, :3].T)))
+                dist = float(np.linalg.norm(hover - pose[:3, 3]))
+                self.approach_glide = (pose[:3, 3].copy(), pose[:3, :3].copy(),
+                                       max(1.0, dist / APPROACH_SPEED, turn / APPROACH_TURN))
+            start, rot0, total = self.approach_glide
+            if self.t_phase < total:
+                target, v_ff = glide_point(start, hover, self.t_phase / total, total)
+                target_rot, w_ff = glide_rotation(rot0, rot, self.t_phase / total, total)
+                return self.ctl[self.chisel_arm].velocities(q, target, target_rot, v_ff, max_lin=0.2, w_ff=w_ff)
+            down = min(1.0, (self.t_phase - total) / APPROACH_DESCENT)
+            self.z_off = APPROACH_HOVER + (0.0015 - APPROACH_HOVER) * down
+            goal = _xyz(edge + heading * self.depth, surface + 0.0015)
+            if down >= 1.0 and np.linalg.norm(pose[:3, 3] - goal) < 0.004:
                 self._set_phase(CHISELING)
                 self.t_flap = self.t
         elif self.clear:
@@ -443,6 +475,16 @@ def glide_point(start: np.ndarray, goal: np.ndarray, progress: float,
     u = min(max(progress, 0.0), 1.0)
     span = goal - start
     return start + span * (u * u * (3.0 - 2.0 * u)), span * (6.0 * u * (1.0 - u) / duration)
+
+
+def glide_rotation(start: np.ndarray, goal: np.ndarray, progress: float,
+                   duration: float) -> tuple[np.ndarray, np.ndarray]:
+    """The orientation ``progress`` (0..1) of the way from ``start`` to ``goal`` (world <- frame rotations)
+    along the same smoothstep as ``glide_point``, about one fixed world axis, and its angular velocity (world)."""
+    u = min(max(progress, 0.0), 1.0)
+    axis_angle = pin.log3(goal @ start.T)  # world axis x angle
+    rot = pin.exp3(axis_angle * (u * u * (3.0 - 2.0 * u))) @ start
+    return rot, axis_angle * (6.0 * u * (1.0 - u) / duration)
 
 
 def _down_rotation(normal: np.ndarray, tilt: float = 0.0, near: np.ndarray | None = None) -> np.ndarray:

@@ -34,9 +34,15 @@ class Strategy:
     retreat_force: float = 24.0  # N: retreat fast above this
     contact_force: float = 3.0  # N pressed on the substrate while sliding under the edge
     flaps_to_chisel: int = 4
+    # "pull": the pose gains pull the tool from home to the first edge (fast: 87 deg in 0.7 s); "glide": one
+    # smoothstep in position and orientation (docs/learning.md, fifth round)
+    approach: str = "pull"
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+APPROACHES = ("pull", "glide")
 
 
 def sample_strategy(rng: np.random.Generator, **overrides: Any) -> Strategy:
@@ -50,4 +56,7 @@ def sample_strategy(rng: np.random.Generator, **overrides: Any) -> Strategy:
         insert_speed=float(rng.uniform(0.006, 0.010)),
         pry_deg=float(rng.uniform(6.0, 10.0)),
     )
-    return Strategy(**{**s.to_dict(), **overrides}) if overrides else s
+    out = Strategy(**{**s.to_dict(), **overrides}) if overrides else s
+    if out.approach not in APPROACHES:
+        raise ValueError(f"approach: {out.approach!r} is not one of {list(APPROACHES)}")
+    return out
