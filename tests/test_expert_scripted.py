@@ -103,7 +103,7 @@ def test_expert_approaches_and_chisels_under_the_edge():
 
 
 def test_glide_point_is_a_smoothstep_with_its_own_velocity():
-    from dpaftg_ctrl.policies.expert.expert import glide_point
+    from dpaftg_ctrl.policies.expert.glide import glide_point
 
     start, goal, duration = np.array([0.1, 0.2, 0.0]), np.array([0.1, 0.16, 0.004]), 0.6
     p0, v0 = glide_point(start, goal, 0.0, duration)
@@ -160,7 +160,7 @@ def test_the_blade_glides_between_edges():
 def test_glide_rotation_turns_about_one_axis_along_the_smoothstep():
     import pinocchio as pin
 
-    from dpaftg_ctrl.policies.expert.expert import glide_rotation
+    from dpaftg_ctrl.policies.expert.glide import glide_rotation
 
     start = pin.exp3(np.array([0.1, -0.4, 1.2]))
     goal = pin.exp3(np.array([0.0, 0.3, -0.2]))

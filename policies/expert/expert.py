@@ -18,6 +18,7 @@ import pinocchio as pin
 
 from dpaftg_ctrl.config.cell import CellConfig
 from dpaftg_ctrl.policies.expert.cartesian import CartesianController, tool_rotation
+from dpaftg_ctrl.policies.expert.glide import glide_point, glide_rotation
 from dpaftg_ctrl.policies.expert.strategy import Strategy, sample_strategy
 from dpaftg_ctrl.policy import Plan, Policy, PolicyRequirements
 from dpaftg_ctrl.robot_model import RobotModel
@@ -466,25 +467,6 @@ class ScriptedExpert(Policy):
             return ctl.velocities(q, pose[:3, 3], rot, max_lin=0.05)
         target = _xyz(pose[:3, 3][:2], min(pose[2, 3] + 0.05, surface + 0.14))
         return ctl.velocities(q, target, rot, max_lin=0.08)
-
-
-def glide_point(start: np.ndarray, goal: np.ndarray, progress: float,
-                duration: float) -> tuple[np.ndarray, np.ndarray]:
-    """The point ``progress`` (0..1) of a smoothstep from ``start`` to ``goal`` taking ``duration`` s, and its
-    velocity (the feed-forward): zero speed at both ends, 1.5x the mean speed in the middle."""
-    u = min(max(progress, 0.0), 1.0)
-    span = goal - start
-    return start + span * (u * u * (3.0 - 2.0 * u)), span * (6.0 * u * (1.0 - u) / duration)
-
-
-def glide_rotation(start: np.ndarray, goal: np.ndarray, progress: float,
-                   duration: float) -> tuple[np.ndarray, np.ndarray]:
-    """The orientation ``progress`` (0..1) of the way from ``start`` to ``goal`` (world <- frame rotations)
-    along the same smoothstep as ``glide_point``, about one fixed world axis, and its angular velocity (world)."""
-    u = min(max(progress, 0.0), 1.0)
-    axis_angle = pin.log3(goal @ start.T)  # world axis x angle
-    rot = pin.exp3(axis_angle * (u * u * (3.0 - 2.0 * u))) @ start
-    return rot, axis_angle * (6.0 * u * (1.0 - u) / duration)
 
 
 def _down_rotation(normal: np.ndarray, tilt: float = 0.0, near: np.ndarray | None = None) -> np.ndarray:
