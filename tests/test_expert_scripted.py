@@ -121,29 +121,38 @@ def test_glide_point_is_a_smoothstep_with_its_own_velocity():
     np.testing.assert_allclose(glide_point(start, goal, 1.7, duration)[0], goal)  # clamped past the end
 
 
-def test_the_blade_glides_between_edges():
-    """Between two edges the chisel tip moves on a smooth path at a bounded speed over the whole move (not a
-    0.2 s jump at the position gain's cap), so the skill spans several planner windows."""
+def _logged_run(options: dict, seed: int, duration: float, record) -> list:
+    """One expert episode on the square; ``record(expert, action, obs)`` is kept for every tick. It must not
+    abort."""
     from dpaftg_ctrl.runtime.session import SimSession
 
-    session = SimSession(CELL, "expert", "square")
+    session = SimSession(CELL, "expert", "square", options)
     expert = session.policy
     act = expert.act
-    log: list[tuple[bool, np.ndarray]] = []
+    log: list = []
 
     def logged(plan, obs):
         out = act(plan, obs)
-        q = obs.joints[expert.chisel_arm].q
-        log.append((expert.moving > 0 and expert.retract_t <= 0,
-                    expert.ctl[expert.chisel_arm].pose(q)[:3, 3].copy()))
+        log.append(record(expert, out, obs))
         return out
 
     expert.act = logged
     try:
-        out = session.run(seed=1, max_duration=9.0)
+        out = session.run(seed=seed, max_duration=duration)
     finally:
         session.close()
     assert not out.result.aborted
+    return log
+
+
+def test_the_blade_glides_between_edges():
+    """Between two edges the chisel tip moves on a smooth path at a bounded speed over the whole move (not a
+    0.2 s jump at the position gain's cap), so the skill spans several planner windows."""
+    def record(expert, out, obs):
+        q = obs.joints[expert.chisel_arm].q
+        return (expert.moving > 0 and expert.retract_t <= 0, expert.ctl[expert.chisel_arm].pose(q)[:3, 3].copy())
+
+    log = _logged_run({}, 1, 9.0, record)
     gliding = np.array([g for g, _ in log])
     tip = np.array([p for _, p in log])
     speed = np.linalg.norm(np.diff(tip, axis=0), axis=1) * 60.0
@@ -185,26 +194,11 @@ def test_the_glide_approach_reaches_the_first_edge_at_bounded_joint_rates(approa
     """With ``approach: glide`` the chisel turns and travels from home to its first edge along one smooth move
     at bounded joint rates, where the default ``pull`` (the pose gains alone) peaks near 1.9 rad/s a joint; both
     arrive with the blade level, no roll about the shaft."""
-    from dpaftg_ctrl.runtime.session import SimSession
-
-    session = SimSession(CELL, "expert", "square", {"approach": approach})
-    expert = session.policy
-    act = expert.act
-    log: list[tuple[int, np.ndarray, np.ndarray]] = []
-
-    def logged(plan, obs):
-        out = act(plan, obs)
+    def record(expert, out, obs):
         q = obs.joints[expert.chisel_arm].q
-        log.append((expert.phase, out.joint_velocities[expert.chisel_arm].copy(),
-                    expert.ctl[expert.chisel_arm].pose(q)))
-        return out
+        return (expert.phase, out.joint_velocities[expert.chisel_arm].copy(), expert.ctl[expert.chisel_arm].pose(q))
 
-    expert.act = logged
-    try:
-        out = session.run(seed=2, max_duration=5.0)
-    finally:
-        session.close()
-    assert not out.result.aborted
+    log = _logged_run({"approach": approach}, 2, 5.0, record)
     phases = np.array([p for p, _, _ in log])
     approaching = phases == 0
     assert approaching.any() and (phases == 1).any()  # it reached the edge and began chiseling

@@ -21,12 +21,11 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from oracle_skills import CELL, demonstration_codes
+from oracle_skills import CELL, demonstration_codes, oracle_plan
 
 from dpaftg_ctrl.config import load_cell_config
 from dpaftg_ctrl.policies.data.episodes import load_episodes
 from dpaftg_ctrl.policies.expert.expert import ScriptedExpert
-from dpaftg_ctrl.policy import Plan
 from dpaftg_ctrl.policy_registry import load_policy
 from dpaftg_ctrl.runtime.session import SimSession
 
@@ -45,18 +44,8 @@ def closed_loop_pose(cell: str, checkpoint: str, data: str, index: int, at: floa
     """The chisel tip pose at ``at`` s of a run of the episode's shape and seed (oracle codes or the planner)."""
     policy = load_policy(checkpoint, load_cell_config(cell))
     attrs, codes = demonstration_codes(policy, data, index)
-    lead, hz = policy.cfg.planner.lead_steps, float(attrs.get("control_hz", 60.0))
-    own_plan, t0 = policy.plan, []
-
-    def plan(slow_obs: Any) -> Plan:
-        if not t0:
-            t0.append(slow_obs.stamp)
-        if not oracle:
-            return own_plan(slow_obs)
-        k = int(codes[min(max(round((slow_obs.stamp - t0[0]) * hz) + lead, 0), len(codes) - 1)])
-        return Plan(slow_obs.stamp, policy._codebook[k].copy(), {"skill": k, "sampler": "oracle"})
-
-    policy.plan = plan  # type: ignore[method-assign]
+    if oracle:
+        policy.plan = oracle_plan(policy, codes, float(attrs.get("control_hz", 60.0)))  # type: ignore[method-assign]
     fk = ScriptedExpert(load_cell_config(cell))
     session = SimSession(cell, policy, attrs["shape"], planner_latency=planner_latency)
     poses: list[tuple[float, np.ndarray]] = []

@@ -51,33 +51,38 @@ def demonstration_codes(policy: Any, data: str, index: int) -> tuple[dict[str, A
     return attrs, ids[:, 0].numpy()
 
 
+def oracle_plan(policy: Any, codes: np.ndarray, hz: float, *, use_planner: bool = False,
+                log: list[tuple[float, int, int]] | None = None) -> Any:
+    """A ``plan`` for ``policy`` publishing, by time since its first call, the demonstration's code of the window
+    ``lead_steps`` ahead (or, with ``use_planner``, the policy's own plan); ``log`` gets (t, oracle, published)."""
+    codebook = policy._codebook
+    own_plan = policy.plan
+    lead = policy.cfg.planner.lead_steps
+    t0: list[float] = []
+
+    def plan(slow_obs: Any) -> Plan:
+        if not t0:
+            t0.append(slow_obs.stamp)
+        step = round((slow_obs.stamp - t0[0]) * hz) + lead
+        k = int(codes[min(max(step, 0), len(codes) - 1)])
+        if use_planner:
+            p = own_plan(slow_obs)
+            if log is not None:
+                log.append((slow_obs.stamp - t0[0], k, int(p.info.get("skill", -1))))
+            return p
+        if log is not None:
+            log.append((slow_obs.stamp - t0[0], k, k))
+        return Plan(slow_obs.stamp, codebook[k].copy(), {"skill": k, "sampler": "oracle"})
+    return plan
+
+
 def run(cell: str, policy_path: str, data: str, index: int, *, use_planner: bool, max_duration: float,
         planner_latency: float) -> dict[str, Any]:
     policy = load_policy(policy_path, load_cell_config(cell))
     attrs, codes = demonstration_codes(policy, data, index)
-    lead = policy.cfg.planner.lead_steps
-    hz = float(attrs.get("control_hz", 60.0))
-    codebook = policy._codebook
-    own_plan = policy.plan
     log: list[tuple[float, int, int]] = []  # (t, oracle code, published code)
-    t0: list[float] = []
-
-    def oracle_code(stamp: float) -> int:
-        if not t0:
-            t0.append(stamp)
-        step = round((stamp - t0[0]) * hz) + lead
-        return int(codes[min(max(step, 0), len(codes) - 1)])
-
-    def plan(slow_obs: Any) -> Plan:
-        k = oracle_code(slow_obs.stamp)
-        if use_planner:
-            p = own_plan(slow_obs)
-            log.append((slow_obs.stamp - t0[0], k, int(p.info.get("skill", -1))))
-            return p
-        log.append((slow_obs.stamp - t0[0], k, k))
-        return Plan(slow_obs.stamp, codebook[k].copy(), {"skill": k, "sampler": "oracle"})
-
-    policy.plan = plan  # type: ignore[method-assign]
+    policy.plan = oracle_plan(policy, codes, float(attrs.get("control_hz", 60.0)),  # type: ignore[method-assign]
+                              use_planner=use_planner, log=log)
     session = SimSession(cell, policy, attrs["shape"], planner_latency=planner_latency)
     try:
         out = session.run(int(attrs["seed"]), max_duration)

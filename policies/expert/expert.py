@@ -329,33 +329,21 @@ class ScriptedExpert(Policy):
         attack = math.radians(s.attack_deg)
         f_up = float(force[2])
         f_norm = float(np.linalg.norm(force))
-        if self.phase == APPROACH and s.approach == "pull":
+        if self.phase == APPROACH:
             self.depth = -0.008
-            self.z_off = max(0.0015, 0.02 - 0.02 * self.t_phase / 1.2) if self.t_phase > 1.0 else 0.02
-            pos = self.ctl[self.chisel_arm].pose(q)[:3, 3]
-            goal = _xyz(edge + heading * self.depth, surface + 0.0015)
-            if self.t_phase > 2.2 and np.linalg.norm(pos - goal) < 0.004:
-                self._set_phase(CHISELING)
-                self.t_flap = self.t
-        elif self.phase == APPROACH:
-            self.depth = -0.008
-            rot = tool_rotation(heading, attack - self.pry)
-            hover = _xyz(edge + heading * self.depth, surface + APPROACH_HOVER)
             pose = self.ctl[self.chisel_arm].pose(q)
-            if self.approach_glide is None:  # the first tick: the move's length and turn set its duration
-                turn = float(np.linalg.norm(pin.log3(rot @ pose[:3, :3].T)))
-                dist = float(np.linalg.norm(hover - pose[:3, 3]))
-                self.approach_glide = (pose[:3, 3].copy(), pose[:3, :3].copy(),
-                                       max(1.0, dist / APPROACH_SPEED, turn / APPROACH_TURN))
-            start, rot0, total = self.approach_glide
-            if self.t_phase < total:
-                target, v_ff = glide_point(start, hover, self.t_phase / total, total)
-                target_rot, w_ff = glide_rotation(rot0, rot, self.t_phase / total, total)
-                return self.ctl[self.chisel_arm].velocities(q, target, target_rot, v_ff, max_lin=0.2, w_ff=w_ff)
-            down = min(1.0, (self.t_phase - total) / APPROACH_DESCENT)
-            self.z_off = APPROACH_HOVER + (0.0015 - APPROACH_HOVER) * down
+            if s.approach == "glide":
+                qd = self._approach_glide(q, pose, edge + heading * self.depth, surface,
+                                          tool_rotation(heading, attack - self.pry))
+                if qd is not None:
+                    return qd
+                assert self.approach_glide is not None
+                settled = self.t_phase - self.approach_glide[2] >= APPROACH_DESCENT  # the descent is done
+            else:  # pulled by the pose gains: hover, then descend from 1 s on
+                self.z_off = max(0.0015, 0.02 - 0.02 * self.t_phase / 1.2) if self.t_phase > 1.0 else 0.02
+                settled = self.t_phase > 2.2
             goal = _xyz(edge + heading * self.depth, surface + 0.0015)
-            if down >= 1.0 and np.linalg.norm(pose[:3, 3] - goal) < 0.004:
+            if settled and np.linalg.norm(pose[:3, 3] - goal) < 0.004:
                 self._set_phase(CHISELING)
                 self.t_flap = self.t
         elif self.clear:
@@ -407,6 +395,25 @@ class ScriptedExpert(Policy):
         v_ff = _xyz(heading * (2 * math.pi * s.osc_hz * s.osc_amp * math.cos(2 * math.pi * s.osc_hz * self.t)),
                     0.0) if osc else None
         return self.ctl[self.chisel_arm].velocities(q, target, rot, v_ff, max_lin=0.2)
+
+    def _approach_glide(self, q: np.ndarray, pose: np.ndarray, above: np.ndarray, surface: float,
+                        rot: np.ndarray) -> np.ndarray | None:
+        """Strategy.approach "glide": the chisel's velocities along the glide from home to the point above the
+        first edge; once it is over, None, with ``z_off`` set on the descent from there to the substrate."""
+        hover = _xyz(above, surface + APPROACH_HOVER)
+        if self.approach_glide is None:  # the first tick: the move's length and turn set its duration
+            turn = float(np.linalg.norm(pin.log3(rot @ pose[:3, :3].T)))
+            dist = float(np.linalg.norm(hover - pose[:3, 3]))
+            self.approach_glide = (pose[:3, 3].copy(), pose[:3, :3].copy(),
+                                   max(1.0, dist / APPROACH_SPEED, turn / APPROACH_TURN))
+        start, rot0, total = self.approach_glide
+        if self.t_phase < total:
+            target, v_ff = glide_point(start, hover, self.t_phase / total, total)
+            target_rot, w_ff = glide_rotation(rot0, rot, self.t_phase / total, total)
+            return self.ctl[self.chisel_arm].velocities(q, target, target_rot, v_ff, max_lin=0.2, w_ff=w_ff)
+        down = min(1.0, (self.t_phase - total) / APPROACH_DESCENT)
+        self.z_off = APPROACH_HOVER + (0.0015 - APPROACH_HOVER) * down
+        return None
 
     def _gripper(self, q: np.ndarray, obs: FastObservation) -> np.ndarray:
         ctl = self.ctl[self.gripper_arm]

@@ -15,6 +15,7 @@ import numpy as np
 __all__ = ["PRIMITIVES", "Strategy", "sample_strategy"]
 
 PRIMITIVES = ("oscillate_forward", "lever_pry")
+APPROACHES = ("pull", "glide")
 
 
 @dataclass(frozen=True)
@@ -38,11 +39,12 @@ class Strategy:
     # smoothstep in position and orientation (docs/learning.md, fifth round)
     approach: str = "pull"
 
+    def __post_init__(self) -> None:
+        if self.approach not in APPROACHES:
+            raise ValueError(f"approach: {self.approach!r} is not one of {list(APPROACHES)}")
+
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
-
-
-APPROACHES = ("pull", "glide")
 
 
 def sample_strategy(rng: np.random.Generator, **overrides: Any) -> Strategy:
@@ -56,7 +58,4 @@ def sample_strategy(rng: np.random.Generator, **overrides: Any) -> Strategy:
         insert_speed=float(rng.uniform(0.006, 0.010)),
         pry_deg=float(rng.uniform(6.0, 10.0)),
     )
-    out = Strategy(**{**s.to_dict(), **overrides}) if overrides else s
-    if out.approach not in APPROACHES:
-        raise ValueError(f"approach: {out.approach!r} is not one of {list(APPROACHES)}")
-    return out
+    return Strategy(**{**s.to_dict(), **overrides}) if overrides else s
