@@ -216,3 +216,31 @@ def test_an_unknown_approach_is_refused():
 
     with pytest.raises(ValueError, match="approach"):
         sample_strategy(np.random.default_rng(0), approach="teleport")
+
+
+@pytest.mark.parametrize("entry_speed", [None, 0.025])
+def test_the_entry_under_the_edge_runs_at_its_own_speed(entry_speed):
+    """``entry_speed`` sets the advance from outside the edge into the stroke band (0.6 of ``insert_depth``);
+    in the band the blade goes on at ``insert_speed``. None (the default) enters at ``insert_speed``."""
+    def record(expert, out, obs):
+        return expert.phase, expert.flap, expert.depth, expert.strategy
+
+    options = {"approach": "glide"} if entry_speed is None else {"approach": "glide", "entry_speed": entry_speed}
+    log = _logged_run(options, 2, 6.0, record)
+    strategy = log[0][3]
+    chiseling = [(f, d) for p, f, d, _ in log if p == 1]
+    first = chiseling[0][0]
+    depth = np.array([d for f, d in chiseling if f == first])  # the first edge, until the blade moves on
+    steps = np.diff(depth) * 60.0
+    entering = depth[:-1] < 0.6 * strategy.insert_depth
+    assert entering.sum() > 30
+    assert steps[entering].max() == pytest.approx(entry_speed or strategy.insert_speed, rel=1e-6)
+    if (~entering).any():
+        assert steps[~entering].max() <= strategy.insert_speed * (1 + 1e-6)
+
+
+def test_an_entry_speed_out_of_range_is_refused():
+    from dpaftg_ctrl.policies.expert.strategy import Strategy
+
+    with pytest.raises(ValueError, match="entry_speed"):
+        Strategy(entry_speed=0.0)

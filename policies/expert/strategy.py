@@ -27,6 +27,10 @@ class Strategy:
     osc_hz: float = 12.0
     osc_amp: float = 0.0008  # m along the heading (12 Hz at 1 mm is ~6 m/s^2: within the shield's limits)
     insert_speed: float = 0.008  # m/s
+    # m/s of the advance from outside the edge into the stroke band (depth < 0.6 insert_depth); None: insert_speed.
+    # At 8 mm/s the entry is 1.6 mm per 0.2 s skill window under a 12 Hz stroke of 60 mm/s peak: a codebook
+    # of 16 learned no code for it (docs/learning.md, sixth round)
+    entry_speed: float | None = None
     insert_depth: float = 0.012  # m under the edge
     pry_deg: float = 8.0
     switch_prob: float = 0.25
@@ -42,6 +46,8 @@ class Strategy:
     def __post_init__(self) -> None:
         if self.approach not in APPROACHES:
             raise ValueError(f"approach: {self.approach!r} is not one of {list(APPROACHES)}")
+        if self.entry_speed is not None and not 0.0 < self.entry_speed <= 0.1:
+            raise ValueError(f"entry_speed: {self.entry_speed!r} m/s is not in (0, 0.1]")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
