@@ -39,9 +39,25 @@ def tool_angles(pose: np.ndarray) -> tuple[float, float, float]:
             math.degrees(math.asin(float(np.clip(np.dot(up, side), -1.0, 1.0)))))
 
 
+def inside_outline(tip_xy: np.ndarray, polygon: np.ndarray) -> float:
+    """Signed distance (m) of a point from a polygon's outline: positive inside (over the sheet), negative
+    outside (on the substrate)."""
+    poly = np.asarray(polygon, dtype=np.float64)[:, :2]
+    a, b = poly, np.roll(poly, -1, axis=0)
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", tip_xy - a, ab) / np.einsum("ij,ij->i", ab, ab), 0.0, 1.0)
+    dist = float(np.min(np.linalg.norm(a + t[:, None] * ab - tip_xy, axis=1)))
+    crossings = 0  # even-odd rule
+    for (x0, y0), (x1, y1) in zip(a, b, strict=True):
+        if (y0 > tip_xy[1]) != (y1 > tip_xy[1]) and tip_xy[0] < x0 + (tip_xy[1] - y0) * (x1 - x0) / (y1 - y0):
+            crossings += 1
+    return dist if crossings % 2 else -dist
+
+
 def closed_loop_pose(cell: str, checkpoint: str, data: str, index: int, at: float, *, oracle: bool,
-                     planner_latency: float) -> np.ndarray:
-    """The chisel tip pose at ``at`` s of a run of the episode's shape and seed (oracle codes or the planner)."""
+                     planner_latency: float) -> tuple[np.ndarray, np.ndarray]:
+    """The chisel tip pose at ``at`` s of a run of the episode's shape and seed (oracle codes or the planner),
+    and the sheet's outline then (world frame, privileged: for diagnosis)."""
     policy = load_policy(checkpoint, load_cell_config(cell))
     attrs, codes = demonstration_codes(policy, data, index)
     if oracle:
@@ -66,9 +82,10 @@ def closed_loop_pose(cell: str, checkpoint: str, data: str, index: int, at: floa
     session.trace = trace  # type: ignore[method-assign]
     try:
         session.run(int(attrs["seed"]), at + 0.05)
+        polygon = np.asarray(session.cell.task_context()["polygon"], dtype=np.float64)
     finally:
         session.close()
-    return min(poses, key=lambda p: abs(p[0] - at))[1]
+    return min(poses, key=lambda p: abs(p[0] - at))[1], polygon
 
 
 def main() -> int:
@@ -91,15 +108,19 @@ def main() -> int:
             return 2
         ep = episodes[index]
         step = min(round(args.at * 60.0), len(ep) - 1)
-        rows = [("demonstration", fk.ctl[fk.chisel_arm].pose(ep.q[step, first:first + dof]))]
+        rows = []
         for label, oracle in (("oracle codes", True), ("planner", False)):
-            rows.append((label, closed_loop_pose(args.cell, args.policy, args.data, index, args.at, oracle=oracle,
-                                                 planner_latency=args.planner_latency)))
+            pose, polygon = closed_loop_pose(args.cell, args.policy, args.data, index, args.at, oracle=oracle,
+                                             planner_latency=args.planner_latency)
+            rows.append((label, pose))
+        # the same seed draws the same sheet: the demonstration's outline is the runs'
+        rows.insert(0, ("demonstration", fk.ctl[fk.chisel_arm].pose(ep.q[step, first:first + dof])))
         for label, pose in rows:
             pitch, yaw, roll = tool_angles(pose)
             tip = np.round(pose[:3, 3] * 1000.0, 1)
-            print(f"episode {index} {label:14s} t {args.at:.2f} s: tip {tip} mm, pitch {pitch:5.1f}, "
-                  f"yaw {yaw:6.1f}, roll {roll:5.1f} deg")
+            inside = 1000.0 * inside_outline(pose[:2, 3], polygon)
+            print(f"episode {index} {label:14s} t {args.at:.2f} s: tip {tip} mm ({inside:+5.1f} mm inside the "
+                  f"sheet's outline), pitch {pitch:5.1f}, yaw {yaw:6.1f}, roll {roll:5.1f} deg")
     return 0
 
 
