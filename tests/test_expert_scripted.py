@@ -244,3 +244,26 @@ def test_an_entry_speed_out_of_range_is_refused():
 
     with pytest.raises(ValueError, match="entry_speed"):
         Strategy(entry_speed=0.0)
+
+
+@pytest.mark.parametrize("standoff", [0.008, 0.02])
+def test_the_approach_lands_at_the_standoff_outside_the_first_edge(standoff):
+    """The chisel starts chiseling ``standoff`` outside its first edge and enters from there, in contact."""
+    def record(expert, out, obs):
+        return expert.phase, expert.flap, expert.depth
+
+    log = _logged_run({"approach": "glide", "entry_speed": 0.025, "standoff": standoff}, 2, 5.0, record)
+    chiseling = [(f, d) for p, f, d in log if p == 1]
+    assert chiseling, "the approach never handed over to chiseling"
+    first = chiseling[0][0]
+    depth = np.array([d for f, d in chiseling if f == first])
+    assert depth[0] == pytest.approx(-standoff, abs=0.025 / 60 + 1e-9)
+    assert depth.max() > 0.0  # and goes under the edge
+
+
+@pytest.mark.parametrize("standoff", [0.0, 0.002, 0.05])
+def test_a_standoff_out_of_range_is_refused(standoff):
+    from dpaftg_ctrl.policies.expert.strategy import Strategy
+
+    with pytest.raises(ValueError, match="standoff"):
+        Strategy(standoff=standoff)

@@ -330,7 +330,7 @@ class ScriptedExpert(Policy):
         f_up = float(force[2])
         f_norm = float(np.linalg.norm(force))
         if self.phase == APPROACH:
-            self.depth = -0.008
+            self.depth = -s.standoff
             pose = self.ctl[self.chisel_arm].pose(q)
             if s.approach == "glide":
                 qd = self._approach_glide(q, pose, edge + heading * self.depth, surface,

@@ -32,6 +32,10 @@ class Strategy:
     # of 16 learned no code for it (docs/learning.md, sixth round)
     entry_speed: float | None = None
     insert_depth: float = 0.012  # m under the edge
+    # m outside the first edge where the approach lands, before the entry. A learned approach lands at one pose
+    # whatever the sheet's draw (+-10 mm, +-0.08 rad): 8 mm puts it over the sheet on about half of the episodes
+    # (docs/learning.md, sixth round); a wider standoff leaves the edge to be met by the entry, in contact
+    standoff: float = 0.008
     pry_deg: float = 8.0
     switch_prob: float = 0.25
     force_reaction: bool = True
@@ -48,6 +52,8 @@ class Strategy:
             raise ValueError(f"approach: {self.approach!r} is not one of {list(APPROACHES)}")
         if self.entry_speed is not None and not 0.0 < self.entry_speed <= 0.1:
             raise ValueError(f"entry_speed: {self.entry_speed!r} m/s is not in (0, 0.1]")
+        if not 0.004 <= self.standoff <= 0.04:
+            raise ValueError(f"standoff: {self.standoff!r} m is not in [0.004, 0.04]")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
