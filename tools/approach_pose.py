@@ -108,13 +108,12 @@ def main() -> int:
             return 2
         ep = episodes[index]
         step = min(round(args.at * 60.0), len(ep) - 1)
-        rows = []
+        rows = [("demonstration", fk.ctl[fk.chisel_arm].pose(ep.q[step, first:first + dof]))]
         for label, oracle in (("oracle codes", True), ("planner", False)):
+            # the same seed draws the same sheet: the runs' outline is the demonstration's too
             pose, polygon = closed_loop_pose(args.cell, args.policy, args.data, index, args.at, oracle=oracle,
                                              planner_latency=args.planner_latency)
             rows.append((label, pose))
-        # the same seed draws the same sheet: the demonstration's outline is the runs'
-        rows.insert(0, ("demonstration", fk.ctl[fk.chisel_arm].pose(ep.q[step, first:first + dof])))
         for label, pose in rows:
             pitch, yaw, roll = tool_angles(pose)
             tip = np.round(pose[:3, 3] * 1000.0, 1)

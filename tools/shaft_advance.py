@@ -44,8 +44,10 @@ def window_advances(cell_path: str, policy_path: str, data: str, shape: str, *, 
     arm = cfg.force_sensors[0].robot  # the chisel arm carries the F/T sensor
     rc = next(r for r in cfg.robots if r.name == arm)
     model = RobotModel(rc.base_pose.matrix(), rc.model)
-    dof = {r.name: RobotModel(r.base_pose.matrix(), r.model).dof for r in cfg.robots}
-    _, episodes = load_episodes(data, with_images=False)
+    spec, episodes = load_episodes(data, with_images=False)
+    order = list(spec.robot_order)
+    col = sum(spec.dofs[:order.index(arm)])
+    dofs = slice(col, col + model.dof)
     group = zarr.open_group(data, mode="r")
     out: dict[str, list[float]] = {n: [] for n in ["expert", *nets]}
     for name, episode in zip(sorted(group.group_keys()), episodes, strict=True):
@@ -53,9 +55,6 @@ def window_advances(cell_path: str, policy_path: str, data: str, shape: str, *, 
         if attrs.get("shape") != shape or not attrs.get("metrics", {}).get("success"):
             continue
         chiseling = list(attrs["phase_names"]).index("chiseling")
-        order = list(attrs["robot_order"])
-        col = sum(dof[o] for o in order[:order.index(arm)])
-        dofs = slice(col, col + model.dof)
         preds = {n: predicted_actions(policy, norms, episode, n)[:, dofs] for n in nets}
         rows = len(preds[nets[0]])
         phases = np.asarray(group[name]["control/phase"][:rows])

@@ -362,8 +362,8 @@ class ScriptedExpert(Policy):
             # regulate the press on the substrate (admittance on the measured vertical force)
             self.z_off -= self.dt * 0.002 * (s.contact_force - f_up) if s.force_reaction else 0.0005 * self.dt
             self.z_off = float(np.clip(self.z_off, -0.0008, 0.006))
-            entering = s.entry_speed is not None and self.depth < 0.6 * s.insert_depth
-            advance = s.entry_speed if entering and s.entry_speed is not None else s.insert_speed
+            entered = s.entry_speed is None or self.depth >= 0.6 * s.insert_depth  # in the stroke band
+            advance = s.insert_speed if entered else s.entry_speed
             if s.force_reaction and f_norm > s.back_off_force:
                 advance = -0.5 * s.insert_speed * (f_norm - s.back_off_force) / 4.0
                 if f_norm > s.retreat_force:  # a spike: pull out fast, and up once the gripper is peeling
