@@ -209,7 +209,10 @@ def test_keys_start_and_stop_and_a_kill_leaves_a_readable_store(cell, tmp_path):
         key()
         _wait(lambda: any("episode_000001: recording" in ln for ln in lines), what="recording 1")
         # killed once the second episode's F/T rows reached the disk (flushed every 0.5 s)
-        _wait((store / "episode_000001" / "wrench" / "chisel_ft" / "t" / "zarr.json").is_file, what="the flush")
+        ep1 = store / "episode_000001"
+        _wait(lambda: all((ep1 / stream / column / "zarr.json").is_file() for stream, column in (
+            ("wrench/chisel_ft", "t"), ("joints/chisel_arm", "t"), ("joints/chisel_arm", "device_t"))),
+            what="the flush")  # every column read below (each is written on its own; a loaded host lags)
         time.sleep(0.6)
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(10)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import gc
+import itertools
 import json
 import sys
 import tempfile
@@ -48,16 +49,22 @@ def _episode(store_path: str, which: str) -> Any:
     return store.read(name)
 
 
+_LOOPBACK_HOSTS = itertools.cycle(range(2, 255))
+
+
 def emulate_fri_process(config: Any, stack: contextlib.ExitStack, workdir: Path) -> Any:
     """The FRI controller emulator for one arm in a process of its own (as the controller is its own machine:
-    a collection pause of this process must not stall the arm's datagrams), started at ``initial_q``."""
+    a collection pause of this process must not stall the arm's datagrams), started at ``initial_q``; each on a
+    loopback address of its own (127.0.0.N), as a cell file refuses two arms behind one controller."""
     import subprocess
 
     from dpaftg_ctrl.net import free_udp_port
 
     port = free_udp_port()
+    host = f"127.0.0.{next(_LOOPBACK_HOSTS)}"
     argv = [sys.executable, "-m", "dpaftg_ctrl.drivers.fri.emulator_cli", "--client-port", str(port), "--version",
-            config.fri_version, "--period-ms", str(config.send_period_ms), "--stage-cycles", "3"]
+            config.fri_version, "--period-ms", str(config.send_period_ms), "--stage-cycles", "3",
+            "--bind-host", host]
     if config.initial_q is not None:  # "--initial-q=...": the first value may start with "-"
         argv.append("--initial-q=" + ",".join(repr(float(v)) for v in config.initial_q))
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
@@ -74,7 +81,7 @@ def emulate_fri_process(config: Any, stack: contextlib.ExitStack, workdir: Path)
     line = proc.stdout.readline() if proc.stdout is not None else ""
     if "emulator on" not in line:
         raise RuntimeError(f"the FRI emulator for {config.name} did not start (exit code {proc.poll()})")
-    return config.model_copy(update={"bind_host": "127.0.0.1", "port": port, "controller_host": "127.0.0.1"})
+    return config.model_copy(update={"bind_host": "127.0.0.1", "port": port, "controller_host": host})
 
 
 def _with_start(cfg: Any, commands: Any) -> Any:
@@ -96,13 +103,13 @@ def _run_cell(cfg: Any, commands: Any, mode: str, seed: int, speed: float) -> An
     """Replay on a built cell (simulated: lockstep; else thread mode). Returns the report."""
     import numpy as np
 
-    from dpaftg_ctrl.cell import Cell
+    from dpaftg_ctrl.cell import KINDS, Cell
     from dpaftg_ctrl.runtime.replay import ReplayPolicy, ShieldProbe, tracking_error
     from dpaftg_ctrl.runtime.shield import default_shield
 
     policy = ReplayPolicy(commands, cfg.rates.control_hz, speed)
     flt, mon = default_shield(cfg)
-    probe = ShieldProbe(flt, commands.robots)
+    probe = ShieldProbe(flt, commands.robots, 1.0 / cfg.rates.control_hz)
     path: list[tuple[float, Any]] = []
 
     def on_tick(info: Any) -> bool:
@@ -112,7 +119,10 @@ def _run_cell(cfg: Any, commands: Any, mode: str, seed: int, speed: float) -> An
         return policy.finished
 
     duration = commands.duration / speed + 2.0 / cfg.rates.control_hz
-    cell = Cell.from_config(cfg)
+    # the replay is open loop and plans nothing: a real cell's cameras are neither needed nor opened (a camera
+    # pipeline's start and stop are the slowest and least reliable part of opening a cell)
+    kinds = KINDS if cfg.is_simulated else tuple(k for k in KINDS if k != "camera")
+    cell = Cell.from_config(cfg, kinds=kinds)
     with cell, contextlib.ExitStack() as stack:
         if not cfg.is_simulated:
             # the runner collects and freezes the heap right before its first tick: a full collection here
@@ -142,6 +152,8 @@ def _run_cell(cfg: Any, commands: Any, mode: str, seed: int, speed: float) -> An
         events[key] = events.get(key, 0) + 1
     rep.events = events
     rep.tracking_max_rad = tracking_error(commands, path)
+    if path:
+        rep.travel_rad = float(np.abs(np.stack([q for _, q in path]) - path[0][1]).max())
     return rep
 
 

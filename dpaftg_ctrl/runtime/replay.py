@@ -2,8 +2,9 @@
 
 :class:`ReplayPolicy` plays an episode's nominal joint-velocity commands (its ``control/action`` rows, what the
 policy or the demonstration asked for, before any filter) and gripper widths open loop, tick by tick; at a
-``speed_scale`` s < 1 the same path is played slower (episode time advances s * dt a tick, the velocities are
-scaled by s). :class:`ShieldProbe` wraps the cell's safety filter and keeps, for every tick, how far the
+``speed_scale`` s < 1 the same path is played slower (episode time advances s * dt a control period, the
+velocities are scaled by s; a period the loop missed is skipped, not played late). :class:`ShieldProbe` wraps
+the cell's safety filter and keeps, for every tick, how far the
 filtered command is from the nominal one and which limits were active. :func:`kinematic_replay` runs the
 filter alone on a joint state integrated from its own commands (no devices: the check a real cell gets before
 ``--hardware``); the runners (lockstep on a simulated cell, thread mode on the emulators or the hardware) are
@@ -75,7 +76,8 @@ class ReplayPolicy(Policy):
         self.c = commands
         self.dt = 1.0 / control_hz
         self.s = float(speed_scale)
-        self.k = 0
+        self.k = 0  # the next tick to play
+        self._t0: float | None = None  # the first tick's stamp
 
     @property
     def requirements(self) -> PolicyRequirements:
@@ -91,6 +93,7 @@ class ReplayPolicy(Policy):
 
     def reset(self, seed: int | None = None) -> None:
         self.k = 0
+        self._t0 = None
 
     def plan(self, slow_obs: SlowObservation) -> Plan:
         return Plan.empty(slow_obs.stamp)
@@ -104,6 +107,13 @@ class ReplayPolicy(Policy):
         return self.s * c.action[max(i, 0)], c.gripper_width[max(i, 0)]
 
     def act(self, plan: Plan | None, fast_obs: FastObservation) -> Action:
+        # The tick follows the cell's clock: after a late loop (control periods with no tick, while each arm's
+        # integrator held the last command) it plays the row of its own time. Counting ticks instead would
+        # replay the held periods again and the arms would run ahead of the recording by the held motion.
+        # Rounded to whole periods, so a tick's jitter never repeats or skips a row.
+        if self._t0 is None:
+            self._t0 = float(fast_obs.stamp) - self.k * self.dt
+        self.k = max(self.k, round((float(fast_obs.stamp) - self._t0) / self.dt))
         cmd, width = self.row(self.episode_time)
         self.k += 1
         return Action(self.c.split(cmd), {g: GripperCommand(float(w)) for g, w in zip(self.c.grippers, width,
@@ -125,6 +135,9 @@ class ReplayReport:
     aborted: bool = False
     abort_reason: str = ""
     tracking_max_rad: float | None = None  # replayed joints against the recording's, at the same episode time
+    travel_rad: float | None = None  # the largest joint travel of the replayed path from its first posture
+    skipped_ticks: int = 0  # control periods the clock passed with no tick (a late loop; 0 in lockstep)
+    longest_gap_s: float = 0.0  # the longest time between two ticks
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -133,9 +146,10 @@ class ReplayReport:
 class ShieldProbe:
     """A safety filter that reports: the wrapped filter's result, plus per tick the change and active limits."""
 
-    def __init__(self, inner: Any, robots: list[str]) -> None:
+    def __init__(self, inner: Any, robots: list[str], period_s: float) -> None:
         self.inner = inner
         self.robots = robots
+        self.period_s = float(period_s)
         self.t: list[float] = []
         self.nominal: list[np.ndarray] = []
         self.command: list[np.ndarray] = []
@@ -162,6 +176,9 @@ class ShieldProbe:
                            events=dict(self.events.most_common()))
         if not self.t:
             return rep
+        if len(self.t) > 1:  # periods on the clock from the first tick to the last, less the ticks played
+            rep.skipped_ticks = max(0, round((self.t[-1] - self.t[0]) / self.period_s) + 1 - len(self.t))
+            rep.longest_gap_s = float(np.diff(self.t).max())
         nom, cmd = np.stack(self.nominal), np.stack(self.command)
         diff = cmd - nom
         rep.changed_ticks = int(np.count_nonzero(np.abs(diff).max(axis=1) > CHANGED))
@@ -184,7 +201,7 @@ def kinematic_replay(cfg: Any, commands: EpisodeCommands, speed_scale: float = 1
     from dpaftg_ctrl.types import Wrench
 
     flt = default_shield(cfg).filter
-    probe = ShieldProbe(flt, commands.robots)
+    probe = ShieldProbe(flt, commands.robots, 1.0 / cfg.rates.control_hz)
     policy = ReplayPolicy(commands, cfg.rates.control_hz, speed_scale)
     state_type = flt.state_type
     dt = 1.0 / cfg.rates.control_hz

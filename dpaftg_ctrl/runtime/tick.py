@@ -232,7 +232,10 @@ class ControlCore:
         except Exception as exc:
             return SafetyEvent(now, SafetyEventKind.DEVICE_FAULT, Severity.STOP, "runtime",
                                f"reading the devices failed: {type(exc).__name__}: {exc}")
-        return FastObservation(now, joints, wrenches, grippers)
+        # Stamped when the last device was read, not when the tick began: a sample that arrived while this thread
+        # was reading (or preempted between the clock and the reads) is not "from the future". On a simulated
+        # cell the clock stands still within a tick, so this is ``now``.
+        return FastObservation(max(now, self.cell.clock.now()), joints, wrenches, grippers)
 
     def record_history(self, obs: FastObservation) -> None:
         self.history.append(obs.stamp, {r: js.q for r, js in obs.joints.items()},
@@ -345,7 +348,7 @@ class ControlCore:
         return None
 
     def _filter(self, now: float, obs: FastObservation, action: Action) -> tuple[dict[str, np.ndarray], bool]:
-        state = self._state_type(stamp=now, q={r: js.q for r, js in obs.joints.items()},
+        state = self._state_type(stamp=obs.stamp, q={r: js.q for r, js in obs.joints.items()},
                                  qd_prev=dict(self._prev_cmd), wrenches=dict(obs.wrenches))
         try:
             result = self.safety_filter.filter(state, nominal=action.joint_velocities)
