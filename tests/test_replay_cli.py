@@ -131,6 +131,22 @@ def test_a_late_tick_plays_the_row_of_its_own_time(expert):
     assert policy.k == 0
 
 
+def test_the_report_counts_the_control_periods_a_late_loop_skipped():
+    from types import SimpleNamespace
+
+    from dpaftg_ctrl.runtime.replay import ShieldProbe
+
+    passthrough = SimpleNamespace(filter=lambda state, nominal: SimpleNamespace(command=nominal, active=(),
+                                                                               event=None))
+    dt = 1 / 60
+    probe = ShieldProbe(passthrough, ["arm"], dt)
+    for t in (5.0, 5.0 + dt, 5.0 + 4 * dt + 0.003, 5.0 + 5 * dt - 0.004, 5.0 + 6 * dt):
+        probe.filter(SimpleNamespace(stamp=t), {"arm": np.ones(3)})
+    rep = probe.report("hardware", 1.0, [3])
+    assert rep.ticks == 5 and rep.skipped_ticks == 2 and rep.changed_ticks == 0
+    assert rep.longest_gap_s == pytest.approx(3 * dt + 0.003)
+
+
 # -- against the emulators, and the --hardware gate -----------------------------------------------------------
 
 @pytest.fixture(scope="module")

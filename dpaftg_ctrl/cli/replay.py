@@ -186,6 +186,9 @@ def _print(rep: Any, label: str, bound: float) -> None:
         print("  events: " + "; ".join(f"{k} x{v}" for k, v in rep.events.items()), flush=True)
     if rep.tracking_max_rad is not None:
         print(f"  replayed joints within {rep.tracking_max_rad:.4f} rad of the recording's", flush=True)
+    if rep.skipped_ticks:
+        print(f"  the control loop ran late: {rep.skipped_ticks} control periods skipped (not played late), "
+              f"longest gap between ticks {rep.longest_gap_s * 1e3:.1f} ms", flush=True)
     if rep.aborted:
         print(f"  STOPPED: {rep.abort_reason}", flush=True)
 
