@@ -195,33 +195,29 @@ def lab_small(tmp_path_factory) -> Path:
     return path
 
 
-def _on_time(play, attempts: int = 3) -> tuple[dict, dict, str]:
-    """``play()`` -> (kinematic report, device report, output), again (up to ``attempts`` runs) while the
-    device report shows the control loop late by more than the arms' watchdog: the test's premise, a host that
-    keeps the loop's timing, did not hold (the emulators and the loop share two cores with the test), and the
-    arms ramped down for lost motion an open-loop replay never makes up. Any other failure fails at once."""
+def _play_on_time(argv: list[str], out: Path, attempts: int = 3) -> tuple[dict, dict, str]:
+    """Run the replay command ``argv`` (it writes its reports to ``out``) -> (kinematic report, device report,
+    output); again (up to ``attempts`` runs) while the device report shows the control loop late by more than
+    the arms' watchdog: the test's premise, a host that keeps the loop's timing, did not hold (the emulators
+    and the loop share two cores with the test), and the arms ramped down for lost motion an open-loop replay
+    never makes up. Any other failure fails at once."""
     for _ in range(attempts):
-        kin, dev, text = play()
+        out.unlink(missing_ok=True)
+        run = subprocess.run(argv, check=False, capture_output=True, text=True, timeout=300)
+        assert out.exists(), run.stdout + run.stderr
+        kin, dev = json.loads(out.read_text())["reports"]
         if dev["longest_gap_s"] <= WATCHDOG_S:
+            assert run.returncode == 0, run.stdout + run.stderr
             break
-    return kin, dev, text
+    return kin, dev, run.stdout
 
 
 def test_replay_against_the_emulators_reports_the_shields_change_and_active_limits(short, lab_small, tmp_path):
     out = tmp_path / "emu.json"
-
-    def play():
-        # the command as a lab runs it, in a process of its own (this one holds every earlier test's objects)
-        run = subprocess.run([sys.executable, "-m", "dpaftg_ctrl", "replay", str(short), "--episode", "0", "--cell",
-                              str(lab_small), "--emulate", "--max-change", "0.1", "--json", str(out)],
-                             check=False, capture_output=True, text=True, timeout=300)
-        assert out.exists(), run.stdout + run.stderr
-        kin, emu = json.loads(out.read_text())["reports"]
-        if emu["longest_gap_s"] <= WATCHDOG_S:
-            assert run.returncode == 0, run.stdout + run.stderr
-        return kin, emu, run.stdout
-
-    kin, emu, text = _on_time(play)
+    # the command as a lab runs it, in a process of its own (this one holds every earlier test's objects)
+    kin, emu, text = _play_on_time([sys.executable, "-m", "dpaftg_ctrl", "replay", str(short), "--episode", "0",
+                                    "--cell", str(lab_small), "--emulate", "--max-change", "0.1", "--json", str(out)],
+                                   out)
     assert "shield alone (kinematic):" in text and "\nemulators:" in text
     assert (kin["mode"], emu["mode"]) == ("kinematic", "emulators") and not emu["aborted"], emu
     # a late loop skips control periods (never plays them late): they count toward the episode's length
@@ -263,20 +259,11 @@ def test_hardware_refuses_without_moving_an_arm(short, brisk, lab_small, tmp_pat
 
 def test_hardware_at_a_reduced_speed_plays_the_episode(short, lab_small, tmp_path):
     out = tmp_path / "hw.json"
-
-    def play():
-        # the arms' emulators in processes of their own, the replay (and the gripper's and sensor's emulators,
-        # on an in-process CAN bus) in another: as on a lab's machines
-        run = subprocess.run([sys.executable, "tests/hardware_cells.py", str(short), str(lab_small), str(tmp_path),
-                              "--speed-scale", "0.5", "--yes", "--max-change", "0.1", "--json", str(out)],
-                             check=False, capture_output=True, text=True, timeout=300)
-        assert out.exists(), run.stdout + run.stderr
-        kin, hw = json.loads(out.read_text())["reports"]
-        if hw["longest_gap_s"] <= WATCHDOG_S:
-            assert run.returncode == 0, run.stdout + run.stderr
-        return kin, hw, run.stdout
-
-    kin, hw, text = _on_time(play)
+    # the arms' emulators in processes of their own, the replay (and the gripper's and sensor's emulators, on an
+    # in-process CAN bus) in another: as on a lab's machines
+    kin, hw, text = _play_on_time([sys.executable, "tests/hardware_cells.py", str(short), str(lab_small),
+                                   str(tmp_path), "--speed-scale", "0.5", "--yes", "--max-change", "0.1", "--json",
+                                   str(out)], out)
     assert (kin["mode"], hw["mode"]) == ("kinematic", "hardware") and hw["speed_scale"] == 0.5
     assert "hardware: " in text and "at speed 0.5" in text and not hw["aborted"], hw
     assert kin["ticks"] - 2 <= hw["ticks"] + hw["skipped_ticks"] <= kin["ticks"] + 2
