@@ -34,10 +34,12 @@ def skill_window(mode: int, rng: np.random.Generator) -> tuple[np.ndarray, np.nd
 
 def write_toy_store(path: Path, episodes: int = 6, windows: int = 10, seed: int = 0, camera: bool = False, *,
                     success: list[bool] | None = None, disturbed: list[bool] | None = None,
-                    grip_force: list[float | None] | None = None) -> list[list[int]]:
+                    pressed: list[bool] | None = None, grip_force: list[float | None] | None = None
+                    ) -> list[list[int]]:
     """Episodes of ``windows`` skills each (aligned to H); returns the mode sequence of each episode.
     ``success``: per episode, the ``metrics.success`` the episode is closed with (none written by default);
-    ``disturbed``: per episode, whether it is marked as recorded under a command disturbance; ``grip_force``:
+    ``disturbed``: per episode, whether it is marked as recorded under a command disturbance (``pressed``: under
+    the chisel press, `dpaftg collect --press`); ``grip_force``:
     per episode, the ``gripper_force`` attr the recorder writes (None: not recorded)."""
     rng = np.random.default_rng(seed)
     store = EpisodeStore(path, mode="w")
@@ -46,6 +48,8 @@ def write_toy_store(path: Path, episodes: int = 6, windows: int = 10, seed: int 
         attrs = {"robot_order": ["arm"], "dofs": [DOF], "force_sensor_order": ["ft"], "camera_order":
                  ["cam"] if camera else [], "control_hz": 60.0, "planner_hz": 5.0, "gripper_order": ["grip"],
                  "command_disturbance_std": 0.004 if disturbed and disturbed[n] else 0.0}
+        if pressed and pressed[n]:
+            attrs["press_disturbance_std"] = 0.003
         w = store.create_episode(attrs)
         modes = [int(m) for m in rng.integers(0, 4, windows)]
         q = np.zeros(DOF)

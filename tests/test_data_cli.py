@@ -72,10 +72,11 @@ def test_plot_writes_joints_wrench_with_phases_and_the_camera_strip(store, tmp_p
     assert "no episode '9'" in capsys.readouterr().err
 
 
-def _demo_store(path, seeds, disturbance=0.0):
+def _demo_store(path, seeds, disturbance=0.0, press=None):
     s = EpisodeStore(path, mode="w")
     for seed in seeds:
-        w = s.create_episode({"shape": "square", "seed": seed, "command_disturbance_std": disturbance})
+        w = s.create_episode({"shape": "square", "seed": seed, "command_disturbance_std": disturbance,
+                              **({"press_disturbance_std": press} if press else {})})
         for k in range(30):
             w.append("control", k / 60, q=np.full(2, seed + k / 100), action=np.zeros(2))
         w.close()
@@ -99,6 +100,10 @@ def test_merge_copies_complete_episodes_and_skips_ones_already_there(tmp_path, s
     assert main(["data", "merge", str(clean), str(dart), "--out", str(out)]) == 0
     assert len(EpisodeStore(out, mode="r")) == 4
     assert "3 already there" in capsys.readouterr().out
+    # the same shape and seed under the chisel press is another demonstration
+    pressed = _demo_store(tmp_path / "press", [0], press=0.003)
+    assert main(["data", "merge", str(pressed), "--out", str(out)]) == 0
+    assert len(EpisodeStore(out, mode="r")) == 5
 
 
 def test_merge_refuses_a_missing_source_and_its_own_destination(tmp_path, capsys):

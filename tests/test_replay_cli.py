@@ -289,3 +289,12 @@ def test_a_windowed_disturbance_is_recorded_and_needs_its_std(tmp_path, capsys):
     assert main(["collect", "--cell", SIM, "--shapes", "square", "--episodes-per-shape", "1", "--max-duration", "1",
                  "--disturbance-window", "0", "0.5", "--out", str(tmp_path / "no"), "--quiet"]) == 2
     assert "needs --disturbance" in capsys.readouterr().err
+
+
+def test_a_press_disturbance_is_recorded_with_its_direction(tmp_path):
+    out = tmp_path / "press"
+    assert main(["collect", "--cell", SIM, "--shapes", "square", "--episodes-per-shape", "1", "--max-duration", "1",
+                 "--press", "0.003", "--out", str(out), "--quiet"]) == 0
+    attrs = EpisodeStore(out, mode="r").read("episode_000000").attrs
+    assert attrs["press_disturbance_std"] == 0.003 and attrs["press_disturbance_direction"] == "both"
+    assert attrs["command_disturbance_std"] == 0.0

@@ -7,6 +7,7 @@ import pytest
 
 from dpaftg_ctrl.cell import Cell
 from dpaftg_ctrl.config import ConfigError, parse_cell_config
+from dpaftg_ctrl.robot_model import RobotModel
 
 CELL = """
 name: disturbance_test
@@ -65,3 +66,50 @@ def test_a_window_moves_the_offset_only_inside_it_and_holds_it_after():
 def test_a_window_that_ends_before_it_starts_is_refused():
     with pytest.raises(ConfigError, match="window_s"):
         parse_cell_config(CELL % ", command_disturbance: {joint_offset_std: 0.01, window_s: [2.0, 1.0]}")
+
+
+def _tool_path(extra: str, seed: int, ticks: int = 90) -> np.ndarray:
+    """The chisel tip's world position, tick by tick, of an arm commanded to hold still."""
+    cell = Cell.from_config(parse_cell_config(CELL % extra))
+    with cell:
+        cell.stepper.reset_episode(seed)
+        robot = cell.robots["chisel_arm"]
+        model = RobotModel(base=cell.stepper.arms["chisel_arm"].model.base)
+        out = []
+        for _ in range(ticks):
+            robot.command_velocity(np.zeros(7))
+            cell.stepper.advance(1 / 60)
+            out.append(model.forward(robot.read().q, "chisel_tip")[:3, 3])
+    return np.array(out)
+
+
+# press_near_m 1 m: the whole workspace is "near the substrate", so the press moves from the first tick
+NEAR_EVERYWHERE = ", command_disturbance: {press_std: 0.004, correlation_s: 0.3, press_near_m: 1.0, press_direction: "
+
+
+def test_the_press_pushes_the_tip_down_only_and_depends_on_the_seed_only():
+    extra = NEAR_EVERYWHERE + "down}"
+    a, b, c = _tool_path(extra, 0), _tool_path(extra, 0), _tool_path(extra, 1)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    dz = a[:, 2] - a[0, 2]
+    assert dz.min() < -1.5e-3  # it does push the tip down ...
+    assert dz.max() < 0.5e-3  # ... never up (the depth is |x|)
+    assert np.abs(a[:, :2] - a[0, :2]).max() < 0.5 * np.abs(dz).max()  # along world z, not sideways
+
+
+def test_both_ways_the_press_also_lifts_the_tip():
+    a = _tool_path(NEAR_EVERYWHERE + "both}", 0, ticks=240)
+    dz = a[:, 2] - a[0, 2]
+    assert dz.min() < -1e-3 and dz.max() > 1e-3
+    assert np.abs(a[:, :2] - a[0, :2]).max() < 0.5 * np.abs(dz).max()
+
+
+def test_the_press_stays_off_while_the_tip_is_far_from_the_substrate():
+    far = _tool_path(", command_disturbance: {press_std: 0.004, correlation_s: 0.3}", 0)  # the home pose
+    assert np.abs(far - far[0]).max() < 1e-3
+
+
+def test_a_press_beyond_its_bound_is_refused():
+    with pytest.raises(ConfigError, match="press_std"):
+        parse_cell_config(CELL % ", command_disturbance: {press_std: 0.05}")

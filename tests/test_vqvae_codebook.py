@@ -110,6 +110,13 @@ def test_only_successful_demonstrations_are_loaded_when_asked(tmp_path):
         load_episodes(tmp_path / "bad", successful_only=True)
 
 
+def test_demonstrations_under_the_press_count_as_disturbed(tmp_path):
+    write_toy_store(tmp_path / "s", episodes=3, windows=2, disturbed=[True, False, False],
+                    pressed=[False, True, False])
+    _, eps = load_episodes(tmp_path / "s")
+    assert [e.disturbed for e in eps] == [True, True, False]
+
+
 def test_disturbed_demonstrations_train_the_planner_only(tmp_path):
     """The skills (VQ-VAE, pi_motion, and the normalisers they share) come from undisturbed demonstrations;
     DART-style ones reach the planner's training set only (data.disturbed_for: [planner])."""

@@ -66,7 +66,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
 def _key(attrs: dict) -> tuple:
     window = attrs.get("command_disturbance_window")
     return (attrs.get("shape"), attrs.get("seed"), attrs.get("command_disturbance_std"),
-            tuple(window) if window is not None else None)
+            tuple(window) if window is not None else None, attrs.get("press_disturbance_std"),
+            attrs.get("press_disturbance_direction"))
 
 
 def cmd_merge(args: argparse.Namespace) -> int:

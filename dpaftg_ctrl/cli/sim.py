@@ -131,8 +131,10 @@ def cmd_collect(args: argparse.Namespace) -> int:
         for shape in shapes:
             options = {"cameras": True, **parse_policy_options(args.option)}
             window = list(args.disturbance_window) if args.disturbance_window else None
-            disturbance = ({"command_disturbance": {"joint_offset_std": args.disturbance, "window_s": window}}
-                           if args.disturbance else None)
+            disturbance = ({"command_disturbance": {"joint_offset_std": args.disturbance, "window_s": window,
+                                                    "press_std": args.press,
+                                                    "press_direction": args.press_direction}}
+                           if args.disturbance or args.press else None)
             session = SimSession(args.cell, "expert", shape, options, simulation=disturbance,
                                  overrides=args.overrides)
             try:
@@ -144,7 +146,10 @@ def cmd_collect(args: argparse.Namespace) -> int:
                         continue
                     writer = store.create_episode({"shape": shape, "seed": seed,
                                                    "command_disturbance_std": float(args.disturbance),
-                                                   **({"command_disturbance_window": window} if window else {})})
+                                                   **({"command_disturbance_window": window} if window else {}),
+                                                   **({"press_disturbance_std": float(args.press),
+                                                       "press_disturbance_direction": args.press_direction}
+                                                      if args.press else {})})
                     outcome = session.run(seed, args.max_duration, recorder=writer)
                     m = episode_metrics(outcome.record)
                     writer.set_attrs(shape=shape, metrics=m, strategy=session.policy.strategy.to_dict(),
@@ -193,6 +198,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--disturbance-window", type=float, nargs=2, metavar=("START", "STOP"),
                    help="move the offset only in this span of episode time, s (e.g. 0 2.6: the approach); "
                         "after it the offset is held and the expert recovers from it")
+    c.add_argument("--press", type=float, default=0.0, metavar="M",
+                   help="push the chisel toward the substrate while its tip is near it (DART in contact): the "
+                        "std of the depth, m (simulation.command_disturbance.press_std)")
+    c.add_argument("--press-direction", choices=("down", "both"), default="both",
+                   help="'down': push only; 'both': push or lift (simulation.command_disturbance.press_direction)")
     c.add_argument("--resume", action="store_true",
                    help="record only the (shape, seed) episodes the store lacks (a restart after an interruption)")
     c.add_argument("--quiet", action="store_true")

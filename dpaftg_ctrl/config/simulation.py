@@ -7,6 +7,8 @@ evenly along its perimeter. ``bonds``, ``sheet`` and ``jitter`` are the cell's d
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field, NonNegativeFloat, model_validator
 
 from dpaftg_ctrl.config.base import PositiveFloat, StrictModel, Vec3
@@ -76,7 +78,7 @@ class WorkpieceFileConfig(StrictModel):
 
 
 class DisturbanceConfig(StrictModel):
-    """A random joint-position offset on every simulated arm (off by default).
+    """A random joint-position offset on every simulated arm, and a press of the chisel (both off by default).
 
     An Ornstein-Uhlenbeck process per joint, added (as its rate) to the velocity the arm tracks: what DART
     (Laskey et al. 2017) injects while demonstrating, so that the closed-loop expert shows how it recovers
@@ -88,10 +90,21 @@ class DisturbanceConfig(StrictModel):
     joint_offset_std: float = Field(0.0, ge=0.0, le=0.05, description="stationary std per joint (rad); 0: off")
     correlation_s: float = Field(0.5, gt=0.0, le=10.0, description="correlation time of the process (s)")
     window_s: tuple[NonNegativeFloat, PositiveFloat] | None = Field(
-        None, description="[start, stop) of episode time (s) in which the offset moves; before it the offset is "
-        "zero, after it held where it is (the expert then recovers from it); None: the whole episode. A learned "
-        "policy's largest errors build up in the fast free-space approach, where a disturbance this large in "
-        "contact would break the sheet")
+        None, description="[start, stop) of episode time (s) in which the joint offset moves; before it the "
+        "offset is zero, after it held where it is (the expert then recovers from it); None: the whole episode. A "
+        "learned policy's largest errors build up in the fast free-space approach, where a disturbance this "
+        "large in contact would break the sheet")
+    press_std: float = Field(
+        0.0, ge=0.0, le=0.01, description="stationary std (m) of a push of the chisel toward the substrate: x "
+        "of a scalar process along world -z (|x| with press_direction 'down'; orientation held), moving while "
+        "the chisel tip is less than press_near_m above the surface and relaxing back elsewhere; 0: off. The "
+        "learned policy's failure in contact is such a press (docs/learning.md, eighth round); this puts the "
+        "force and the expert's answer to it in the demonstrations")
+    press_near_m: PositiveFloat = Field(0.004, le=1.0, description="tip height (m) under which the press moves")
+    press_direction: Literal["down", "both"] = Field(
+        "both", description="'down': the depth is |x|, a push toward the substrate only; 'both': x, a push or a "
+        "lift. With 'down' the expert's force admittance holds its target above the surface for the rest of a "
+        "press, and a policy learned from that hovered 2-6 mm over the substrate (docs/learning.md, eighth round)")
 
     @model_validator(mode="after")
     def _window_ordered(self) -> DisturbanceConfig:

@@ -24,7 +24,9 @@ from dpaftg_ctrl.drivers.sim.config import (
     PybulletGripperConfig,
     PybulletRobotConfig,
 )
+from dpaftg_ctrl.drivers.sim.disturbance import JointOffset, PressOffset
 from dpaftg_ctrl.drivers.sim.world import PybulletWorld, get_world
+from dpaftg_ctrl.robot_model import RobotModel
 from dpaftg_ctrl.types import Frame, GripperCommand, GripperState, Intrinsics, JointState, Wrench
 
 __all__ = ["PybulletCamera", "PybulletForceSensor", "PybulletGripper", "PybulletRobot"]
@@ -79,9 +81,10 @@ class PybulletRobot(_WorldDevice, Robot):
         self.disturbance = self.world.sim.command_disturbance
         self._command_dt = 1.0 / context.cfg.rates.control_hz if context.cfg is not None else 1.0 / 60.0
         self._dist_key: tuple[int, int] | None = None
-        self._dist = np.zeros(self.dof)
         self._dist_t = 0.0  # episode time of the next command (s)
-        self._dist_rng = np.random.default_rng(0)
+        self._joint_offset: JointOffset | None = None
+        self._press: PressOffset | None = None
+        self._press_model: RobotModel | None = None  # its own: the world's model serves the physics
 
     def _open(self) -> None:
         self._open_step = self.world.step_count
@@ -98,29 +101,46 @@ class PybulletRobot(_WorldDevice, Robot):
                                                device_stamp=self.world.time))
 
     def _command_velocity(self, qd: np.ndarray) -> None:
-        if self.disturbance.joint_offset_std > 0.0:
+        d = self.disturbance
+        if d.joint_offset_std > 0.0 or (d.press_std > 0.0 and self._holds_chisel()):
             qd = self._disturbed(qd)
         self.world.arms.command_velocity(self.name, qd)
 
+    def _holds_chisel(self) -> bool:
+        return self.world.chisel is not None and self.world.chisel.arm == self.name
+
     def _disturbed(self, qd: np.ndarray) -> np.ndarray:
-        """qd plus the rate of this episode's offset (one OU step per command), within the velocity limits."""
+        """qd plus the rate of this episode's offsets (one step of each per command), within the velocity
+        limits."""
         key = (self.world.episode_seed, self.world.sample_epoch)
-        if key != self._dist_key:  # a new episode: its own stream, from zero
-            arm_index = list(self.world.arms).index(self.name)
-            self._dist_rng = np.random.default_rng([key[0] & 0xFFFFFFFF, arm_index, 0xD15C])
-            self._dist = np.zeros(self.dof)
-            self._dist_key = key
-            self._dist_t = 0.0
+        if key != self._dist_key:  # a new episode: its own streams, from zero
+            self._new_episode(key)
         t = self._dist_t
         self._dist_t += self._command_dt
+        change = np.zeros(self.dof)
         window = self.disturbance.window_s
-        if window is not None and not window[0] <= t < window[1]:
-            return qd  # outside the window the offset stays where it is (zero before it)
-        a = np.exp(-self._command_dt / self.disturbance.correlation_s)
-        std = self.disturbance.joint_offset_std
-        before = self._dist
-        self._dist = a * before + np.sqrt(1.0 - a * a) * std * self._dist_rng.standard_normal(self.dof)
-        return np.clip(qd + (self._dist - before) / self._command_dt, -self.arm.qd_max, self.arm.qd_max)
+        if self._joint_offset is not None and (window is None or window[0] <= t < window[1]):
+            change += self._joint_offset.step()  # outside the window it stays where it is (zero before it)
+        if self._press is not None:
+            tip_height = -self.world.current_signals().tip_depth
+            change += self._press.step(self.arm.q, tip_height)
+        return np.clip(qd + change / self._command_dt, -self.arm.qd_max, self.arm.qd_max)
+
+    def _new_episode(self, key: tuple[int, int]) -> None:
+        d = self.disturbance
+        arm_index = list(self.world.arms).index(self.name)
+        seed = key[0] & 0xFFFFFFFF
+        self._joint_offset = (JointOffset(d, self.dof, self._command_dt,
+                                          np.random.default_rng([seed, arm_index, 0xD15C]))
+                              if d.joint_offset_std > 0.0 else None)
+        self._press = None
+        if d.press_std > 0.0 and self._holds_chisel():
+            if self._press_model is None:
+                self._press_model = RobotModel(base=self.arm.model.base, name=self.arm.model.name)
+            self._press = PressOffset(d, self._press_model, "chisel_tip", self._command_dt,
+                                      np.random.default_rng([seed, arm_index, 0x9E55]))
+        self._dist_key = key
+        self._dist_t = 0.0
 
     def _stop(self) -> None:
         self.world.arms.stop(self.name)

@@ -201,7 +201,8 @@ def load_episodes(path: str | Path, *, cameras: Sequence[str] | None = None,
             gripper=_field(ctrl, "gripper_cmd", n, spec.gripper_dim, name),
             wrench=_field(ctrl, "wrench", n, spec.wrench_dim, name),
             q=_field(ctrl, "q", n, spec.action_dim, name), qd=_field(ctrl, "qd", n, spec.action_dim, name),
-            disturbed=float(ep.attrs.get("command_disturbance_std", 0.0) or 0.0) > 0.0)
+            disturbed=any(float(ep.attrs.get(k, 0.0) or 0.0) > 0.0
+                          for k in ("command_disturbance_std", "press_disturbance_std")))
         for cam in spec.camera_order:
             stream = ep[f"camera/{cam}"]
             arrays.frames_t[cam] = np.asarray(stream["t"], dtype=np.float64)
