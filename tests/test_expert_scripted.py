@@ -218,6 +218,20 @@ def test_an_unknown_approach_is_refused():
         sample_strategy(np.random.default_rng(0), approach="teleport")
 
 
+def test_an_option_given_as_a_range_is_drawn_per_episode_and_leaves_the_rest_of_the_draw():
+    from dpaftg_ctrl.policies.expert.strategy import sample_strategy
+
+    plain = [sample_strategy(np.random.default_rng(seed)) for seed in range(8)]
+    ranged = [sample_strategy(np.random.default_rng(seed), standoff=[0.012, 0.03]) for seed in range(8)]
+    standoffs = [s.standoff for s in ranged]
+    assert all(0.012 <= x <= 0.03 for x in standoffs) and len(set(standoffs)) == 8
+    for a, b in zip(plain, ranged, strict=True):
+        assert {**a.to_dict(), "standoff": None} == {**b.to_dict(), "standoff": None}
+    for bad in ([0.03, 0.012], [0.01], ["a", "b"]):
+        with pytest.raises(ValueError, match="standoff: a range"):
+            sample_strategy(np.random.default_rng(0), standoff=bad)
+
+
 @pytest.mark.parametrize("entry_speed", [None, 0.025])
 def test_the_entry_under_the_edge_runs_at_its_own_speed(entry_speed):
     """``entry_speed`` sets the advance from outside the edge into the stroke band (0.6 of ``insert_depth``);

@@ -19,7 +19,7 @@ import pinocchio as pin
 from dpaftg_ctrl.config.cell import CellConfig
 from dpaftg_ctrl.policies.expert.cartesian import CartesianController, tool_rotation
 from dpaftg_ctrl.policies.expert.glide import glide_point, glide_rotation
-from dpaftg_ctrl.policies.expert.strategy import Strategy, sample_strategy
+from dpaftg_ctrl.policies.expert.strategy import Strategy, drawn, sample_strategy
 from dpaftg_ctrl.policy import Plan, Policy, PolicyRequirements
 from dpaftg_ctrl.robot_model import RobotModel
 from dpaftg_ctrl.types import Action, FastObservation, GripperCommand, SlowObservation
@@ -111,7 +111,7 @@ class ScriptedExpert(Policy):
         self.rng = np.random.default_rng(seed)
         self.strategy = self.fixed_strategy or sample_strategy(self.rng, **self.overrides)
         if self.overrides and self.fixed_strategy is not None:
-            self.strategy = replace(self.fixed_strategy, **self.overrides)
+            self.strategy = replace(self.fixed_strategy, **drawn(self.overrides, self.rng))
         self.primitive = self.strategy.primitive
         self.phase = APPROACH
         self.ctx: dict[str, Any] | None = None

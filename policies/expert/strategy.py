@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["PRIMITIVES", "Strategy", "sample_strategy"]
+__all__ = ["PRIMITIVES", "Strategy", "drawn", "sample_strategy"]
 
 PRIMITIVES = ("oscillate_forward", "lever_pry")
 APPROACHES = ("pull", "glide")
@@ -59,7 +59,22 @@ class Strategy:
         return asdict(self)
 
 
+def drawn(overrides: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
+    """The overrides with each ``[lo, hi]`` pair replaced by a uniform draw from it (in key order), so that an
+    option such as ``standoff=[0.012, 0.03]`` varies per episode."""
+    out = dict(overrides)
+    for key, value in overrides.items():
+        if isinstance(value, list | tuple):
+            if len(value) != 2 or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value) \
+                    or value[1] < value[0]:
+                raise ValueError(f"{key}: a range is [lo, hi] with lo <= hi, got {value!r}")
+            out[key] = float(rng.uniform(value[0], value[1]))
+    return out
+
+
 def sample_strategy(rng: np.random.Generator, **overrides: Any) -> Strategy:
+    """One episode's strategy; ``overrides`` fix fields, or (``[lo, hi]``) draw them after the others, so that
+    the rest of the draw is the same with or without them."""
     s = Strategy(
         attack_deg=float(rng.uniform(10.0, 20.0)),
         primitive=str(rng.choice(PRIMITIVES)),
@@ -70,4 +85,4 @@ def sample_strategy(rng: np.random.Generator, **overrides: Any) -> Strategy:
         insert_speed=float(rng.uniform(0.006, 0.010)),
         pry_deg=float(rng.uniform(6.0, 10.0)),
     )
-    return Strategy(**{**s.to_dict(), **overrides}) if overrides else s
+    return Strategy(**{**s.to_dict(), **drawn(overrides, rng)}) if overrides else s
