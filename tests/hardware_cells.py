@@ -20,19 +20,14 @@ ARMS: list = []  # the in-process emulators of the newest hardware_cell, in the 
 
 
 def emulated_arm(config, stack: contextlib.ExitStack, workdir: Path):
-    """An FRI controller emulator in this process, at ``initial_q``; each on an address of its own (127.0.0.N:
-    a cell file refuses two arms behind one controller)."""
-    from dpaftg_ctrl.drivers.fri.emulator import FriControllerEmulator
-    from dpaftg_ctrl.net import free_udp_port
+    """The driver table's FRI emulator in this process, at ``initial_q``, on a loopback address of its own (a
+    cell file refuses two arms behind one controller); kept in ARMS."""
+    from dpaftg_ctrl.drivers.fri.emulate import start_emulator
+    from dpaftg_ctrl.net import loopback_host
 
-    port = free_udp_port()
-    host = f"127.0.0.{len(ARMS) + 1}"
-    emu = FriControllerEmulator(("127.0.0.1", port), version=config.fri_version, bind=(host, 0),
-                                send_period_ms=config.send_period_ms, initial_q=np.array(config.initial_q),
-                                stage_cycles=3, catch_up_s=1.0)
-    stack.enter_context(emu)
-    ARMS.append(emu)
-    return config.model_copy(update={"bind_host": "127.0.0.1", "port": port, "controller_host": host})
+    emulator, emulated = start_emulator(config, stack, host=loopback_host(), catch_up_s=1.0)
+    ARMS.append(emulator)
+    return emulated
 
 
 @contextlib.contextmanager

@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import gc
-import itertools
 import json
 import sys
 import tempfile
@@ -49,19 +48,16 @@ def _episode(store_path: str, which: str) -> Any:
     return store.read(name)
 
 
-_LOOPBACK_HOSTS = itertools.cycle(range(2, 255))
-
-
 def emulate_fri_process(config: Any, stack: contextlib.ExitStack, workdir: Path) -> Any:
     """The FRI controller emulator for one arm in a process of its own (as the controller is its own machine:
     a collection pause of this process must not stall the arm's datagrams), started at ``initial_q``; each on a
     loopback address of its own (127.0.0.N), as a cell file refuses two arms behind one controller."""
     import subprocess
 
-    from dpaftg_ctrl.net import free_udp_port
+    from dpaftg_ctrl.net import free_udp_port, loopback_host
 
     port = free_udp_port()
-    host = f"127.0.0.{next(_LOOPBACK_HOSTS)}"
+    host = loopback_host()
     argv = [sys.executable, "-m", "dpaftg_ctrl.drivers.fri.emulator_cli", "--client-port", str(port), "--version",
             config.fri_version, "--period-ms", str(config.send_period_ms), "--stage-cycles", "3",
             "--bind-host", host]
