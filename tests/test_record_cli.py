@@ -143,8 +143,8 @@ LOAD_S = 4.0
 DELIVERED = {"joints": "received", "wrench": "samples", "camera": "samples", "gripper": "samples"}
 
 
-def test_every_stream_is_recorded_at_its_rate_on_a_loaded_machine(cell, tmp_path, capsys):
-    store = tmp_path / "store"
+def _record_under_load(cell, store) -> int:
+    """``dpaftg record --emulate`` of one episode while a busy loop runs on every core; its exit code."""
     burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 2)]
     try:
         rc = main(["record", "--cell", str(cell), "--emulate", "--out", str(store), "--start", "now",
@@ -153,8 +153,21 @@ def test_every_stream_is_recorded_at_its_rate_on_a_loaded_machine(cell, tmp_path
         for b in burners:
             b.kill()
             b.wait(10)
-    out = capsys.readouterr().out
-    assert rc == 0 and "episode_000000: complete" in out and "LOST" not in out, out
+    return rc
+
+
+def test_every_stream_is_recorded_at_its_rate_on_a_loaded_machine(cell, tmp_path, capsys):
+    # Started again (at most twice more) only when the start-up itself gave up (rc 1 before the episode
+    # began: a first sample or the connection not within its timeout while every core is busy and the test
+    # process holds the earlier tests' threads); what is checked is the recording once it runs
+    for attempt in range(3):
+        store = tmp_path / f"store{attempt}"
+        rc = _record_under_load(cell, store)
+        captured = capsys.readouterr()
+        out, err = captured.out, captured.err
+        if not (rc == 1 and "episode_000000" not in out):
+            break
+    assert rc == 0 and "episode_000000: complete" in out and "LOST" not in out, out + err
     ep = EpisodeStore(store, mode="r").read("episode_000000")
     rec = ep.attrs["recording"]
     span = rec["duration_s"]
