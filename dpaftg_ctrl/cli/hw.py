@@ -34,7 +34,6 @@ if TYPE_CHECKING:
 
 __all__ = ["DeviceReport", "check_devices", "emulated_cell", "register"]
 
-FRI_EMULATOR = "dpaftg_ctrl.drivers.fri.emulator:FriControllerEmulator"
 BAD_STATES = ("closed", "connection_lost", "waiting", "waiting_for_controller", "stale", "reconnecting", "IDLE",
               "bus error")
 MAX_AGE_S = 0.5  # a sample older than this at the end of the check is a fault whatever the driver says

@@ -58,20 +58,14 @@ def emulate_fri_hand_guided(config: Any, stack: contextlib.ExitStack, workdir: P
     """The FRI controller emulator of ``dpaftg check-hw --emulate``, in hand-guiding mode: the session held
     at MONITORING_READY, the joints moved by ``guided_motion`` from the arm's ``initial_q`` (else
     GUIDED_POSTURE)."""
-    from dpaftg_ctrl.cli.hw import FRI_EMULATOR
-    from dpaftg_ctrl.net import free_udp_port
-    from dpaftg_ctrl.refs import resolve
+    from dpaftg_ctrl.drivers.fri.emulate import start_emulator
 
     q0 = config.initial_q if config.initial_q is not None else GUIDED_POSTURE
-    port = free_udp_port()
     # catch_up_s: a stall of the emulator's thread (a loaded host) delays its cycles, it does not drop them,
     # as the controller's real-time clock would not: the recorded rate is then the driver's and the recorder's
-    emu = resolve(FRI_EMULATOR)(("127.0.0.1", port), version=config.fri_version,
-                                send_period_ms=config.send_period_ms, initial_q=q0, stage_cycles=3,
-                                catch_up_s=1.0)
-    emu.hand_guide(guided_motion(q0, seed=config.port))
-    stack.enter_context(emu)
-    return config.model_copy(update={"bind_host": "127.0.0.1", "port": port, "controller_host": "127.0.0.1"})
+    emu, emulated = start_emulator(config.model_copy(update={"initial_q": tuple(q0)}), stack, catch_up_s=1.0)
+    emu.hand_guide(guided_motion(q0, seed=config.port))  # before the driver connects: it sees a guided arm
+    return emulated
 
 
 def _session_states(cell: Any) -> dict[str, str]:

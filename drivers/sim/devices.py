@@ -85,6 +85,8 @@ class PybulletRobot(_WorldDevice, Robot):
         self._joint_offset: JointOffset | None = None
         self._press: PressOffset | None = None
         self._press_model: RobotModel | None = None  # its own: the world's model serves the physics
+        chisel = self.world.chisel
+        self._pressed = self.disturbance.press_std > 0.0 and chisel is not None and chisel.arm == self.name
 
     def _open(self) -> None:
         self._open_step = self.world.step_count
@@ -101,13 +103,9 @@ class PybulletRobot(_WorldDevice, Robot):
                                                device_stamp=self.world.time))
 
     def _command_velocity(self, qd: np.ndarray) -> None:
-        d = self.disturbance
-        if d.joint_offset_std > 0.0 or (d.press_std > 0.0 and self._holds_chisel()):
+        if self.disturbance.joint_offset_std > 0.0 or self._pressed:
             qd = self._disturbed(qd)
         self.world.arms.command_velocity(self.name, qd)
-
-    def _holds_chisel(self) -> bool:
-        return self.world.chisel is not None and self.world.chisel.arm == self.name
 
     def _disturbed(self, qd: np.ndarray) -> np.ndarray:
         """qd plus the rate of this episode's offsets (one step of each per command), within the velocity
@@ -134,7 +132,7 @@ class PybulletRobot(_WorldDevice, Robot):
                                           np.random.default_rng([seed, arm_index, 0xD15C]))
                               if d.joint_offset_std > 0.0 else None)
         self._press = None
-        if d.press_std > 0.0 and self._holds_chisel():
+        if self._pressed:
             if self._press_model is None:
                 self._press_model = RobotModel(base=self.arm.model.base, name=self.arm.model.name)
             self._press = PressOffset(d, self._press_model, "chisel_tip", self._command_dt,
