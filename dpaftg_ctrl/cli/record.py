@@ -58,8 +58,9 @@ def emulate_fri_hand_guided(config: Any, stack: contextlib.ExitStack, workdir: P
     """The FRI controller emulator of ``dpaftg check-hw --emulate``, in hand-guiding mode: the session held
     at MONITORING_READY, the joints moved by ``guided_motion`` from the arm's ``initial_q`` (else
     GUIDED_POSTURE)."""
-    from dpaftg_ctrl.drivers.fri.emulate import start_emulator
+    from dpaftg_ctrl.refs import resolve
 
+    start_emulator = resolve("dpaftg_ctrl.drivers.fri.emulate:start_emulator")  # the core reaches drivers by name
     q0 = config.initial_q if config.initial_q is not None else GUIDED_POSTURE
     # catch_up_s: a stall of the emulator's thread (a loaded host) delays its cycles, it does not drop them,
     # as the controller's real-time clock would not: the recorded rate is then the driver's and the recorder's
