@@ -50,6 +50,20 @@ def test_train_command_runs_all_stages_writes_plots_and_resumes(tmp_path, capsys
     # one stage again by name (retrained from the stored VQ-VAE and planner)
     assert main([*args, "--stage", "motion"]) == 0
     assert (tmp_path / "out" / "model.safetensors").read_bytes() != before
+    capsys.readouterr()
+    # that stage may change its own settings (the checkpoint records them), and nothing else
+    assert main([*args, "--stage", "motion", "--set", "motion.train.epochs=3"]) == 0
+    meta = json.loads((tmp_path / "out" / "config.json").read_text())
+    assert meta["config"]["motion"]["train"]["epochs"] == 3 and len(meta["history"]["motion"]["loss"]) == 3
+    assert meta["stages_done"] == ["vqvae", "planner", "motion"]
+    capsys.readouterr()
+    assert main([*args, "--stage", "motion", "--set", "planner.lead_steps=3"]) == 2
+    err = capsys.readouterr().err
+    assert "planner.lead_steps" in err and "motion.train" not in err and "own section" in err
+    # a new VQ-VAE leaves the planner and pi_motion that were made from the old one undone
+    summary = main([*args, "--stage", "vqvae", "--set", "motion.train.epochs=3"])
+    assert summary == 0
+    assert json.loads(capsys.readouterr().out)["stages_done"] == ["vqvae"]
 
 
 def test_train_command_reports_a_bad_config_with_its_line(tmp_path, capsys):

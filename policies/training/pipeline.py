@@ -57,6 +57,21 @@ def checkpoint_meta(cfg: DpaftgConfig, spec: DatasetSpec, norms: NormalizerSet, 
             "dataset": spec.to_dict(), **extra}
 
 
+def config_differences(kept: dict[str, Any], new: dict[str, Any], retrained: Sequence[str] = ()) -> list[str]:
+    """The dotted keys where ``new`` differs from the checkpoint's config ``kept``, leaving out the sections of
+    the ``retrained`` stages (and ``device``): retraining pi_motion with more epochs keeps the VQ-VAE and
+    planner it was given, and the checkpoint then records the config it was trained with."""
+    skip = {"device", *retrained}
+
+    def walk(a: Any, b: Any, prefix: str) -> list[str]:
+        if isinstance(a, dict) and isinstance(b, dict):
+            return [d for k in sorted(set(a) | set(b)) if (prefix or k not in skip)
+                    for d in walk(a.get(k), b.get(k), f"{prefix}{k}.")]
+        return [] if a == b else [prefix.rstrip(".")]
+
+    return walk(kept, new, "")
+
+
 def plot_history(history: dict[str, list[float]], path: Path, title: str) -> None:
     import matplotlib
 
@@ -121,8 +136,12 @@ def _run_training(cfg: DpaftgConfig, data: str | Path | tuple[DatasetSpec, list[
     norms = fit_normalizers(stage_split("vqvae")[0])
     if (out / "config.json").is_file() and (resume or set(stages) != set(STAGES)):
         meta, tensors = read_checkpoint(out, "dpaftg", dev)
-        if meta["config"] != cfg.model_dump(mode="json") or meta["dataset"] != spec.to_dict():
-            raise ValueError(f"{out} holds a checkpoint of another config or dataset; use a new --out directory")
+        retrained = () if resume else tuple(stages)
+        differs = config_differences(meta["config"], cfg.model_dump(mode="json"), retrained)
+        if differs or meta["dataset"] != spec.to_dict():
+            what = f"config ({', '.join(differs)})" if differs else "dataset"
+            raise ValueError(f"{out} holds a checkpoint of another {what}; use a new --out directory"
+                             + (" (a named stage may change only its own section)" if differs and retrained else ""))
         from dpaftg_ctrl.policies.checkpoint import check_state
 
         check_state(model, tensors, str(out))
@@ -146,6 +165,8 @@ def _run_training(cfg: DpaftgConfig, data: str | Path | tuple[DatasetSpec, list[
                                      "stopped": result.stopped}
         if name not in extra["stages_done"]:
             extra["stages_done"].append(name)
+        if name == "vqvae":  # the planner's targets and pi_motion's start come from this VQ-VAE: older ones are stale
+            extra["stages_done"] = ["vqvae"]
         stage_log = active_log()
         if stage_log is not None:
             stage_log.on_stage(name, extra["stage_info"][name], result.epochs)
