@@ -72,10 +72,11 @@ def test_plot_writes_joints_wrench_with_phases_and_the_camera_strip(store, tmp_p
     assert "no episode '9'" in capsys.readouterr().err
 
 
-def _demo_store(path, seeds, disturbance=0.0, press=None):
+def _demo_store(path, seeds, disturbance=0.0, press=None, standoff=0.02):
     s = EpisodeStore(path, mode="w")
     for seed in seeds:
         w = s.create_episode({"shape": "square", "seed": seed, "command_disturbance_std": disturbance,
+                              "strategy": {"standoff": standoff, "approach": "glide"},
                               **({"press_disturbance_std": press} if press else {})})
         for k in range(30):
             w.append("control", k / 60, q=np.full(2, seed + k / 100), action=np.zeros(2))
@@ -104,6 +105,11 @@ def test_merge_copies_complete_episodes_and_skips_ones_already_there(tmp_path, s
     pressed = _demo_store(tmp_path / "press", [0], press=0.003)
     assert main(["data", "merge", str(pressed), "--out", str(out)]) == 0
     assert len(EpisodeStore(out, mode="r")) == 5
+    # and so is the same draw demonstrated with another strategy (another standoff); the same one is not
+    capsys.readouterr()
+    assert main(["data", "merge", str(_demo_store(tmp_path / "far", [0, 1], standoff=0.027)), str(clean),
+                 "--out", str(out)]) == 0
+    assert len(EpisodeStore(out, mode="r")) == 7 and "2 already there" in capsys.readouterr().out
 
 
 def test_merge_refuses_a_missing_source_and_its_own_destination(tmp_path, capsys):

@@ -5,7 +5,8 @@ hand-guided recording the samples its device delivered against those recorded; `
 ``plot``: joints, the chisel wrench with the task's phases shaded where labelled, a camera strip
 (dpaftg_ctrl.recording.inspect).
 ``merge``: the complete episodes of several stores copied into one (e.g. clean and DART-style demonstrations
-for one training run); an episode with the same shape, seed and disturbance as one already there is skipped.
+for one training run); an episode with the same shape, seed, disturbance and expert strategy as one already
+there is skipped.
 """
 
 from __future__ import annotations
@@ -64,10 +65,14 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _key(attrs: dict) -> tuple:
+    """What makes two recordings the same demonstration: the world (shape, seed), the disturbance, and the
+    expert's per-episode strategy (the same draw with another standoff or approach is another demonstration)."""
     window = attrs.get("command_disturbance_window")
+    strategy = attrs.get("strategy")
     return (attrs.get("shape"), attrs.get("seed"), attrs.get("command_disturbance_std"),
             tuple(window) if window is not None else None, attrs.get("press_disturbance_std"),
-            attrs.get("press_disturbance_direction"))
+            attrs.get("press_disturbance_direction"),
+            json.dumps(strategy, sort_keys=True) if strategy is not None else None)
 
 
 def cmd_merge(args: argparse.Namespace) -> int:
