@@ -124,7 +124,7 @@ class MotionConfig(StrictModel):
         0.0, ge=0.0, description="weight of the error in each plan window's mean action (where the window takes "
         "the arm), added to the per-step MSE: the chisel's insertion is a slow drift under a fast oscillation, "
         "which a per-step loss barely sees")
-    train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=20, batch_size=256, lr=5e-4))
+    train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=60, batch_size=256, lr=5e-4))
 
 
 class AblationConfig(StrictModel):
