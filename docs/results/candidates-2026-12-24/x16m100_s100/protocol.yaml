@@ -1,0 +1,13 @@
+name: candidates
+seed: 100
+max_duration: 40.0
+planner_latency: 0.1
+in_distribution: {shapes: [square, circle, octagon], trials_per_shape: 7}
+zero_shot: {shapes: [hexagon, triangle], trials_per_shape: 1}
+methods:
+  x16m100: /work/runs/x16m100
+full_method: x16m100
+ours: x16m100
+rival: x16m100
+zero_shot_entries: [x16m100]
+reference_times: {square: 18.4, circle: 15.4, octagon: 15.0, hexagon: 16.0, triangle: 16.0}
