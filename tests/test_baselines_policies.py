@@ -252,6 +252,8 @@ def test_train_command_dispatches_on_the_policy_key(tmp_path, capsys):
     assert (tmp_path / "out" / "model.safetensors").read_bytes() == before
     assert main([*args, "--stage", "motion"]) == 2
     assert "--stage" in capsys.readouterr().err
+    assert main([*args[:-2], str(tmp_path / "out2"), "--from", str(tmp_path / "out"), "--no-progress"]) == 2
+    assert "--from" in capsys.readouterr().err and not (tmp_path / "out2").exists()
     policy = policy_factory("dp_force")(None, tmp_path / "out")
     assert policy.requirements.cameras == ()
     slow = SlowObservation(1.0, {}, {"arm": np.zeros((12, DOF))}, {"ft": np.zeros((12, 6))}, np.zeros(12))

@@ -157,6 +157,49 @@ def test_each_ablation_trains_and_acts(tmp_path, ablation):
         assert meta["stage_info"]["motion"]["transferred"] is False
 
 
+def _tensors(ckpt):
+    from safetensors.numpy import load_file
+
+    return load_file(str(ckpt / "model.safetensors"))
+
+
+@pytest.mark.parametrize(("stage", "ablation"), [("motion", {"no_force": True}), ("motion", {"no_transfer": True}),
+                                                 ("planner", {"fixed_skill": "most_used"})])
+def test_an_ablation_made_from_the_full_checkpoint_keeps_its_other_stages(trained, tmp_path, stage, ablation):
+    """Retraining the ablated part by name: the ablation differs from the full method there and only there."""
+    ckpt = tmp_path / "ckpt"
+    shutil.copytree(trained / "ckpt", ckpt)
+    full = _tensors(trained / "ckpt")
+    cfg = toy_config(**FAST_EPOCHS, ablation=ablation)
+    meta = run_training(cfg, trained / "store", ckpt, stages=(stage,), progress=False)
+    ablated = _tensors(ckpt)
+    kept = ("vqvae.", "planner.") if stage == "motion" else ("vqvae.", "motion.")
+    for key, value in full.items():
+        if key.startswith(kept):
+            np.testing.assert_array_equal(ablated[key], value, err_msg=key)
+    assert meta["config"]["ablation"] == {**meta["config"]["ablation"], **ablation}
+    policy = load_policy(None, ckpt)
+    slow, fast = _obs()
+    plan = policy.plan(slow)
+    assert np.all(np.isfinite(policy.act(plan, fast).joint_velocities["arm"]))
+    if stage == "planner":
+        assert meta["stages_done"] == ["vqvae", "motion"] and not any(k.startswith("planner.") for k in ablated)
+        counts = meta["stage_info"]["vqvae"]["codebook_usage"]["counts"]
+        assert plan.info["skill"] == meta["fixed_skill"] == int(np.argmax(counts))
+    else:
+        assert any(not np.array_equal(ablated[k], full[k]) for k in full if k.startswith("motion."))
+        assert meta["stage_info"]["motion"]["transferred"] is not ablation.get("no_transfer", False)
+    if ablation.get("no_force"):
+        assert policy.model.motion.fast_dim == 2 * DOF
+
+
+def test_an_ablation_is_refused_from_another_stage(trained, tmp_path):
+    shutil.copytree(trained / "ckpt", tmp_path / "ckpt")
+    with pytest.raises(ValueError, match=r"ablation\.no_force"):
+        run_training(toy_config(**FAST_EPOCHS, ablation={"no_force": True}), trained / "store", tmp_path / "ckpt",
+                     stages=("planner",), progress=False)
+
+
 def test_plan_samples_publish_the_code_most_samples_snap_to(trained):
     policy = load_policy(None, trained / "ckpt", plan_samples=5)
     cb = policy._codebook

@@ -66,6 +66,14 @@ def test_the_real_plan_resumes_each_stage_its_own_way(tmp_path):
     assert by["train dpaftg"].inputs == (tmp_path / "configs" / "dpaftg.yaml",)
     assert by["train dpaftg"].outputs == (tmp_path / "runs" / "dpaftg" / "config.json",)
     assert by["report"].always and "--timings" in by["report"].argv
+    labels = list(by)
+    full = tmp_path / "runs" / "dpaftg"
+    for name, stage in (("fixed_skill", "planner"), ("no_force", "motion"), ("no_transfer", "motion")):
+        step = by[f"train dpaftg_{name}"]  # made from the full method, after it; again when its weights change
+        assert step.argv[step.argv.index("--from") + 1] == str(full) and step.argv[-2:] == ["--stage", stage]
+        assert full / "model.safetensors" in step.inputs
+        assert labels.index(f"train dpaftg_{name}") > labels.index("train dpaftg")
+    assert "--from" not in by["train dpaftg_no_vq"].argv  # a new VQ-VAE: every stage trains
     fresh = {s.label: s for s in repro.plan_commands(tmp_path, cell="c", demos_per_shape=1, quick=True,
                                                      fresh=True)}
     assert "--fresh" in fresh["evaluate"].argv

@@ -66,6 +66,28 @@ def test_train_command_runs_all_stages_writes_plots_and_resumes(tmp_path, capsys
     assert json.loads(capsys.readouterr().out)["stages_done"] == ["vqvae"]
 
 
+def test_train_from_a_trained_checkpoint_makes_an_ablation_beside_it(tmp_path, capsys):
+    write_toy_store(tmp_path / "store", episodes=4, windows=5, camera=True)
+    (tmp_path / "p.yaml").write_text(SMALL)
+    args = ["train", "--config", str(tmp_path / "p.yaml"), "--data", str(tmp_path / "store"), "--no-progress"]
+    assert main([*args, "--out", str(tmp_path / "full")]) == 0
+    full = {f: (tmp_path / "full" / f).read_bytes() for f in ("config.json", "model.safetensors")}
+    derive = [*args, "--out", str(tmp_path / "nf"), "--from", str(tmp_path / "full")]
+    capsys.readouterr()
+    assert main(derive) == 2  # which stage to train again must be said
+    assert "--from needs --stage" in capsys.readouterr().err and not (tmp_path / "nf").exists()
+    assert main([*derive, "--stage", "motion", "--set", "ablation.no_force=true"]) == 0
+    meta = json.loads((tmp_path / "nf" / "config.json").read_text())
+    assert meta["config"]["ablation"]["no_force"] is True and meta["stages_done"] == ["vqvae", "planner", "motion"]
+    assert {f: (tmp_path / "full" / f).read_bytes() for f in full} == full  # the source is left as it was
+    capsys.readouterr()
+    # a checkpoint already there is not overwritten by another one
+    assert main([*derive, "--stage", "motion", "--set", "ablation.no_transfer=true"]) == 2
+    assert "already holds a checkpoint" in capsys.readouterr().err
+    assert main([*args, "--out", str(tmp_path / "x"), "--from", str(tmp_path / "none"), "--stage", "motion"]) == 2
+    assert "no checkpoint there" in capsys.readouterr().err
+
+
 def test_train_command_reports_a_bad_config_with_its_line(tmp_path, capsys):
     (tmp_path / "bad.yaml").write_text("vqvae:\n  codebook_size: 1\n")
     assert main(["train", "--config", str(tmp_path / "bad.yaml"), "--data", str(tmp_path), "--out",

@@ -2,7 +2,11 @@
 
 1. collect: ``dpaftg collect`` -- the scripted expert's demonstrations on the training shapes (17 x 3 = 51);
 2. train: ``dpaftg train`` for DPA-FTG, its four ablations (the ``ablation`` switches of dpaftg.yaml) and the
-   four baselines (dp, dp_force, rdp, bc), each config written to OUT/configs/ first;
+   four baselines (dp, dp_force, rdp, bc), each config written to OUT/configs/ first. Three ablations are
+   made from the trained DPA-FTG by retraining their own part only (``--from runs/dpaftg --stage ...``):
+   without fast-loop force and without weight transfer retrain pi_motion, without task selection drops the
+   planner; each then shares the full method's other weights, so it differs from it in the ablated part
+   alone. Without VQ changes the VQ-VAE that everything else is built on, so it trains every stage;
 3. eval: ``dpaftg eval`` with configs/eval/paper.yaml pointed at OUT/runs/.
 
 4. report: ``dpaftg report`` of the evaluation into OUT/report (docs/results/ form, with the stage times).
@@ -49,6 +53,8 @@ PROTOCOL = Path("configs/eval/paper.yaml")
 TRAIN_SHAPES = ("square", "circle", "octagon")
 ABLATIONS = {"dpaftg_fixed_skill": {"fixed_skill": "most_used"}, "dpaftg_no_force": {"no_force": True},
              "dpaftg_no_vq": {"no_vq": True}, "dpaftg_no_transfer": {"no_transfer": True}}
+# the ablations made from the trained DPA-FTG, with the stage each retrains (none: trained from scratch)
+DERIVED_STAGE = {"dpaftg_fixed_skill": "planner", "dpaftg_no_force": "motion", "dpaftg_no_transfer": "motion"}
 BASELINES = policy_names("baseline")
 # the paper's table labels -> the run (a trained policy's name, or an ablation's)
 ENTRY_RUNS = {**{policy_spec(n).label: n for n in ("dpaftg", *BASELINES)},
@@ -102,11 +108,15 @@ def plan_commands(out: Path, *, cell: str, demos_per_shape: int, quick: bool, jo
                   [*dpaftg, "collect", "--cell", cell, "--shapes", ",".join(TRAIN_SHAPES), "--episodes-per-shape",
                    str(demos_per_shape), "--out", str(demos), "--quiet", "--resume"], outputs=(demos,))]
     configs = write_configs(out, quick)
+    full = out / "runs" / "dpaftg"
     for name, path in configs.items():
         run = out / "runs" / name
-        steps.append(Step("train", f"train {name}", [*dpaftg, "train", "--config", str(path), "--data", str(demos),
-                                                     "--out", str(run), "--no-progress"],
-                          inputs=(path,), outputs=(run / "config.json",)))
+        argv = [*dpaftg, "train", "--config", str(path), "--data", str(demos), "--out", str(run), "--no-progress"]
+        inputs: tuple[Path, ...] = (path,)
+        if name in DERIVED_STAGE:  # after DPA-FTG (configs keep dpaftg first); again when DPA-FTG's weights change
+            argv += ["--from", str(full), "--stage", DERIVED_STAGE[name]]
+            inputs = (path, full / "model.safetensors")
+        steps.append(Step("train", f"train {name}", argv, inputs=inputs, outputs=(run / "config.json",)))
     protocol = write_protocol(out)
     steps.append(Step("eval", "evaluate", [*dpaftg, "eval", "--cell", cell, "--protocol", str(protocol), "--out",
                                            str(out / "eval"), "--jobs", str(jobs), "--quiet",
@@ -176,6 +186,8 @@ def reproduce(out: Path, *, cell: str, demos_per_shape: int = 17, dry_run: bool 
             continue
         if stage == "collect" and fresh and (out / "demos.zarr").exists():
             shutil.rmtree(out / "demos.zarr")  # --resume would keep the old demonstrations
+        if "--from" in argv:  # a derived run starts from a fresh copy of the one it is made from
+            shutil.rmtree(Path(argv[argv.index("--out") + 1]), ignore_errors=True)
         start = time.monotonic()
         try:
             rc = subprocess.run(argv, check=False).returncode

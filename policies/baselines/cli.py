@@ -25,6 +25,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"dpaftg train: --stage names DPA-FTG stages; '{cfg.policy}' trains all its stages in order "
               "(use --resume to continue)", file=sys.stderr)
         return 2
+    if getattr(args, "start_from", None):
+        print(f"dpaftg train: --from starts DPA-FTG stages from a trained checkpoint; '{cfg.policy}' trains "
+              "from scratch (use --resume to continue)", file=sys.stderr)
+        return 2
     if args.seed is not None:
         cfg = cfg.model_copy(update={"seed": args.seed})
     start = time.monotonic()

@@ -10,7 +10,7 @@ from typing import Any
 
 from dpaftg_ctrl.config.overrides import add_set_argument
 
-__all__ = ["add_arguments", "open_log", "run"]
+__all__ = ["add_arguments", "copy_start", "open_log", "run"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -20,6 +20,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stage", choices=("vqvae", "planner", "motion"), action="append",
                    help="train only this stage (repeatable); default: all three in order")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p.add_argument("--from", dest="start_from", metavar="DIR",
+                   help="start from the trained checkpoint in DIR, copied into --out (which must hold none); "
+                        "with --stage: retrain that stage only, the others kept weight for weight (an "
+                        "ablation of the full method: --stage motion --set ablation.no_force=true)")
     p.add_argument("--device", help="override the config's device (cpu, cuda, cuda:1)")
     p.add_argument("--seed", type=int, help="override the config's seed")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -27,6 +31,31 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also write training logs: tensorboard = event files in OUT/tensorboard/ (losses, "
                         "validation, codebook usage and perplexity; the 'tensorboard' extra)")
     add_set_argument(p, "the policy YAML")
+
+
+START_FILES = ("config.json", "model.safetensors", "history.json")
+
+
+def copy_start(source: str, out: str, stages: list[str] | None) -> str | None:
+    """Copy the checkpoint ``source`` into ``out`` for ``--from``; the reason it cannot, or None."""
+    import shutil
+    from pathlib import Path
+
+    src, dst = Path(source), Path(out)
+    if not stages:
+        return "--from needs --stage: the stages to train again on the copied checkpoint"
+    if not (src / "config.json").is_file() or not (src / "model.safetensors").is_file():
+        return f"--from {src}: no checkpoint there (config.json and model.safetensors)"
+    if (dst / "config.json").exists():
+        if (dst / "config.json").read_bytes() == (src / "config.json").read_bytes():
+            return None  # copied before, by an interrupted run of the same command: train on it
+        return f"--out {dst} already holds a checkpoint; --from writes a new directory"
+    dst.mkdir(parents=True, exist_ok=True)
+    for name in START_FILES:  # config.json last: its presence marks a whole copy
+        if name != "config.json" and (src / name).is_file():
+            shutil.copy2(src / name, dst / name)
+    shutil.copy2(src / "config.json", dst / "config.json")
+    return None
 
 
 def open_log(args: argparse.Namespace) -> Any:
@@ -53,6 +82,11 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.seed is not None:
         cfg = cfg.model_copy(update={"seed": args.seed})
+    if getattr(args, "start_from", None):
+        problem = copy_start(args.start_from, args.out, args.stage)
+        if problem:
+            print(f"dpaftg train: {problem}", file=sys.stderr)
+            return 2
     start = time.monotonic()
     try:
         log = open_log(args)

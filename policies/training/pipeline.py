@@ -31,6 +31,12 @@ __all__ = ["checkpoint_meta", "run_training", "setup_distributed"]
 
 STAGE_FNS = {"vqvae": train_vqvae, "planner": train_planner, "motion": train_motion}
 
+# The stage whose part of the model each ablation changes. Retraining that stage by name on a trained
+# checkpoint may switch the ablation on: the ablated model then keeps the full method's other stages, weight
+# for weight, and differs from it in the ablated part only (``--stage motion --set ablation.no_force=true``).
+# ``fixed_skill`` drops the planner and trains nothing; ``no_vq`` changes the VQ-VAE, so every stage retrains.
+ABLATION_STAGE = {"no_force": "motion", "no_transfer": "motion", "fixed_skill": "planner", "no_vq": "vqvae"}
+
 
 def setup_distributed(device: str) -> torch.device:
     """Under torchrun (WORLD_SIZE > 1) join the process group; each rank takes the GPU of its LOCAL_RANK."""
@@ -69,7 +75,35 @@ def config_differences(kept: dict[str, Any], new: dict[str, Any], retrained: Seq
                     for d in walk(a.get(k), b.get(k), f"{prefix}{k}.")]
         return [] if a == b else [prefix.rstrip(".")]
 
-    return walk(kept, new, "")
+    ablated = {f"ablation.{key}" for key, stage in ABLATION_STAGE.items() if stage in retrained}
+    return [d for d in walk(kept, new, "") if d not in ablated]
+
+
+def _kept_tensors(model: DpaftgModel, tensors: dict[str, torch.Tensor], retrained: Sequence[str]
+                  ) -> dict[str, torch.Tensor]:
+    """The stored weights a run starts from. A named pi_motion stage makes its weights again (from the decoder,
+    or from scratch under ``no_transfer``), so it starts from the model's own initialisation, whatever shape
+    the stored pi_motion had (``no_force`` reads fewer inputs); a dropped planner leaves its weights behind."""
+    own = model.state_dict()
+    kept = {k: v for k, v in tensors.items() if not (k.startswith("planner.") and model.planner is None)}
+    if "motion" in retrained:
+        kept = {k: v for k, v in kept.items() if not k.startswith("motion.")}
+        kept.update({k: v for k, v in own.items() if k.startswith("motion.")})
+    return kept
+
+
+def _drop_planner(extra: dict[str, Any], cfg: DpaftgConfig) -> None:
+    """A fixed-skill ablation made from a trained checkpoint: no planner; ``most_used`` is read from the usage
+    of the codebook over the training windows that the VQ-VAE stage recorded."""
+    extra["stages_done"] = [s for s in extra["stages_done"] if s != "planner"]
+    for key in ("history", "stage_info"):
+        extra[key].pop("planner", None)
+    if cfg.ablation.fixed_skill == "most_used" and "fixed_skill" not in extra:
+        counts = extra["stage_info"].get("vqvae", {}).get("codebook_usage", {}).get("counts")
+        if counts is None:
+            raise ValueError("ablation.fixed_skill=most_used needs the VQ-VAE's codebook usage, which this "
+                             "checkpoint did not record; name a code instead")
+        extra["fixed_skill"] = int(np.argmax(counts))
 
 
 def plot_history(history: dict[str, list[float]], path: Path, title: str) -> None:
@@ -138,15 +172,23 @@ def _run_training(cfg: DpaftgConfig, data: str | Path | tuple[DatasetSpec, list[
         meta, tensors = read_checkpoint(out, "dpaftg", dev)
         retrained = () if resume else tuple(stages)
         differs = config_differences(meta["config"], cfg.model_dump(mode="json"), retrained)
-        if differs or meta["dataset"] != spec.to_dict():
+        stored_spec = dict(meta["dataset"])
+        if model.planner is None:  # fixed skill: the cameras were the planner's only
+            stored_spec["camera_order"] = spec.to_dict()["camera_order"]
+        if differs or stored_spec != spec.to_dict():
             what = f"config ({', '.join(differs)})" if differs else "dataset"
             raise ValueError(f"{out} holds a checkpoint of another {what}; use a new --out directory"
                              + (" (a named stage may change only its own section)" if differs and retrained else ""))
         from dpaftg_ctrl.policies.checkpoint import check_state
 
-        check_state(model, tensors, str(out))
+        check_state(model, _kept_tensors(model, tensors, retrained), str(out))
         norms = NormalizerSet.from_dict(meta["normalizers"])
-        extra.update({k: meta[k] for k in ("stages_done", "history", "stage_info") if k in meta})
+        extra.update({k: meta[k] for k in ("stages_done", "history", "stage_info", "fixed_skill") if k in meta})
+        if model.planner is None and "planner" in extra["stages_done"]:
+            _drop_planner(extra, cfg)
+            if is_main_process():
+                write_checkpoint(out, model.state_dict(), checkpoint_meta(cfg, spec, norms, extra))
+                (out / "history.json").write_text(json.dumps(extra["history"], indent=1))
     wanted = [s for s in STAGES if s in stages]
     if model.planner is None and "planner" in wanted:
         wanted.remove("planner")  # fixed-skill ablation: no task selection to train
