@@ -58,13 +58,16 @@ class DpaftgPolicy(Policy):
     def __init__(self, model: DpaftgModel, norms: NormalizerSet, meta: dict[str, Any], *, cell: Any = None,
                  sampler: str | None = None, ddim_steps: int | None = None, seed: int = 0,
                  planner_threads: int | None = None, plan_samples: int | None = None,
-                 fast_planner: bool = True) -> None:
+                 fast_planner: bool = True, keep_votes: int = 0) -> None:
         self.model, self.cfg, self.spec = model.eval(), model.cfg, model.spec
         if plan_samples is None:
             plan_samples = self.cfg.planner.plan_samples
         if int(plan_samples) < 1:
             raise ValueError(f"plan_samples must be at least 1, got {plan_samples}")
         self.plan_samples = int(plan_samples)
+        if not 0 <= int(keep_votes) <= self.plan_samples:
+            raise ValueError(f"keep_votes must be between 0 and plan_samples ({self.plan_samples}), got {keep_votes}")
+        self.keep_votes = int(keep_votes)
         self.meta = meta
         stages = set(meta.get("stages_done", []))
         needed = {"vqvae", "motion"} | ({"planner"} if model.planner is not None else set())
@@ -118,6 +121,7 @@ class DpaftgPolicy(Policy):
         self.stepper.h = np.zeros(self.stepper.hidden)
         self._active_plan: Plan | None = None
         self._started = False
+        self._last_code: int | None = None
 
     # -- slow loop ----------------------------------------------------------------------------------
     def _stack(self, table: Any, names: tuple[str, ...], what: str, width: int) -> np.ndarray:
@@ -148,12 +152,20 @@ class DpaftgPolicy(Policy):
         With one sample this is that sample. A single draw from p(z | o) lands in a rare mode now and then
         (e.g. the gripper's descent code during chiseling), and the motion policy then executes it for a whole
         planner period; the majority of a few draws is the distribution's most probable skill.
+
+        With ``keep_votes`` k > 0 the previous plan's code is kept while at least k draws still snap to it
+        (hysteresis): where two skills are about equally likely, as at the sheet's edge before the chisel
+        enters, the plain majority flips between them from plan to plan and the motion policy restarts a
+        different skill every 0.2 s.
         """
         if len(latents) == 1 or self.cfg.ablation.no_vq:
             return latents[0]
         codes = ((latents[:, None, :] - self._codebook[None]) ** 2).sum(-1).argmin(1)
         counts = np.bincount(codes, minlength=len(self._codebook))
-        return latents[int(np.flatnonzero(codes == counts.argmax())[0])]
+        chosen = int(counts.argmax())
+        if self.keep_votes and self._last_code is not None and counts[self._last_code] >= self.keep_votes:
+            chosen = self._last_code
+        return latents[int(np.flatnonzero(codes == chosen)[0])]
 
     def plan(self, slow_obs: SlowObservation) -> Plan:
         if self._fixed is not None:
@@ -201,6 +213,7 @@ class DpaftgPolicy(Policy):
         if not np.all(np.isfinite(latents)):
             raise ValueError("dpaftg.plan: the planner produced a non-finite latent")
         snapped, k = self.snap(self._vote(latents))
+        self._last_code = k
         steps = self.cfg.planner.train_steps if self.sampler == "ddpm" else self.ddim_steps
         return Plan(slow_obs.stamp, snapped, {"skill": k, "sampler": self.sampler, "steps": steps})
 

@@ -213,6 +213,24 @@ def test_plan_samples_publish_the_code_most_samples_snap_to(trained):
         load_policy(None, trained / "ckpt", plan_samples=0)
 
 
+def test_keep_votes_holds_the_previous_code_while_enough_draws_still_snap_to_it(trained):
+    cb = load_policy(None, trained / "ckpt")._codebook
+    latents = np.stack([cb[2] + 0.01, cb[5], cb[2] - 0.01, cb[2] + 0.02, cb[5] + 0.01])  # 3 votes for 2, 2 for 5
+    for keep, expected in ((0, 2), (2, 5), (3, 2)):
+        policy = load_policy(None, trained / "ckpt", plan_samples=5, keep_votes=keep)
+        assert policy.snap(policy._vote(latents))[1] == 2  # no previous plan: the plain majority
+        policy._last_code = 5
+        assert policy.snap(policy._vote(latents))[1] == expected
+        policy.reset()
+        assert policy._last_code is None
+    slow, _ = _obs()
+    policy = load_policy(None, trained / "ckpt", plan_samples=5, keep_votes=2)
+    plan = policy.plan(slow)
+    assert policy._last_code == plan.info["skill"]
+    with pytest.raises(ValueError, match="keep_votes"):
+        load_policy(None, trained / "ckpt", plan_samples=5, keep_votes=6)
+
+
 def test_no_path_means_the_shipped_checkpoint_and_a_missing_or_corrupt_one_is_refused(trained, tmp_path,
                                                                                      monkeypatch):
     from dpaftg_ctrl.policies import shipped
