@@ -33,7 +33,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_set_argument(p, "the policy YAML")
 
 
-START_FILES = ("config.json", "model.safetensors", "history.json")
+# copied before config.json, whose presence marks a whole copy
+START_FILES = ("model.safetensors", "history.json")
 
 
 def copy_start(source: str, out: str, stages: list[str] | None) -> str | None:
@@ -51,8 +52,8 @@ def copy_start(source: str, out: str, stages: list[str] | None) -> str | None:
             return None  # copied before, by an interrupted run of the same command: train on it
         return f"--out {dst} already holds a checkpoint; --from writes a new directory"
     dst.mkdir(parents=True, exist_ok=True)
-    for name in START_FILES:  # config.json last: its presence marks a whole copy
-        if name != "config.json" and (src / name).is_file():
+    for name in START_FILES:
+        if (src / name).is_file():
             shutil.copy2(src / name, dst / name)
     shutil.copy2(src / "config.json", dst / "config.json")
     return None

@@ -99,11 +99,23 @@ def _drop_planner(extra: dict[str, Any], cfg: DpaftgConfig) -> None:
     for key in ("history", "stage_info"):
         extra[key].pop("planner", None)
     if cfg.ablation.fixed_skill == "most_used" and "fixed_skill" not in extra:
-        counts = extra["stage_info"].get("vqvae", {}).get("codebook_usage", {}).get("counts")
-        if counts is None:
-            raise ValueError("ablation.fixed_skill=most_used needs the VQ-VAE's codebook usage, which this "
-                             "checkpoint did not record; name a code instead")
-        extra["fixed_skill"] = int(np.argmax(counts))
+        extra["fixed_skill"] = most_used_code(extra["stage_info"].get("vqvae", {}))
+
+
+def most_used_code(vqvae_info: dict[str, Any]) -> int:
+    """The code the VQ-VAE stage's training windows snap to most often (``fixed_skill: most_used``)."""
+    counts = vqvae_info.get("codebook_usage", {}).get("counts")
+    if counts is None:
+        raise ValueError("ablation.fixed_skill=most_used needs the VQ-VAE's codebook usage, which this "
+                         "checkpoint did not record; name a code instead")
+    return int(np.argmax(counts))
+
+
+def _save(out: Path, model: DpaftgModel, meta: dict[str, Any]) -> None:
+    """The loadable checkpoint and its loss history (the main process only writes)."""
+    if is_main_process():
+        write_checkpoint(out, model.state_dict(), meta)
+        (out / "history.json").write_text(json.dumps(meta["history"], indent=1))
 
 
 def plot_history(history: dict[str, list[float]], path: Path, title: str) -> None:
@@ -186,9 +198,7 @@ def _run_training(cfg: DpaftgConfig, data: str | Path | tuple[DatasetSpec, list[
         extra.update({k: meta[k] for k in ("stages_done", "history", "stage_info", "fixed_skill") if k in meta})
         if model.planner is None and "planner" in extra["stages_done"]:
             _drop_planner(extra, cfg)
-            if is_main_process():
-                write_checkpoint(out, model.state_dict(), checkpoint_meta(cfg, spec, norms, extra))
-                (out / "history.json").write_text(json.dumps(extra["history"], indent=1))
+            _save(out, model, checkpoint_meta(cfg, spec, norms, extra))
     wanted = [s for s in STAGES if s in stages]
     if model.planner is None and "planner" in wanted:
         wanted.remove("planner")  # fixed-skill ablation: no task selection to train
@@ -213,10 +223,8 @@ def _run_training(cfg: DpaftgConfig, data: str | Path | tuple[DatasetSpec, list[
         if stage_log is not None:
             stage_log.on_stage(name, extra["stage_info"][name], result.epochs)
         if name == "vqvae" and cfg.ablation.fixed_skill == "most_used":
-            counts = info["codebook_usage"]["counts"]
-            extra["fixed_skill"] = int(np.argmax(counts))
+            extra["fixed_skill"] = most_used_code(info)
+        _save(out, model, checkpoint_meta(cfg, spec, norms, extra))
         if is_main_process():
-            write_checkpoint(out, model.state_dict(), checkpoint_meta(cfg, spec, norms, extra))
             plot_history(result.history, out / "plots" / f"{name}.png", f"DPA-FTG {name}")
-            (out / "history.json").write_text(json.dumps(extra["history"], indent=1))
     return checkpoint_meta(cfg, spec, norms, extra)
