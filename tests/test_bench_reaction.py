@@ -15,6 +15,7 @@ from dpaftg_ctrl.bench.transient import (
     WrenchTap,
     find_releases,
     find_triggers,
+    fixed_triggers,
     overshoot,
     reaction_ticks,
     run_trace,
@@ -63,6 +64,15 @@ def test_triggers_wait_for_chiseling_and_land_on_a_pressing_tick():
     # tick 7; spacing 0.4 s = 4 ticks -> the next pressing tick k with k + 1 >= 11 is 10 -> inject from 11
     assert find_triggers(_trace(force, contact), contact_n=3.0, settle_s=0.3, spacing_s=0.4, count=3) == [7, 11]
     assert find_triggers(_trace([0] * 5, [False] * 5), contact_n=3.0, settle_s=0.0, spacing_s=0.1, count=1) == []
+
+
+def test_fixed_triggers_walk_through_the_phases_of_a_slower_loop():
+    # 3 seeds x 2 injections, 36-tick spacing: unstaggered every one lands at phase 0 of RDP's 3-tick decoder
+    flat = [k for i in range(3) for k in fixed_triggers(360, spacing=36, count=2, stagger=0, index=i)]
+    assert {k % 3 for k in flat} == {0}
+    walked = [k for i in range(3) for k in fixed_triggers(360, spacing=36, count=2, stagger=1, index=i)]
+    assert walked == [360, 397, 361, 398, 362, 399]
+    assert sorted(k % 3 for k in walked) == [0, 0, 1, 1, 2, 2]  # every phase, equally often
 
 
 def test_releases_are_grouped_into_bursts():

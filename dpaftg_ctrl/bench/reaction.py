@@ -107,18 +107,21 @@ class ReactionBench:
         finally:
             session.close()
 
-    def _reference(self, spec: str, policy: Any, shape: str, seed: int) -> tuple[Any, list[int], list[int]]:
-        from dpaftg_ctrl.bench.transient import find_releases, find_triggers
+    def _reference(self, spec: str, policy: Any, shape: str, seed: int, index: int
+                   ) -> tuple[Any, list[int], list[int]]:
+        """The unperturbed run of the ``index``-th seed, its injection ticks and its release ticks."""
+        from dpaftg_ctrl.bench.transient import find_releases, find_triggers, fixed_triggers
 
         a = self.args
+        spacing = max(1, round(a.spacing / self.dt))
 
         def triggers(tr: Any) -> list[int]:
             if a.trigger_time is not None:
-                k = round(a.trigger_time / self.dt)
-                ks = [k + j * max(1, round(a.spacing / self.dt)) for j in range(a.injections)]
+                ks = fixed_triggers(round(a.trigger_time / self.dt), spacing=spacing, count=a.injections,
+                                    stagger=a.stagger, index=index)
                 return [k for k in ks if k < tr.ticks]
-            return find_triggers(tr, contact_n=a.contact_force, settle_s=a.settle, spacing_s=a.spacing,
-                                 count=a.injections)
+            return find_triggers(tr, contact_n=a.contact_force, settle_s=a.settle,
+                                 spacing_s=(spacing + a.stagger) * self.dt, count=a.injections)
 
         def stop(tr: Any) -> bool:  # end once every transient has its window behind it
             if tr.ticks % 6:
@@ -146,7 +149,7 @@ class ReactionBench:
         injections, releases, seeds = [], [], []
         for i in range(a.seeds):
             seed, shape = a.seed + i, shapes[i % len(shapes)]
-            ref, ks, rs = self._reference(spec, policy, shape, seed)
+            ref, ks, rs = self._reference(spec, policy, shape, seed, i)
             seeds.append({"seed": seed, "shape": shape, "ticks": ref.ticks, "triggers": ks, "releases": rs,
                           "aborted": ref.aborted, "abort_reason": ref.abort_reason})
             ref_cmd = ref.commands()
@@ -277,6 +280,7 @@ def cmd_bench_reaction(args: argparse.Namespace) -> int:
             "control_hz": cfg.rates.control_hz, "tick_ms": round(bench.dt * 1000, 3), "threshold_rad_s":
             args.threshold, "window_s": args.window, "window_ticks": bench.window, "step_n": args.step,
             "contact_force_n": args.contact_force, "settle_s": args.settle, "trigger_time_s": args.trigger_time,
+            "stagger_ticks": args.stagger,
             "injections_per_seed": args.injections, "releases_per_seed": args.releases, "seeds": args.seeds,
             "seed": args.seed, "shapes": args.shapes, "planner_latency_s": args.planner_latency,
             "sensor": bench.sensor, "max_duration_s": args.max_duration},
@@ -343,6 +347,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--settle", type=float, default=0.3,
                    help="s after the chisel first pressed before the first injection")
     p.add_argument("--spacing", type=float, default=0.6, help="s between the injections of a seed")
+    p.add_argument("--stagger", type=int, default=1,
+                   help="ticks added to each gap between injections (and, with --trigger-time, to each seed's "
+                        "first): 0.6 s is 36 ticks, a multiple of a 20 Hz and a 5 Hz loop's period, so without "
+                        "it every injection lands at one phase of them")
     p.add_argument("--trigger-time", type=float, default=None,
                    help="inject at this simulated time instead of during chiseling (a policy that never makes "
                         "contact; diagnostics and tests)")

@@ -31,7 +31,8 @@ import numpy as np
 
 from dpaftg_ctrl.types import Wrench
 
-__all__ = ["Trace", "WrenchTap", "find_releases", "find_triggers", "overshoot", "reaction_ticks", "run_trace"]
+__all__ = ["Trace", "WrenchTap", "find_releases", "find_triggers", "fixed_triggers", "overshoot", "reaction_ticks",
+           "run_trace"]
 
 EXACT = 1e-9  # rad/s: "the same command" before the transient
 
@@ -144,6 +145,14 @@ def find_triggers(trace: Trace, *, contact_n: float, settle_s: float, spacing_s:
             if len(out) >= count:
                 break
     return out
+
+
+def fixed_triggers(first: int, *, spacing: int, count: int, stagger: int, index: int) -> list[int]:
+    """Ticks to inject at from a fixed time: seed ``index`` starts ``index * stagger`` ticks after ``first``,
+    and each gap is ``spacing + stagger`` ticks, so that the injections of a run walk through the phases of a
+    slower loop (RDP's 3-tick decoder, the planner's 12 ticks) instead of all landing on one."""
+    start = first + index * stagger
+    return [start + j * (spacing + stagger) for j in range(count)]
 
 
 def find_releases(trace: Trace, *, count: int, burst_s: float = 0.1) -> list[int]:
