@@ -56,6 +56,51 @@ def test_a_restart_skips_finished_steps_and_reruns_the_failed_one(tmp_path, monk
     assert log.read_text().split()[7:] == ["collect", "second", "report"]
 
 
+def _py(code):
+    return [sys.executable, "-c", code]
+
+
+def test_trainings_run_side_by_side_and_a_derived_one_waits_for_its_source(tmp_path, monkeypatch):
+    d = tmp_path
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    full = _py(  # finishes only once the independent training has started beside it
+        f"import os, time\nfor _ in range(600):\n    if os.path.exists({str(d / 'c.started')!r}): break\n"
+        f"    time.sleep(0.05)\nelse: raise SystemExit(5)\n"
+        f"open({str(d / 'full.done')!r}, 'w').write(os.environ.get('OMP_NUM_THREADS', ''))")
+    derived = _py(f"import os, sys; sys.exit(0 if os.path.exists({str(d / 'full.done')!r}) else 4)")
+    other = _py(f"open({str(d / 'c.started')!r}, 'w'); print('training c')")
+    steps = [Step("train", "train full", full), Step("train", "train derived", derived, after=("train full",)),
+             Step("train", "train other", other), Step("report", "report", _tally(d / "log.txt", "report"))]
+    monkeypatch.setattr(repro, "plan_commands", lambda out, **_: steps)
+    monkeypatch.setattr(repro, "demos_have_cameras", lambda demos: True)
+    out = d / "out"
+    assert repro.reproduce(out, cell="c", jobs=2) == 0
+    timings = json.loads((out / "timings.json").read_text())
+    assert {t["step"]: t["rc"] for t in timings} == {"train full": 0, "train other": 0, "train derived": 0,
+                                                     "report": 0}
+    assert [t["step"] for t in timings][-1] == "report"  # the next stage after the whole train stage
+    assert (d / "full.done").read_text() == str(max(1, (repro.os.cpu_count() or 1) // 2))  # its share
+    assert (out / "logs" / "train_other.log").read_text().strip() == "training c"  # each its own log
+
+
+def test_after_a_failed_training_nothing_new_starts_and_its_dependants_never_run(tmp_path, monkeypatch):
+    d = tmp_path
+    steps = [Step("train", "train full", _py("raise SystemExit(7)")),
+             Step("train", "train derived", _tally(d / "log.txt", "derived"), after=("train full",)),
+             Step("train", "train other", _tally(d / "log.txt", "other")),
+             Step("eval", "evaluate", _tally(d / "log.txt", "eval"))]
+    monkeypatch.setattr(repro, "plan_commands", lambda out, **_: steps)
+    monkeypatch.setattr(repro, "demos_have_cameras", lambda demos: True)
+    assert repro.reproduce(d / "out", cell="c", jobs=2) == 7
+    assert (d / "log.txt").read_text().split() == ["other"]  # started beside it; no eval, no derived
+    state = json.loads((d / "out" / "stages.json").read_text())
+    assert set(state) == {"train other"}
+    # the restart runs only what did not finish; the derived one waits for its source again
+    steps[0] = Step("train", "train full", _py("pass"))
+    assert repro.reproduce(d / "out", cell="c", jobs=2) == 0
+    assert (d / "log.txt").read_text().split() == ["other", "derived", "eval"]
+
+
 def test_the_real_plan_resumes_each_stage_its_own_way(tmp_path):
     steps = repro.plan_commands(tmp_path, cell="configs/cells/sim_pair.yaml", demos_per_shape=1, quick=True,
                                 jobs=2)
@@ -73,7 +118,9 @@ def test_the_real_plan_resumes_each_stage_its_own_way(tmp_path):
         assert step.argv[step.argv.index("--from") + 1] == str(full) and step.argv[-2:] == ["--stage", stage]
         assert full / "model.safetensors" in step.inputs
         assert labels.index(f"train dpaftg_{name}") > labels.index("train dpaftg")
+        assert step.after == ("train dpaftg",)
     assert "--from" not in by["train dpaftg_no_vq"].argv  # a new VQ-VAE: every stage trains
+    assert by["train dpaftg_no_vq"].after == by["train rdp"].after == ()  # alongside DPA-FTG
     fresh = {s.label: s for s in repro.plan_commands(tmp_path, cell="c", demos_per_shape=1, quick=True,
                                                      fresh=True)}
     assert "--fresh" in fresh["evaluate"].argv

@@ -154,7 +154,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="run only these stages (repeatable); default all")
     r.add_argument("--quick", action="store_true", help="tiny epochs and a quick evaluation (smoke run)")
     r.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
-    r.add_argument("--jobs", type=_positive_int, default=2, help="worker processes of the eval stage")
+    r.add_argument("--jobs", type=_positive_int, default=2,
+                   help="processes at once: the train stage's trainings (each with its share of the cores), the "
+                        "eval stage's trial workers")
     r.add_argument("--fresh", action="store_true",
                    help="run every stage again (default: a restart skips the finished stages and trials)")
     r.set_defaults(func=cmd_reproduce)

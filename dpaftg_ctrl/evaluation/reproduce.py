@@ -11,10 +11,12 @@
 
 4. report: ``dpaftg report`` of the evaluation into OUT/report (docs/results/ form, with the stage times).
 
-Every step runs as its own process; OUT/timings.json logs each attempt (command, wall time, exit status), and
-a failed step stops the pipeline with its exit status. A restart with the same arguments resumes: a step that
-finished before (OUT/stages.json: exit 0, the same command, the same bytes of its input files, its output
-still there) is skipped; ``dpaftg collect --resume`` records only the demonstrations the store lacks, and
+Every step runs as its own process, the trainings ``jobs`` at a time (each derived ablation once DPA-FTG has
+finished; each with OMP_NUM_THREADS set to its share of the cores, its output in OUT/logs/). OUT/timings.json
+logs each attempt (command, wall time, exit status), and after a failed step nothing new starts: the pipeline
+stops with its exit status once the steps running beside it have finished. A restart with the same arguments
+resumes: a step that finished before (OUT/stages.json: exit 0, the same command, the same bytes of its input
+files, its output still there) is skipped; ``dpaftg collect --resume`` records only the demonstrations the store lacks, and
 ``dpaftg eval`` skips every trial with a result file, so a killed collect or evaluation goes on where it
 stopped (a killed training step runs again from its start). ``fresh=True`` runs everything again.
 ``--quick`` trains one epoch per stage and evaluates with the protocol's quick section: a smoke run of the
@@ -25,6 +27,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shlex
 import shutil
 import subprocess
@@ -47,6 +50,7 @@ class Step(NamedTuple):
     inputs: tuple[Path, ...] = ()  # files whose bytes the step depends on (configs, the protocol)
     outputs: tuple[Path, ...] = ()  # what a finished step leaves; a step whose output is gone runs again
     always: bool = False  # run even when finished before (the report: cheap, and its inputs grow)
+    after: tuple[str, ...] = ()  # labels of the steps it waits for; the train stage runs the others alongside
 
 POLICY_DIR = Path("configs/policies")
 PROTOCOL = Path("configs/eval/paper.yaml")
@@ -116,7 +120,8 @@ def plan_commands(out: Path, *, cell: str, demos_per_shape: int, quick: bool, jo
         if name in DERIVED_STAGE:  # after DPA-FTG (configs keep dpaftg first); again when DPA-FTG's weights change
             argv += ["--from", str(full), "--stage", DERIVED_STAGE[name]]
             inputs = (path, full / "model.safetensors")
-        steps.append(Step("train", f"train {name}", argv, inputs=inputs, outputs=(run / "config.json",)))
+        steps.append(Step("train", f"train {name}", argv, inputs=inputs, outputs=(run / "config.json",),
+                          after=("train dpaftg",) if name in DERIVED_STAGE else ()))
     protocol = write_protocol(out)
     steps.append(Step("eval", "evaluate", [*dpaftg, "eval", "--cell", cell, "--protocol", str(protocol), "--out",
                                            str(out / "eval"), "--jobs", str(jobs), "--quiet",
@@ -155,59 +160,132 @@ def demos_have_cameras(demos: Path) -> bool:
     return bool(cams) and all(f"camera/{c}" in ep.streams for c in cams)
 
 
+def _env(stage: str, lanes: int) -> dict[str, str] | None:
+    """A training that shares the cores with others gets its share of threads (torch would take them all
+    in each process and the lanes would fight over them); the caller's own OMP_NUM_THREADS wins."""
+    if stage != "train" or lanes == 1 or "OMP_NUM_THREADS" in os.environ:
+        return None
+    return {**os.environ, "OMP_NUM_THREADS": str(max(1, (os.cpu_count() or 1) // lanes))}
+
+
+class _Pipeline:
+    """Runs the steps, logging each attempt to OUT/timings.json and each success to OUT/stages.json."""
+
+    def __init__(self, out: Path, *, quick: bool, fresh: bool) -> None:
+        self.out, self.quick, self.fresh = out, quick, fresh
+        self.timings_path, self.state_path = out / "timings.json", out / "stages.json"
+        self.timings: list[dict[str, Any]] = (json.loads(self.timings_path.read_text())
+                                              if self.timings_path.is_file() else [])
+        self.state: dict[str, Any] = ({} if fresh or not self.state_path.is_file()
+                                      else json.loads(self.state_path.read_text()))
+
+    def _launch(self, step: Step, lanes: int) -> tuple[subprocess.Popen, float, Any]:
+        argv = step.argv
+        if step.stage == "collect" and self.fresh and (self.out / "demos.zarr").exists():
+            shutil.rmtree(self.out / "demos.zarr")  # --resume would keep the old demonstrations
+        if "--from" in argv:  # a derived run starts from a fresh copy of the one it is made from
+            shutil.rmtree(Path(argv[argv.index("--out") + 1]), ignore_errors=True)
+        log = None
+        if lanes > 1:  # several at once: each to its own log, the console keeps one line per start and end
+            (self.out / "logs").mkdir(exist_ok=True)
+            log = (self.out / "logs" / f"{step.label.replace(' ', '_')}.log").open("w")
+        proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT if log else None,
+                                env=_env(step.stage, lanes))
+        return proc, time.monotonic(), log
+
+    def _record(self, step: Step, rc: int, start: float, **extra: Any) -> float:
+        from dpaftg_ctrl.evaluation.runner import write_json
+
+        minutes = (time.monotonic() - start) / 60.0
+        self.timings.append({"stage": step.stage, "step": step.label, "minutes": round(minutes, 2), "rc": rc,
+                             "quick": self.quick, "when": time.strftime("%Y-%m-%d %H:%M:%S"),
+                             "command": shlex.join(step.argv), **extra})
+        write_json(self.timings_path, self.timings)
+        if rc == 0:
+            self.state[step.label] = {"rc": 0, "argv": step.argv, "inputs": _digest(step.inputs),
+                                      "minutes": round(minutes, 2), "when": time.strftime("%Y-%m-%d %H:%M:%S")}
+        else:
+            self.state.pop(step.label, None)
+        write_json(self.state_path, self.state)
+        return minutes
+
+    def run(self, steps: list[Step], lanes: int) -> int:
+        """Up to ``lanes`` steps at once, each once the steps it names in ``after`` have finished; after a
+        failure nothing new starts, the running ones finish, and the first failure's exit status is returned."""
+        labels = {s.label for s in steps}
+        ok = {label for s in steps for label in s.after if label not in labels}  # filtered out: not waited for
+        pending, running, failed = list(steps), {}, 0
+        while pending or running:
+            while not failed and len(running) < lanes:
+                step = next((s for s in pending if all(a in ok for a in s.after)), None)
+                if step is None:
+                    break
+                pending.remove(step)
+                if _finished(step, self.state):
+                    print(f"[{step.stage}] {step.label}: finished before ({self.state_path.name}), skipped",
+                          flush=True)
+                    ok.add(step.label)
+                    continue
+                print(f"[{step.stage}] {step.label}: {shlex.join(step.argv)}", flush=True)
+                proc, start, log = self._launch(step, lanes)
+                running[proc] = (step, start, log)
+            if not running:
+                break  # what is left waits on a step that failed
+            try:
+                done = self._wait(list(running))
+            except KeyboardInterrupt:  # every running step logged as an interrupted attempt, then stop
+                for proc, (step, start, _log) in running.items():
+                    proc.terminate()
+                    proc.wait()
+                    self._record(step, 130, start, interrupted=True)
+                raise
+            for proc in done:
+                step, start, log = running.pop(proc)
+                if log is not None:
+                    log.close()
+                rc = proc.returncode
+                minutes = self._record(step, rc, start)
+                print(f"[{step.stage}] {step.label}: {minutes:.1f} min, exit {rc}", flush=True)
+                if rc == 0:
+                    ok.add(step.label)
+                elif not failed:
+                    failed = rc
+        return failed
+
+    @staticmethod
+    def _wait(procs: list[subprocess.Popen]) -> list[subprocess.Popen]:
+        if len(procs) == 1:
+            procs[0].wait()
+            return procs
+        while True:
+            done = [p for p in procs if p.poll() is not None]
+            if done:
+                return done
+            time.sleep(0.5)
+
+
 def reproduce(out: Path, *, cell: str, demos_per_shape: int = 17, dry_run: bool = False, quick: bool = False,
               stages: list[str] | None = None, jobs: int = 1, fresh: bool = False) -> int:
-    from dpaftg_ctrl.evaluation.runner import write_json
-
+    """The pipeline; ``jobs`` processes at once in the train stage (its trainings, each with its share of the
+    cores) and in the eval stage (trial workers); the other stages run one step at a time."""
     out.mkdir(parents=True, exist_ok=True)
     steps = [s for s in plan_commands(out, cell=cell, demos_per_shape=demos_per_shape, quick=quick, jobs=jobs,
                                       fresh=fresh)
              if not stages or s.stage in stages]
-    timings_path, state_path = out / "timings.json", out / "stages.json"
-    timings: list[dict[str, Any]] = json.loads(timings_path.read_text()) if timings_path.is_file() else []
-    state: dict[str, Any] = {} if fresh or not state_path.is_file() else json.loads(state_path.read_text())
-    checked = False
-    for step in steps:
-        stage, label, argv = step.stage, step.label, step.argv
-        if stage == "train" and not checked and not dry_run:
-            checked = True
-            if not demos_have_cameras(out / "demos.zarr"):
-                print("[train] WARNING: the demonstrations hold no camera streams; every policy is trained "
-                      "without images (data.cameras: [])", flush=True)
-                write_configs(out, quick, cameras=False)
-                timings.append({"stage": "train", "step": "note", "note": "demonstrations without camera "
-                                "streams: policies trained without images"})
-        command = shlex.join(argv)
-        if not dry_run and _finished(step, state):
-            print(f"[{stage}] {label}: finished before ({state_path.name}), skipped", flush=True)
-            continue
-        print(f"[{stage}] {label}: {command}", flush=True)
-        if dry_run:
-            continue
-        if stage == "collect" and fresh and (out / "demos.zarr").exists():
-            shutil.rmtree(out / "demos.zarr")  # --resume would keep the old demonstrations
-        if "--from" in argv:  # a derived run starts from a fresh copy of the one it is made from
-            shutil.rmtree(Path(argv[argv.index("--out") + 1]), ignore_errors=True)
-        start = time.monotonic()
-        try:
-            rc = subprocess.run(argv, check=False).returncode
-        except KeyboardInterrupt:  # logged as an attempt (exit 130), then the pipeline stops
-            timings.append({"stage": stage, "step": label, "minutes": round((time.monotonic() - start) / 60.0, 2),
-                            "rc": 130, "quick": quick, "when": time.strftime("%Y-%m-%d %H:%M:%S"),
-                            "command": command, "interrupted": True})
-            write_json(timings_path, timings)
-            raise
-        minutes = (time.monotonic() - start) / 60.0
-        timings.append({"stage": stage, "step": label, "minutes": round(minutes, 2), "rc": rc, "quick": quick,
-                        "when": time.strftime("%Y-%m-%d %H:%M:%S"), "command": command})
-        write_json(timings_path, timings)
-        if rc == 0:
-            state[label] = {"rc": 0, "argv": argv, "inputs": _digest(step.inputs), "minutes": round(minutes, 2),
-                            "when": time.strftime("%Y-%m-%d %H:%M:%S")}
-        else:
-            state.pop(label, None)
-        write_json(state_path, state)
-        print(f"[{stage}] {label}: {minutes:.1f} min, exit {rc}", flush=True)
+    if dry_run:
+        for step in steps:
+            print(f"[{step.stage}] {step.label}: {shlex.join(step.argv)}"
+                  + (f"  (after {', '.join(step.after)})" if step.after else ""), flush=True)
+        return 0
+    pipeline = _Pipeline(out, quick=quick, fresh=fresh)
+    for stage in dict.fromkeys(s.stage for s in steps):  # in order, each stage done before the next
+        if stage == "train" and not demos_have_cameras(out / "demos.zarr"):
+            print("[train] WARNING: the demonstrations hold no camera streams; every policy is trained "
+                  "without images (data.cameras: [])", flush=True)
+            write_configs(out, quick, cameras=False)
+            pipeline.timings.append({"stage": "train", "step": "note", "note": "demonstrations without camera "
+                                     "streams: policies trained without images"})
+        rc = pipeline.run([s for s in steps if s.stage == stage], jobs if stage == "train" else 1)
         if rc != 0:
             return rc
     return 0
