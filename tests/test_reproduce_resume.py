@@ -106,6 +106,8 @@ def test_the_real_plan_resumes_each_stage_its_own_way(tmp_path):
                                 jobs=2)
     by = {s.label: s for s in steps}
     assert "--resume" in by["collect 3 demos"].argv
+    col = by["collect 3 demos"].argv
+    assert col[col.index("--jobs") + 1] == "2"  # episodes recorded two at a time
     ev = by["evaluate"].argv
     assert ev[ev.index("--jobs") + 1] == "2" and "--fresh" not in ev
     assert by["train dpaftg"].inputs == (tmp_path / "configs" / "dpaftg.yaml",)

@@ -113,52 +113,35 @@ def cmd_sim(args: argparse.Namespace) -> int:
 def cmd_collect(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from dpaftg_ctrl.metrics import episode_metrics
-    from dpaftg_ctrl.recording import EpisodeStore
-    from dpaftg_ctrl.runtime.session import SimSession, parse_policy_options
+    from dpaftg_ctrl.runtime.collect import CollectPlan, collect
+    from dpaftg_ctrl.runtime.session import parse_policy_options
 
-    shapes = [s.strip() for s in args.shapes.split(",") if s.strip()]
+    shapes = tuple(s.strip() for s in args.shapes.split(",") if s.strip())
     if args.disturbance_window and not args.disturbance:
         print("dpaftg collect: --disturbance-window needs --disturbance (the offset's std)", file=sys.stderr)
         return 2
-    store = EpisodeStore(args.out, mode="a")
-    # --resume: a (shape, seed) already recorded whole is not recorded again (an interrupted episode is left
-    # incomplete in the store, and readers skip it)
-    have = {(ep.attrs.get("shape"), ep.attrs.get("seed")) for ep in store} if args.resume else set()
-    bar = tqdm(total=len(shapes) * args.episodes_per_shape, desc="demonstrations", unit="ep", disable=args.quiet)
-    kept = skipped = 0
+    window = list(args.disturbance_window) if args.disturbance_window else None
+    disturbance = ({"command_disturbance": {"joint_offset_std": args.disturbance, "window_s": window,
+                                            "press_std": args.press, "press_direction": args.press_direction}}
+                   if args.disturbance or args.press else None)
+    attrs = {"command_disturbance_std": float(args.disturbance),
+             **({"command_disturbance_window": window} if window else {}),
+             **({"press_disturbance_std": float(args.press), "press_disturbance_direction": args.press_direction}
+                if args.press else {})}
+    plan = CollectPlan(args.cell, shapes, args.episodes_per_shape, seed=args.seed, max_duration=args.max_duration,
+                       options={"cameras": True, **parse_policy_options(args.option)}, simulation=disturbance,
+                       overrides=tuple(args.overrides or ()), attrs=attrs)
+    bar = tqdm(total=len(plan.draws()), desc="demonstrations", unit="ep", disable=args.quiet)
+
+    def on_episode(shape: str, seed: int, metrics: dict[str, Any] | None) -> None:
+        bar.update(1)
+        if metrics is not None:
+            bar.set_postfix(shape=shape, success=metrics["success"])
+
     try:
-        for shape in shapes:
-            options = {"cameras": True, **parse_policy_options(args.option)}
-            window = list(args.disturbance_window) if args.disturbance_window else None
-            disturbance = ({"command_disturbance": {"joint_offset_std": args.disturbance, "window_s": window,
-                                                    "press_std": args.press,
-                                                    "press_direction": args.press_direction}}
-                           if args.disturbance or args.press else None)
-            session = SimSession(args.cell, "expert", shape, options, simulation=disturbance,
-                                 overrides=args.overrides)
-            try:
-                for i in range(args.episodes_per_shape):
-                    seed = args.seed + 1000 * shapes.index(shape) + i
-                    if (shape, seed) in have:
-                        skipped += 1
-                        bar.update(1)
-                        continue
-                    writer = store.create_episode({"shape": shape, "seed": seed,
-                                                   "command_disturbance_std": float(args.disturbance),
-                                                   **({"command_disturbance_window": window} if window else {}),
-                                                   **({"press_disturbance_std": float(args.press),
-                                                       "press_disturbance_direction": args.press_direction}
-                                                      if args.press else {})})
-                    outcome = session.run(seed, args.max_duration, recorder=writer)
-                    m = episode_metrics(outcome.record)
-                    writer.set_attrs(shape=shape, metrics=m, strategy=session.policy.strategy.to_dict(),
-                                     phase_names=list(session.policy.phase_names))
-                    kept += 1
-                    bar.update(1)
-                    bar.set_postfix(shape=shape, success=m["success"])
-            finally:
-                session.close()
+        # --resume: a (shape, seed) already recorded whole is not recorded again (an interrupted episode is
+        # left incomplete in the store, and readers skip it)
+        kept, skipped = collect(plan, args.out, jobs=args.jobs, resume=args.resume, on_episode=on_episode)
     finally:
         bar.close()
     print(f"{kept} demonstrations -> {args.out}" + (f" ({skipped} already there)" if skipped else ""))
@@ -205,6 +188,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="'down': push only; 'both': push or lift (simulation.command_disturbance.press_direction)")
     c.add_argument("--resume", action="store_true",
                    help="record only the (shape, seed) episodes the store lacks (a restart after an interruption)")
+    c.add_argument("--jobs", type=int, default=1,
+                   help="worker processes, each recording whole episodes; the store ends in the order one "
+                        "process writes")
     c.add_argument("--quiet", action="store_true")
     add_set_argument(c)
     c.set_defaults(func=cmd_collect)

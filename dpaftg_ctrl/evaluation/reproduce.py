@@ -1,6 +1,7 @@
 """``dpaftg reproduce``: the paper's whole pipeline in simulation, stage by stage, each timed.
 
-1. collect: ``dpaftg collect`` -- the scripted expert's demonstrations on the training shapes (17 x 3 = 51);
+1. collect: ``dpaftg collect --jobs N`` -- the scripted expert's demonstrations on the training shapes (17 x 3 =
+   51), N episodes at a time;
 2. train: ``dpaftg train`` for DPA-FTG, its four ablations (the ``ablation`` switches of dpaftg.yaml) and the
    four baselines (dp, dp_force, rdp, bc), each config written to OUT/configs/ first. Three ablations are
    made from the trained DPA-FTG by retraining their own part only (``--from runs/dpaftg --stage ...``):
@@ -110,7 +111,8 @@ def plan_commands(out: Path, *, cell: str, demos_per_shape: int, quick: bool, jo
     demos = out / "demos.zarr"
     steps = [Step("collect", f"collect {demos_per_shape * len(TRAIN_SHAPES)} demos",
                   [*dpaftg, "collect", "--cell", cell, "--shapes", ",".join(TRAIN_SHAPES), "--episodes-per-shape",
-                   str(demos_per_shape), "--out", str(demos), "--quiet", "--resume"], outputs=(demos,))]
+                   str(demos_per_shape), "--out", str(demos), "--quiet", "--resume", "--jobs", str(jobs)],
+                  outputs=(demos,))]
     configs = write_configs(out, quick)
     full = out / "runs" / "dpaftg"
     for name, path in configs.items():

@@ -310,10 +310,10 @@ class EpisodeStore:
         group.attrs.update(to_json({**(attrs or {}), "complete": False}))
         return EpisodeWriter(group, flush_rows=flush_rows, background=background)
 
-    def copy_episode(self, source: EpisodeStore, name: str) -> str:
+    def copy_episode(self, source: EpisodeStore, name: str, *, provenance: bool = True) -> str:
         """Copy the complete episode ``name`` of ``source`` into this store under the next free number, its
-        files as they are (no re-encoding), with ``copied_from`` (the source store and episode) in its attrs.
-        Returns the new episode's name."""
+        files as they are (no re-encoding), with ``copied_from`` (the source store and episode) in its attrs
+        unless ``provenance`` is False (a parallel collection's scratch parts). Returns the new episode's name."""
         if source.path.resolve() == self.path.resolve():
             raise ValueError(f"copy_episode: {self.path} is both the source and the destination")
         group, complete = source._check(name)
@@ -322,8 +322,9 @@ class EpisodeStore:
         with self._lock:
             new = self._next_name()
             shutil.copytree(source.path / name, self.path / new)
-        copied = zarr.open_group(str(self.path / new), mode="a")
-        copied.attrs["copied_from"] = {"store": str(source.path), "episode": name}
+        if provenance:
+            copied = zarr.open_group(str(self.path / new), mode="a")
+            copied.attrs["copied_from"] = {"store": str(source.path), "episode": name}
         return new
 
     def episodes(self, include_incomplete: bool = False) -> list[str]:
