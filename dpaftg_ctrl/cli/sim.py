@@ -81,6 +81,13 @@ def cmd_sim(args: argparse.Namespace) -> int:
     outcomes = []
     try:
         for i in tqdm(range(args.episodes), desc=f"sim {session.shape}", unit="ep", disable=args.quiet):
+            if i and not args.gui:  # a fresh world for every episode (the policy loaded once): a reused one
+                # starts from the last episode's PyBullet residue, and seed 3 of a run from seed 0 would not
+                # be seed 3 run alone
+                fresh = SimSession(args.cell, session.policy, shape, planner_latency=args.planner_latency,
+                                   overrides=args.overrides)
+                session.close()
+                session = fresh
             seed = args.seed + i
             outcomes.append(session.run(seed, args.max_duration, video_every=6 if args.video and i == 0 else 0,
                                         video_camera=args.video_camera))
