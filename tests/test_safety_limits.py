@@ -334,3 +334,39 @@ def test_box_limit_flags_are_declared_and_order_the_qp():
         problem = qp.assemble(None)
     assert fixed.calls == 1 and varying.calls == 3 and later.calls == 3
     np.testing.assert_array_equal(problem.ub, [0.5, 0.5])
+
+
+def test_the_gripper_arms_floor_keeps_its_fingers_off_the_resting_sheet() -> None:
+    """The simulated cell's gripper arm has no force sensor, so its workspace floor is all that stops it pressing
+    the workpiece: with the gripper pointing down, its finger tips stay above the sheet at rest."""
+    from dpaftg_ctrl.drivers.sim.bodies import FINGER_TIP_Z
+
+    model = RobotModel(CELL.robot("gripper_arm").base_pose.matrix())
+    model.update(HOME["gripper_arm"])
+    flange = model.frame_pose("iiwa_flange")
+    tcp_in_flange = flange[:3, :3].T @ (model.frame_position("gripper_tcp") - flange[:3, 3])
+    tips_below_tcp = FINGER_TIP_Z - tcp_in_flange[2]
+    sim = CELL.simulation
+    sheet_top = sim.substrate_center[2] + sim.sheet.standoff + sim.sheet.collision_thickness
+    floor = CELL.safety.workspace["gripper_arm"].min[2]
+    assert tips_below_tcp > 0.0
+    assert floor - tips_below_tcp > sheet_top
+
+
+def test_filter_holds_the_gripper_above_its_floor_when_driven_down() -> None:
+    f = SafetyFilter.from_config(CELL, backend="daqp")
+    model = RobotModel(CELL.robot("gripper_arm").base_pose.matrix())
+    q = {n: v.copy() for n, v in HOME.items()}
+    prev = {n: np.zeros(7) for n in q}
+    z_min = CELL.safety.workspace["gripper_arm"].min[2]
+    lowest = np.inf
+    for k in range(400):  # drive the gripper TCP straight down at 0.3 m/s
+        model.update(q["gripper_arm"])
+        push = np.linalg.pinv(model.frame_jacobian("gripper_tcp")[:3]) @ np.array([0.0, 0.0, -0.3])
+        res = f.filter(FilterState(k * f.dt, q, prev, {}), {"chisel_arm": np.zeros(7), "gripper_arm": push})
+        prev = res.command
+        q = {n: q[n] + prev[n] * f.dt for n in q}
+        model.update(q["gripper_arm"])
+        lowest = min(lowest, model.frame_position("gripper_tcp")[2])
+    assert lowest >= z_min - 1e-3
+    assert lowest <= z_min + 0.01  # it got there: the floor, not something else, stopped it

@@ -66,7 +66,11 @@ safety:
   force_abort: 60.0
   workspace:
     chisel_arm: {min: [0.2, -0.6, 0.005], max: [0.95, 0.45, 0.9]}
-    gripper_arm: {min: [0.2, -0.45, 0.005], max: [0.95, 0.6, 0.9]}
+    # The gripper arm has no force sensor: its floor is what keeps it off the workpiece. Substrate top 0.1 m,
+    # the resting sheet's top 0.1035, the finger tips 10 mm below the TCP: at 0.114 they stay above the
+    # sheet, and the expert's lowest grasp (0.1158) never meets the barrier. At 0.005 learned policies drove
+    # the gripper into the workpiece until its arm lagged its command (tracking aborts).
+    gripper_arm: {min: [0.2, -0.45, 0.114], max: [0.95, 0.6, 0.9]}
   min_arm_distance: 0.10
 bus:
   mode: peer
