@@ -17,9 +17,9 @@ finished; each with OMP_NUM_THREADS set to its share of the cores, its output in
 logs each attempt (command, wall time, exit status), and after a failed step nothing new starts: the pipeline
 stops with its exit status once the steps running beside it have finished. A restart with the same arguments
 resumes: a step that finished before (OUT/stages.json: exit 0, the same command, the same bytes of its input
-files, its output still there) is skipped; ``dpaftg collect --resume`` records only the demonstrations the store lacks, and
-``dpaftg eval`` skips every trial with a result file, so a killed collect or evaluation goes on where it
-stopped (a killed training step runs again from its start). ``fresh=True`` runs everything again.
+files, its output still there) is skipped; ``dpaftg collect --resume`` records only the demonstrations the
+store lacks, and ``dpaftg eval`` skips every trial with a result file, so a killed collect or evaluation goes on
+where it stopped (a killed training step runs again from its start). ``fresh=True`` runs everything again.
 ``--quick`` trains one epoch per stage and evaluates with the protocol's quick section: a smoke run of the
 whole path, not a result.
 """
