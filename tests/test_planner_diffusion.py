@@ -33,6 +33,25 @@ def test_samplers_recover_the_clean_sample_from_an_exact_noise_oracle(kind):
     assert torch.allclose(out, x0, atol=1e-6)
 
 
+@pytest.mark.parametrize("steps", [8, 16])
+def test_ddim_does_not_amplify_a_small_error_of_the_noise_model(steps):
+    """Gaussian data N(0.5, 0.3^2), the exact denoiser plus a bias of 1 % of the noise: the samples' mean stays
+    within 0.08 of 0.5. Started from the last step of the capped cosine schedule (abar ~ 2e-7), the first clean
+    estimate was that bias times ~2000, clipped, and 8 steps landed 0.17 off."""
+    sched = NoiseSchedule(100)
+    abar = sched.alphas_cumprod
+    mu, sd = 0.5, 0.3
+
+    def eps(x: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+        a = abar[step].view(-1, 1, 1)
+        x0_mean = mu + a.sqrt() * sd ** 2 / (a * sd ** 2 + 1 - a) * (x - a.sqrt() * mu)  # E[x0 | x_t]
+        return (x - a.sqrt() * x0_mean) / (1 - a).sqrt() + 0.01
+
+    x = torch.randn(4096, 1, 4, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    out = ddim_sample(eps, sched, x, steps, clip=3.0)
+    assert abs(float(out.mean()) - mu) < 0.08
+
+
 def test_add_noise_matches_the_forward_marginal():
     sched = NoiseSchedule(100)
     x0, noise = torch.ones(3, 1, 2), torch.randn(3, 1, 2)
@@ -45,7 +64,8 @@ def test_add_noise_matches_the_forward_marginal():
 
 def test_ddim_timesteps_are_descending_and_bounded():
     ts = ddim_timesteps(100, 8)
-    assert ts[0] == 99 and ts == sorted(ts, reverse=True) and len(ts) == 8 and ts[-1] >= 0
+    assert ts == [84, 72, 60, 48, 36, 24, 12, 0]
+    assert ddim_timesteps(100, 100) == list(range(99, -1, -1))
     with pytest.raises(ValueError):
         ddim_timesteps(10, 11)
 

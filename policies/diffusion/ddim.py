@@ -14,11 +14,17 @@ EpsFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
 def ddim_timesteps(train_steps: int, steps: int) -> list[int]:
-    """Evenly spaced steps, newest first, always starting from the last training step ("trailing")."""
+    """Evenly spaced steps ``k * (train_steps // steps)``, newest first, ending at step 0 ("leading" spacing,
+    diffusers' default, which Diffusion Policy samples with).
+
+    Not "trailing" (starting from the last training step): the capped squared-cosine schedule's last step has
+    abar ~ 2e-7, so the first clean-sample estimate there is the noise model's error times ~2000, clipped; with
+    8 deterministic steps the chunk never recovers from it (DP w/ Force, teacher-forced on its own
+    demonstrations: R^2 of the executed rows -0.08 trailing, 0.33 leading, 0.47 with DDPM over all 100)."""
     if not 1 <= steps <= train_steps:
         raise ValueError(f"DDIM steps must be in [1, {train_steps}], got {steps}")
-    ratio = train_steps / steps
-    return sorted({round(train_steps - 1 - i * ratio) for i in range(steps)}, reverse=True)
+    ratio = train_steps // steps
+    return [k * ratio for k in range(steps - 1, -1, -1)]
 
 
 def ddim_sample(eps_fn: EpsFn, schedule: NoiseSchedule, x: torch.Tensor, steps: int, *, eta: float = 0.0,
