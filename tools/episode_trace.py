@@ -18,6 +18,7 @@ import json
 from typing import Any
 
 import numpy as np
+import yaml
 
 from dpaftg_ctrl.runtime.session import SimSession
 
@@ -26,8 +27,10 @@ EXPERT_OPTIONS = {"approach": "glide", "entry_speed": 0.025, "standoff": 0.02}
 
 
 def trace_episode(policy: str, shape: str, seed: int, duration: float = 40.0, *, cell: str = CELL,
-                  planner_latency: float = 0.1) -> dict[str, Any]:
-    session = SimSession(cell, policy, shape, EXPERT_OPTIONS if policy == "expert" else {},
+                  planner_latency: float = 0.1, options: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``options``: the learned policy's load options (e.g. ``{"sampler": "ddpm"}``); the expert always runs
+    with the demonstrations' strategy options."""
+    session = SimSession(cell, policy, shape, EXPERT_OPTIONS if policy == "expert" else dict(options or {}),
                          planner_latency=planner_latency)
     world = session.cell.stepper
     chisel = world.arms["chisel_arm"]
@@ -88,8 +91,16 @@ def main() -> None:
     ap.add_argument("--seed", type=int, required=True)
     ap.add_argument("--duration", type=float, default=40.0)
     ap.add_argument("--json", help="write the trace here too")
+    ap.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                    help="a load option of the learned policy (repeatable; e.g. sampler=ddpm), YAML-typed")
     args = ap.parse_args()
-    trace = trace_episode(args.policy, args.shape, args.seed, args.duration)
+    options = {}
+    for item in args.option:
+        key, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"--option {item!r}: expected KEY=VALUE")
+        options[key] = yaml.safe_load(value)
+    trace = trace_episode(args.policy, args.shape, args.seed, args.duration, options=options)
     print(f"{args.policy} {args.shape} seed {args.seed}: completed {trace['completed']} {trace['abort_reason']}")
     for e in trace["events"]:
         print("  event", e)
