@@ -243,21 +243,30 @@ def test_workspace_row_pulls_back_inside() -> None:
     np.testing.assert_allclose(rows.hi, gain * (box.upper - p))
 
 
-def test_filter_keeps_a_tool_inside_its_box_in_a_rollout() -> None:
+def _lowest_when_driven(robot: str, frame: str, velocity: np.ndarray, axis: int, ticks: int) -> float:
+    """Drive ``robot``'s ``frame`` from home at the Cartesian ``velocity`` through the filter (the other arm
+    still) for ``ticks`` control periods; the lowest coordinate ``axis`` of that frame reached."""
     f = SafetyFilter.from_config(CELL, backend="daqp")
-    model = RobotModel(CELL.robot("chisel_arm").base_pose.matrix())
+    model = RobotModel(CELL.robot(robot).base_pose.matrix())
     q = {n: v.copy() for n, v in HOME.items()}
     prev = {n: np.zeros(7) for n in q}
-    y_min = CELL.safety.workspace["chisel_arm"].min[1]
     lowest = np.inf
-    for k in range(300):  # drive the chisel tip toward -y at 0.3 m/s
-        model.update(q["chisel_arm"])
-        push = np.linalg.pinv(model.frame_jacobian("chisel_tip")[:3]) @ np.array([0.0, -0.3, 0.0])
-        res = f.filter(FilterState(k * f.dt, q, prev, {}), {"chisel_arm": push, "gripper_arm": np.zeros(7)})
+    for k in range(ticks):
+        model.update(q[robot])
+        push = np.linalg.pinv(model.frame_jacobian(frame)[:3]) @ velocity
+        nominal = {n: (push if n == robot else np.zeros(7)) for n in q}
+        res = f.filter(FilterState(k * f.dt, q, prev, {}), nominal)
         prev = res.command
         q = {n: q[n] + prev[n] * f.dt for n in q}
-        model.update(q["chisel_arm"])
-        lowest = min(lowest, model.frame_position("chisel_tip")[1])
+        model.update(q[robot])
+        lowest = min(lowest, model.frame_position(frame)[axis])
+    return lowest
+
+
+def test_filter_keeps_a_tool_inside_its_box_in_a_rollout() -> None:
+    y_min = CELL.safety.workspace["chisel_arm"].min[1]
+    # drive the chisel tip toward -y at 0.3 m/s
+    lowest = _lowest_when_driven("chisel_arm", "chisel_tip", np.array([0.0, -0.3, 0.0]), axis=1, ticks=300)
     assert lowest >= y_min - 1e-3
     assert lowest <= y_min + 0.01
 
@@ -354,19 +363,8 @@ def test_the_gripper_arms_floor_keeps_its_fingers_off_the_resting_sheet() -> Non
 
 
 def test_filter_holds_the_gripper_above_its_floor_when_driven_down() -> None:
-    f = SafetyFilter.from_config(CELL, backend="daqp")
-    model = RobotModel(CELL.robot("gripper_arm").base_pose.matrix())
-    q = {n: v.copy() for n, v in HOME.items()}
-    prev = {n: np.zeros(7) for n in q}
     z_min = CELL.safety.workspace["gripper_arm"].min[2]
-    lowest = np.inf
-    for k in range(400):  # drive the gripper TCP straight down at 0.3 m/s
-        model.update(q["gripper_arm"])
-        push = np.linalg.pinv(model.frame_jacobian("gripper_tcp")[:3]) @ np.array([0.0, 0.0, -0.3])
-        res = f.filter(FilterState(k * f.dt, q, prev, {}), {"chisel_arm": np.zeros(7), "gripper_arm": push})
-        prev = res.command
-        q = {n: q[n] + prev[n] * f.dt for n in q}
-        model.update(q["gripper_arm"])
-        lowest = min(lowest, model.frame_position("gripper_tcp")[2])
+    # drive the gripper TCP straight down at 0.3 m/s
+    lowest = _lowest_when_driven("gripper_arm", "gripper_tcp", np.array([0.0, 0.0, -0.3]), axis=2, ticks=400)
     assert lowest >= z_min - 1e-3
     assert lowest <= z_min + 0.01  # it got there: the floor, not something else, stopped it
