@@ -18,9 +18,8 @@ import json
 from typing import Any
 
 import numpy as np
-import yaml
 
-from dpaftg_ctrl.runtime.session import SimSession
+from dpaftg_ctrl.runtime.session import SimSession, parse_policy_options
 
 CELL = "configs/cells/sim_pair.yaml"
 EXPERT_OPTIONS = {"approach": "glide", "entry_speed": 0.025, "standoff": 0.02}
@@ -94,13 +93,8 @@ def main() -> None:
     ap.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                     help="a load option of the learned policy (repeatable; e.g. sampler=ddpm), YAML-typed")
     args = ap.parse_args()
-    options = {}
-    for item in args.option:
-        key, sep, value = item.partition("=")
-        if not sep:
-            ap.error(f"--option {item!r}: expected KEY=VALUE")
-        options[key] = yaml.safe_load(value)
-    trace = trace_episode(args.policy, args.shape, args.seed, args.duration, options=options)
+    trace = trace_episode(args.policy, args.shape, args.seed, args.duration,
+                          options=parse_policy_options(args.option))
     print(f"{args.policy} {args.shape} seed {args.seed}: completed {trace['completed']} {trace['abort_reason']}")
     for e in trace["events"]:
         print("  event", e)
