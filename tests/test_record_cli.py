@@ -191,11 +191,20 @@ def test_every_stream_is_recorded_at_its_rate_on_a_loaded_machine(cell, tmp_path
         assert np.all(np.diff(ep[stream]["t"]) >= 0), stream
     print(report)
     for arm in ("chisel_arm", "gripper_arm"):
-        # every message of the controller, by its own clock: 5 ms apart, none missing, none twice (the count
-        # against the device's is the loop above: the samples a device sends between the recording's end and
-        # the reading of its end counters are counted, not recorded, and under this load that was 4 at
-        # 200 Hz and 6 at 1000 Hz, where an allowance of 2 had passed on a faster host)
-        np.testing.assert_allclose(np.diff(ep[f"joints/{arm}"]["device_t"]), 0.005, atol=1e-6)
+        # every message of the controller once, in order, none missing: the driver's count of gaps in the
+        # controller's sequence counter (a message lost before the recorder) stays 0, and by the controller's
+        # own clock the samples are 5 ms apart, or a whole number of periods where the emulator's thread itself
+        # was starved for longer than its 1 s catch-up (it then starts afresh, like an overrun, and sends
+        # nothing for those cycles; seen once: 1.72 s under this load). A lost or doubled sample would show as
+        # a sequence gap or as a step under 5 ms; the count of rows against the device's is the loop above
+        # (the samples sent between the recording's end and the reading of its end counters are counted, not
+        # recorded: 4 at 200 Hz and 6 at 1000 Hz under this load)
+        assert devices[arm]["end"]["sequence_gaps"] == devices[arm]["start"]["sequence_gaps"], devices[arm]
+        steps = np.diff(ep[f"joints/{arm}"]["device_t"])
+        np.testing.assert_allclose(steps[steps < 0.0075], 0.005, atol=1e-6)
+        stalls = steps[steps >= 0.0075]
+        assert np.all(stalls > 1.0), stalls  # shorter ones are caught up: sent late, stamped on their cycle
+        assert len(stalls) <= 1 and steps.size > 10 * len(stalls), stalls
 
 
 def test_keys_start_and_stop_and_a_kill_leaves_a_readable_store(cell, tmp_path):
