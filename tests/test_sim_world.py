@@ -81,6 +81,29 @@ def test_release_is_progressive_and_permanent(world):
     assert released <= set(np.flatnonzero(~world.sheet.bonds.held))
 
 
+def test_a_sheet_free_of_every_bond_has_its_own_mass_and_falls_at_g(world):
+    sheet, c = world.sheet, world.c
+    raised = c.getDynamicsInfo(sheet.body, -1)[0]
+    assert raised > sheet.plate_dynamics[0] and sheet.plate_lift > 0  # raised for the stiff bonds
+    sheet.release(np.arange(len(sheet.bonds) - 1))
+    world.advance(1 / 60)
+    assert sheet.plate_lift > 0  # one bond still holds: still raised
+    sheet.release(np.array([len(sheet.bonds) - 1]))
+    world.advance(1 / 60)
+    assert sheet.plate_lift == 0.0
+    assert c.getDynamicsInfo(sheet.body, -1)[0] == pytest.approx(
+        sheet.plate_dynamics[0])
+    # held 5 cm over the substrate and let go: 0.1 s of free fall is g t^2 / 2 = 49 mm (with ten times its
+    # mass under its own weight it fell 2 mm)
+    pos, orn = c.getBasePositionAndOrientation(sheet.body)
+    c.resetBasePositionAndOrientation(sheet.body, [pos[0], pos[1], pos[2] + 0.05], orn)
+    c.resetBaseVelocity(sheet.body, [0, 0, 0], [0, 0, 0])
+    z0 = sheet.lift_now()
+    for _ in range(6):
+        world.advance(1 / 60)
+    assert z0 - sheet.lift_now() == pytest.approx(0.5 * 9.81 * 0.1**2, rel=0.1)
+
+
 def test_force_sensor_reads_the_tool_weight_and_no_contact_at_rest(world):
     world.advance(0.3)
     assert np.linalg.norm(world.chisel.contact_force()) < 0.2

@@ -15,7 +15,9 @@ again on every release and whenever a held flap has turned 0.02 rad or the plate
 
 An explicit spring is stable only while ``(omega h)^2 < 4``: the flaps' inertias are raised for their hinges
 (bodies.build_sheet) and the plate's mass and inertia for its stiffest mode on the bonds (``omega h =
-BOND_OMEGA_H``), with gravity on the added mass cancelled, so that the sheet weighs what it is.
+BOND_OMEGA_H``), with gravity on the added mass cancelled, so that the sheet weighs what it is. Once no
+bond holds, at the end of that tick, the plate gets its own mass and inertia back: a sheet with ten times its
+mass but its own weight would fall at g/10 and, flung off the grasp, slide ten times as far.
 """
 
 from __future__ import annotations
@@ -244,6 +246,7 @@ class Sheet:
         weight of the added mass."""
         info = self.c.getDynamicsInfo(self.body, -1)
         mass, inertia = float(info[0]), [float(v) for v in info[2]]
+        self.plate_dynamics = (mass, inertia)  # the plate's own, restored once no bond holds (end_tick)
         scale = BOND_STIFFNESS * (self.h / BOND_OMEGA_H) ** 2
         x2, y2 = float(np.sum(magnets[:, 0] ** 2)), float(np.sum(magnets[:, 1] ** 2))
         need = [scale * y2, scale * x2, scale * (x2 + y2)]  # about the plate's x, y, z axes (COM at origin)
@@ -391,11 +394,15 @@ class Sheet:
 
     def end_tick(self) -> None:
         """After the tick's substeps: the bond loads of its last one, the hinges' rest angles at its end, the
-        bonds' fatigue."""
+        bonds' fatigue; once no bond holds, the plate's own mass and inertia."""
         self.store_loads()
         self.q0 = self.map.q0_end
         self.curling = bool(np.count_nonzero(self.q0 < self.q0_target))
         self.bonds.wear(self.workpiece.bonds)
+        if self.plate_lift and not self.bonds.held.any():  # after the tick: the loops read the lift per tick
+            mass, inertia = self.plate_dynamics
+            self.c.changeDynamics(self.body, -1, mass=mass, localInertiaDiagonal=inertia)
+            self.plate_lift = 0.0
 
     # -- what others read -------------------------------------------------------------------------
     def tensions(self) -> np.ndarray:
