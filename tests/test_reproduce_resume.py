@@ -139,3 +139,17 @@ def test_collect_resume_records_only_the_missing_demonstrations(tmp_path, capsys
     assert "1 demonstrations" in capsys.readouterr().out.splitlines()[-1]
     store = EpisodeStore(tmp_path / "d.zarr", mode="r")
     assert sorted(ep.attrs["seed"] for ep in store) == [0, 1]
+
+
+def test_collect_refuses_a_bad_cell_option_or_shape_before_its_store_exists(tmp_path, capsys):
+    from dpaftg_ctrl.cli import main
+
+    base = ["collect", "--episodes-per-shape", "1", "--max-duration", "0.3", "--quiet"]
+    for i, extra in enumerate((["--cell", str(tmp_path / "missing.yaml"), "--shapes", "square"],
+                               ["--shapes", "square", "--option", "standoff=-1"],
+                               ["--shapes", "square,heptadecagon"])):
+        out = tmp_path / f"d{i}.zarr"
+        assert main([*base, *extra, "--out", str(out)]) == 2, extra
+        assert not out.exists(), extra  # nothing written, not even an empty store
+    err = capsys.readouterr().err
+    assert "missing.yaml" in err and "standoff" in err and "heptadecagon" in err

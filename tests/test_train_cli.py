@@ -86,6 +86,10 @@ def test_train_from_a_trained_checkpoint_makes_an_ablation_beside_it(tmp_path, c
     assert "already holds a checkpoint" in capsys.readouterr().err
     assert main([*args, "--out", str(tmp_path / "x"), "--from", str(tmp_path / "none"), "--stage", "motion"]) == 2
     assert "no checkpoint there" in capsys.readouterr().err
+    # demonstrations that are not there: refused before anything is copied into --out
+    nodata = ["train", "--config", str(tmp_path / "p.yaml"), "--data", str(tmp_path / "gone"), "--no-progress"]
+    assert main([*nodata, "--out", str(tmp_path / "y"), "--from", str(tmp_path / "full"), "--stage", "motion"]) == 2
+    assert "no episode store" in capsys.readouterr().err and not (tmp_path / "y").exists()
 
 
 def test_train_command_reports_a_bad_config_with_its_line(tmp_path, capsys):

@@ -63,6 +63,16 @@ def record_episode(plan: CollectPlan, store: Any, shape: str, seed: int) -> dict
         session.close()
 
 
+def check_plan(plan: CollectPlan) -> None:
+    """Open (and close) a session for each of the plan's shapes: a cell file, a simulation key, an expert option
+    or a workpiece that is refused raises here, before the output store exists (InputError)."""
+    from dpaftg_ctrl.runtime.session import SimSession
+
+    for shape in plan.shapes:
+        SimSession(plan.cell, "expert", shape, dict(plan.options), simulation=plan.simulation,
+                   overrides=list(plan.overrides)).close()
+
+
 def _recorded(store: Any) -> dict[tuple[str, int], str]:
     """(shape, seed) -> episode name of every complete episode of ``store``."""
     out = {}
@@ -127,6 +137,7 @@ def collect(plan: CollectPlan, out: str | Path, *, jobs: int = 1, resume: bool =
 
     if jobs < 1:
         raise ValueError(f"jobs must be at least 1, got {jobs}")
+    check_plan(plan)
     out = Path(out)
     store = EpisodeStore(out, mode="a")
     parts_dir = _parts(out)

@@ -84,6 +84,13 @@ def run(args: argparse.Namespace) -> int:
     if args.seed is not None:
         cfg = cfg.model_copy(update={"seed": args.seed})
     if getattr(args, "start_from", None):
+        from dpaftg_ctrl.recording import EpisodeStore
+
+        try:  # the demonstrations first: a refused run copies nothing into --out
+            EpisodeStore(args.data, mode="r")
+        except (FileNotFoundError, ValueError) as exc:
+            print(f"dpaftg train: {exc}", file=sys.stderr)
+            return 2
         problem = copy_start(args.start_from, args.out, args.stage)
         if problem:
             print(f"dpaftg train: {problem}", file=sys.stderr)
