@@ -50,6 +50,10 @@ class TrainConfig(StrictModel):
     weight_decay: float = Field(0.0, ge=0.0)
     grad_clip: float = Field(1.0, ge=0.0, description="0: no clipping")
     max_minutes: float | None = Field(None, gt=0, description="stop the stage after this wall time")
+    ema_power: float | None = Field(
+        None, gt=0.0, description="keep an exponential moving average of the weights, decay 1 - (1 + step)^-power "
+        "(Diffusion Policy's warm-up: 0.75), validate with it and end the stage with it; None: the last weights")
+    ema_max_decay: float = Field(0.9999, gt=0.0, lt=1.0, description="cap of the EMA decay")
 
 
 class VqvaeConfig(StrictModel):

@@ -41,4 +41,4 @@ diffusion:
   plan_samples: 1               # unused by the chunk baselines (one draw per plan)
   ddim_eta: 0.0
   clip_sample: 3.0
-  train: {epochs: 60, batch_size: 64, lr: 0.0003, weight_decay: 1.0e-6}
+  train: {epochs: 60, batch_size: 64, lr: 0.0003, weight_decay: 1.0e-6, ema_power: 0.75}  # EMA as Diffusion Policy

@@ -31,10 +31,10 @@ def _chunk_data() -> DataConfig:
 
 
 def _diffusion() -> PlannerConfig:
-    # Diffusion Policy's own settings: 100 DDPM training steps, DDIM at inference, no latent lead
+    # Diffusion Policy's own settings: 100 DDPM training steps, DDIM at inference, no latent lead, and the
+    # weights' moving average (its EMAModel: power 0.75, max decay 0.9999) as the model it evaluates
     return PlannerConfig(unet_channels=(64, 128, 256), train_steps=100, sampler="ddim", lead_steps=0, plan_samples=1,
-                         train=TrainConfig(epochs=60, batch_size=64, lr=3e-4,
-                                                                          weight_decay=1e-6))
+                         train=TrainConfig(epochs=60, batch_size=64, lr=3e-4, weight_decay=1e-6, ema_power=0.75))
 
 
 def _check_latent_horizon(diffusion: PlannerConfig, policy: str) -> None:

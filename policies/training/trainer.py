@@ -1,6 +1,7 @@
 """A small, reusable trainer loop: shuffled index batches, AdamW, gradient clipping, per-epoch validation,
 tqdm progress, resumable per-epoch state (safetensors + JSON), optional time budget, DDP by gradient all-reduce,
-optional logs (``training.logs``: TensorBoard) when the caller made one active.
+an optional exponential moving average of the weights (``TrainConfig.ema_power``), optional logs
+(``training.logs``: TensorBoard) when the caller made one active.
 
 Data stay as tensors; a stage supplies ``step(indices) -> {"loss": tensor, ...}`` that gathers its batch.
 Under torchrun every rank takes its own shard of each epoch's permutation and gradients are averaged over
@@ -24,7 +25,7 @@ from torch import nn
 from dpaftg_ctrl.policies.config import TrainConfig
 from dpaftg_ctrl.policies.training.logs import active_log
 
-__all__ = ["StageResult", "is_main_process", "train_loop", "world"]
+__all__ = ["StageResult", "WeightAverage", "is_main_process", "train_loop", "world"]
 
 StepFn = Callable[[torch.Tensor], dict[str, torch.Tensor]]
 
@@ -47,8 +48,35 @@ class StageResult:
     stopped: str = ""  # "" | "time budget"
 
 
+class WeightAverage:
+    """An exponential moving average of parameters, with Diffusion Policy's warm-up: after optimiser step s
+    the decay is ``min(1 - (1 + s)^-power, max_decay)``, so the first steps' weights are soon forgotten."""
+
+    def __init__(self, params: list[nn.Parameter], power: float, max_decay: float = 0.9999) -> None:
+        self.params, self.power, self.max_decay = params, float(power), float(max_decay)
+        self.shadow = [p.detach().clone() for p in params]
+
+    def decay(self, step: int) -> float:
+        return min(1.0 - (1.0 + step) ** -self.power, self.max_decay)
+
+    @torch.no_grad()
+    def update(self, step: int) -> None:
+        """After optimiser step ``step`` (1 for the first)."""
+        w = 1.0 - self.decay(step)
+        for e, p in zip(self.shadow, self.params, strict=True):
+            e.lerp_(p.detach(), w)
+
+    @torch.no_grad()
+    def swap(self) -> None:
+        """Exchange the live weights and the average (twice: back as they were)."""
+        for e, p in zip(self.shadow, self.params, strict=True):
+            tmp = p.detach().clone()
+            p.copy_(e)
+            e.copy_(tmp)
+
+
 def _save_state(path: Path, module: nn.Module, opt: torch.optim.Optimizer, gen: torch.Generator,
-                result: StageResult) -> None:
+                result: StageResult, ema: WeightAverage | None = None) -> None:
     from safetensors.torch import save_file
 
     path.mkdir(parents=True, exist_ok=True)
@@ -62,6 +90,8 @@ def _save_state(path: Path, module: nn.Module, opt: torch.optim.Optimizer, gen: 
             else:
                 scalars.setdefault(str(pid), {})[name] = float(val)
     tensors["rng"] = gen.get_state()
+    if ema is not None:
+        tensors.update({f"ema.{i}": e.detach().cpu().contiguous() for i, e in enumerate(ema.shadow)})
     save_file(tensors, str(path / "state.safetensors.tmp"))
     (path / "state.safetensors.tmp").replace(path / "state.safetensors")
     meta = {"epochs": result.epochs, "history": result.history, "minutes": result.minutes,
@@ -69,7 +99,8 @@ def _save_state(path: Path, module: nn.Module, opt: torch.optim.Optimizer, gen: 
     (path / "state.json").write_text(json.dumps(meta))
 
 
-def _load_state(path: Path, module: nn.Module, opt: torch.optim.Optimizer, gen: torch.Generator) -> StageResult:
+def _load_state(path: Path, module: nn.Module, opt: torch.optim.Optimizer, gen: torch.Generator,
+                ema: WeightAverage | None = None) -> StageResult:
     from safetensors.torch import load_file
 
     meta = json.loads((path / "state.json").read_text())
@@ -85,6 +116,12 @@ def _load_state(path: Path, module: nn.Module, opt: torch.optim.Optimizer, gen: 
             state.setdefault(int(pid), {})[name] = torch.tensor(val)
     opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
     gen.set_state(tensors["rng"])
+    if ema is not None:
+        if f"ema.{len(ema.shadow) - 1}" not in tensors:
+            raise ValueError(f"{path}: the saved state has no weight average (trained without ema_power)")
+        with torch.no_grad():
+            for i, e in enumerate(ema.shadow):
+                e.copy_(tensors[f"ema.{i}"])
     return StageResult(history=meta["history"], epochs=meta["epochs"], minutes=meta["minutes"])
 
 
@@ -115,9 +152,10 @@ def train_loop(name: str, module: nn.Module, params: Iterable[nn.Parameter], ste
     if n_train == 0:
         raise ValueError(f"stage {name}: no training samples")
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    ema = WeightAverage(params, cfg.ema_power, cfg.ema_max_decay) if cfg.ema_power is not None else None
     result = StageResult()
     if resume and state_dir is not None and (state_dir / "state.json").is_file():
-        result = _load_state(state_dir, module, opt, generator)
+        result = _load_state(state_dir, module, opt, generator, ema)
     rank, size = world()
     batches = max(1, math.ceil(n_train / size / cfg.batch_size))
     sched = torch.optim.lr_scheduler.LambdaLR(
@@ -151,6 +189,8 @@ def train_loop(name: str, module: nn.Module, params: Iterable[nn.Parameter], ste
             opt.step()
             sched.step()
             global_step += 1
+            if ema is not None:
+                ema.update(global_step)
             if after_step is not None:
                 after_step(global_step, out)
             if log is not None:
@@ -161,6 +201,8 @@ def train_loop(name: str, module: nn.Module, params: Iterable[nn.Parameter], ste
         for k, v in sums.items():
             result.history.setdefault(k, []).append(v / max(done, 1))
         if val_step is not None and n_val > 0:
+            if ema is not None:  # validated as it will be used
+                ema.swap()
             module.eval()
             vsums: dict[str, float] = {}
             nb = 0
@@ -173,6 +215,8 @@ def train_loop(name: str, module: nn.Module, params: Iterable[nn.Parameter], ste
                             vsums[k] = vsums.get(k, 0.0) + float(v)
             for k, v in vsums.items():
                 result.history.setdefault(f"val_{k}", []).append(v / nb)
+            if ema is not None:
+                ema.swap()
         result.epochs += 1
         result.minutes = (time.monotonic() - start) / 60.0
         if log is not None:
@@ -180,9 +224,11 @@ def train_loop(name: str, module: nn.Module, params: Iterable[nn.Parameter], ste
         bar.update(1)
         bar.set_postfix({k: f"{v[-1]:.4g}" for k, v in result.history.items() if k in ("loss", "val_loss")})
         if state_dir is not None and rank == 0:
-            _save_state(state_dir, module, opt, generator, result)
+            _save_state(state_dir, module, opt, generator, result, ema)
         if result.stopped or (_over_budget(cfg, start) and result.epochs < cfg.epochs):
             result.stopped = "time budget"
             break
     bar.close()
+    if ema is not None:  # the stage ends with the average (what its checkpoint keeps)
+        ema.swap()
     return result
