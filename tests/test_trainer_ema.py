@@ -73,7 +73,7 @@ def test_the_average_follows_the_recursion_and_swaps_back_and_forth():
 def test_a_stage_is_validated_and_ends_with_the_average():
     lin, res, live, val_weights = _fit(epochs=3)
     assert not torch.allclose(lin.weight, live[-1])  # not the last step's weights ...
-    plain, _, plain_live, plain_val = _fit(epochs=3, ema=None)
+    plain, _, plain_live, _ = _fit(epochs=3, ema=None)
     torch.testing.assert_close(plain.weight.detach(), plain_live[-1])  # ... which a stage without it ends with
     torch.testing.assert_close(lin.weight.detach(), val_weights[-1])  # the last validation saw the average
     assert not torch.allclose(val_weights[0], live[3])  # (the first epoch's 4 steps in: the average, not them)

@@ -76,7 +76,7 @@ class WeightAverage:
 
 
 def _save_state(path: Path, module: nn.Module, opt: torch.optim.Optimizer, gen: torch.Generator,
-                result: StageResult, ema: WeightAverage | None = None) -> None:
+                result: StageResult, *, ema: WeightAverage | None = None) -> None:
     from safetensors.torch import save_file
 
     path.mkdir(parents=True, exist_ok=True)
@@ -224,7 +224,7 @@ def train_loop(name: str, module: nn.Module, params: Iterable[nn.Parameter], ste
         bar.update(1)
         bar.set_postfix({k: f"{v[-1]:.4g}" for k, v in result.history.items() if k in ("loss", "val_loss")})
         if state_dir is not None and rank == 0:
-            _save_state(state_dir, module, opt, generator, result, ema)
+            _save_state(state_dir, module, opt, generator, result, ema=ema)
         if result.stopped or (_over_budget(cfg, start) and result.epochs < cfg.epochs):
             result.stopped = "time budget"
             break
