@@ -128,6 +128,10 @@ class MotionConfig(StrictModel):
         0.0, ge=0.0, description="weight of the error in each plan window's mean action (where the window takes "
         "the arm), added to the per-step MSE: the chisel's insertion is a slow drift under a fast oscillation, "
         "which a per-step loss barely sees")
+    grip_min_ticks: int = Field(
+        6, ge=1, description="at run time the gripper is commanded the narrowest width pi_motion predicted over "
+        "this many newest ticks: a closing passes at once, an opening once it persists (1: as predicted; "
+        "docs/learning.md item 39)")
     train: TrainConfig = Field(default_factory=lambda: TrainConfig(epochs=60, batch_size=256, lr=5e-4))
 
 

@@ -6,7 +6,9 @@
 Options: ``sampler`` ("ddim" | "ddpm"), ``ddim_steps``, ``seed``, ``device`` (planner), ``planner_threads``,
 ``plan_samples`` (latents drawn per plan, one batch; the code most of them snap to is published),
 ``fast_planner`` (default true: a one-latent plan denoises with ``SingleLatentUnet``, the U-Net as numpy
-products, ~10x cheaper than torch's dispatch here and equal to it; false runs the torch reference).
+products, ~10x cheaper than torch's dispatch here and equal to it; false runs the torch reference),
+``keep_votes`` (see ``_vote``), ``grip_min_ticks`` (default: the config's ``motion.grip_min_ticks``; see
+``_grip_widths``).
 pi_motion always runs on the CPU in numpy (``MotionStepper``), one tick per ``act`` call.
 """
 
@@ -58,7 +60,7 @@ class DpaftgPolicy(Policy):
     def __init__(self, model: DpaftgModel, norms: NormalizerSet, meta: dict[str, Any], *, cell: Any = None,
                  sampler: str | None = None, ddim_steps: int | None = None, seed: int = 0,
                  planner_threads: int | None = None, plan_samples: int | None = None,
-                 fast_planner: bool = True, keep_votes: int = 0) -> None:
+                 fast_planner: bool = True, keep_votes: int = 0, grip_min_ticks: int | None = None) -> None:
         self.model, self.cfg, self.spec = model.eval(), model.cfg, model.spec
         if plan_samples is None:
             plan_samples = self.cfg.planner.plan_samples
@@ -68,6 +70,11 @@ class DpaftgPolicy(Policy):
         if not 0 <= int(keep_votes) <= self.plan_samples:
             raise ValueError(f"keep_votes must be between 0 and plan_samples ({self.plan_samples}), got {keep_votes}")
         self.keep_votes = int(keep_votes)
+        if grip_min_ticks is None:
+            grip_min_ticks = self.cfg.motion.grip_min_ticks
+        if int(grip_min_ticks) < 1:
+            raise ValueError(f"grip_min_ticks must be at least 1, got {grip_min_ticks}")
+        self.grip_min_ticks = int(grip_min_ticks)
         self.meta = meta
         stages = set(meta.get("stages_done", []))
         needed = {"vqvae", "motion"} | ({"planner"} if model.planner is not None else set())
@@ -122,6 +129,7 @@ class DpaftgPolicy(Policy):
         self._active_plan: Plan | None = None
         self._started = False
         self._last_code: int | None = None
+        self._grip_recent: list[np.ndarray] = []  # the newest grip_min_ticks predicted widths (_grip_widths)
 
     # -- slow loop ----------------------------------------------------------------------------------
     def _stack(self, table: Any, names: tuple[str, ...], what: str, width: int) -> np.ndarray:
@@ -258,9 +266,26 @@ class DpaftgPolicy(Policy):
         for r, d in zip(spec.robot_order, spec.dofs, strict=True):
             vel[r] = out[i:i + d]
             i += d
-        widths = np.clip(out[a:], 0.0, self._max_width)
+        widths = self._grip_widths(out[a:])
         return Action(vel, {g: spec.gripper_command(g, float(w))
                             for g, w in zip(spec.gripper_order, widths, strict=True)})
+
+
+    def _grip_widths(self, raw: np.ndarray) -> np.ndarray:
+        """pi_motion's gripper outputs as width commands: clipped to [0, max width], and with ``grip_min_ticks``
+        N > 1 the narrowest width predicted over the newest N ticks.
+
+        A closing passes at once; an opening is commanded once it has been predicted N ticks in a row, and an
+        excursion shorter than that not at all. The demonstrations' gripper command has two levels (0, closed;
+        40 mm or more, open); its regression answers a jolt (the gripper arm springing up as the last bonds let
+        go) with 10-25 mm for a tick or three, and any command wider than the grasp opens it: the sheet dropped
+        the instant it came free (docs/learning.md, twelfth round).
+        """
+        widths = np.clip(raw, 0.0, self._max_width)
+        if self.grip_min_ticks == 1:
+            return widths
+        self._grip_recent = [*self._grip_recent[1 - self.grip_min_ticks:], widths]
+        return np.min(self._grip_recent, axis=0)
 
 
 def load_policy(cell: Any, checkpoint: str | Path | None, **options: Any) -> DpaftgPolicy:

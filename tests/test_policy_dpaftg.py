@@ -231,6 +231,22 @@ def test_keep_votes_holds_the_previous_code_while_enough_draws_still_snap_to_it(
         load_policy(None, trained / "ckpt", plan_samples=5, keep_votes=6)
 
 
+def test_grip_min_ticks_passes_a_closing_at_once_and_an_opening_once_it_persists(trained):
+    raw = [0.05, 0.0, 0.01, 0.03, 0.0, 0.03, 0.03, 0.03, 0.03, 0.01, 0.06]
+    assert load_policy(None, trained / "ckpt").grip_min_ticks == 6  # the config's default (motion.grip_min_ticks)
+    plain = load_policy(None, trained / "ckpt", grip_min_ticks=1)
+    np.testing.assert_allclose([plain._grip_widths(np.array([w]))[0] for w in raw], raw)  # N = 1: as predicted
+    policy = load_policy(None, trained / "ckpt", grip_min_ticks=3)
+    out = [policy._grip_widths(np.array([w]))[0] for w in raw]
+    # the narrowest of the newest three: closings at once, a one-tick excursion never, an opening on its
+    # third tick in a row
+    np.testing.assert_allclose(out, [0.05, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.03, 0.03, 0.01, 0.01])
+    policy.reset()
+    assert policy._grip_widths(np.array([0.03]))[0] == 0.03  # a new episode forgets the last one's widths
+    with pytest.raises(ValueError, match="grip_min_ticks"):
+        load_policy(None, trained / "ckpt", grip_min_ticks=0)
+
+
 def test_no_path_means_the_shipped_checkpoint_and_a_missing_or_corrupt_one_is_refused(trained, tmp_path,
                                                                                      monkeypatch):
     from dpaftg_ctrl.policies import shipped

@@ -56,6 +56,7 @@ motion:
   noise_qd: 1.0                 # as large as qdot's own spread: else pi_motion copies qdot_t (a_t ~ qdot_t, R^2 0.86-0.99)
   hidden_reset: plan
   sequence_windows: 2
+  grip_min_ticks: 6             # run time: the narrowest gripper width of the newest 6 predicted (docs/learning.md item 39)
   train: {epochs: 60, batch_size: 256, lr: 0.0005}  # 20 -> 60: r16 0 -> 19 of 42 (docs/learning.md item 28)
 ablation:
   fixed_skill: null             # an int or most_used: no task selection
