@@ -86,6 +86,18 @@ def test_train_from_a_trained_checkpoint_makes_an_ablation_beside_it(tmp_path, c
     assert "already holds a checkpoint" in capsys.readouterr().err
     assert main([*args, "--out", str(tmp_path / "x"), "--from", str(tmp_path / "none"), "--stage", "motion"]) == 2
     assert "no checkpoint there" in capsys.readouterr().err
+    # a checkpoint written before a config key existed (here: the trainer's EMA settings) is the same config
+    # where the key is at its default
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "model.safetensors").write_bytes(full["model.safetensors"])
+    meta = json.loads(full["config.json"])
+    for section in ("vqvae", "planner", "motion"):
+        for key in ("ema_power", "ema_max_decay"):
+            meta["config"][section]["train"].pop(key)
+    (old / "config.json").write_text(json.dumps(meta))
+    assert main([*args, "--out", str(tmp_path / "from_old"), "--from", str(old), "--stage", "motion"]) == 0
+    capsys.readouterr()
     # demonstrations that are not there: refused before anything is copied into --out
     nodata = ["train", "--config", str(tmp_path / "p.yaml"), "--data", str(tmp_path / "gone"), "--no-progress"]
     assert main([*nodata, "--out", str(tmp_path / "y"), "--from", str(tmp_path / "full"), "--stage", "motion"]) == 2

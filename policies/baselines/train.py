@@ -300,7 +300,11 @@ def _train_baseline(cfg: BaselineConfig, data: str | Path | tuple[DatasetSpec, l
                              "episodes": {"train": [e.name for e in train_eps], "val": [e.name for e in val_eps]}}
     if resume and (out / "config.json").is_file():
         meta, tensors = read_checkpoint(out, cfg.policy, dev)
-        if meta["config"] != cfg.model_dump(mode="json") or meta["dataset"] != spec.to_dict():
+        try:  # with today's defaults filled in: a key added since, at its default, is no difference
+            kept = type(cfg).model_validate(meta["config"]).model_dump(mode="json")
+        except ValueError:  # pydantic's ValidationError
+            kept = meta["config"]
+        if kept != cfg.model_dump(mode="json") or meta["dataset"] != spec.to_dict():
             raise ValueError(f"{out} holds a checkpoint of another config or dataset; use a new --out directory")
         check_state(model, tensors, str(out))
         norms = NormalizerSet.from_dict(meta["normalizers"])
