@@ -84,7 +84,7 @@ def _episode(w: PybulletWorld) -> list[dict[str, np.ndarray]]:
     for _ in range(2):
         tick()  # no bond left
     _hold_flap_in_gripper(w, 3)
-    w.gripper.command(0.0, 3.0)
+    w.gripper.command(0.0, 0.5)  # a grasp of 0.8 N (2 mu F) on a sheet of its own mass (~0.06 kg)
     for _ in range(10):
         tick()  # the grasp, its settling and load checks
     w.arms.command_velocity("gripper_arm", np.array([0.6, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
