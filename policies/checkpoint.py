@@ -23,7 +23,7 @@ import torch
 from pydantic import ValidationError
 from torch import nn
 
-__all__ = ["FORMAT_VERSION", "CheckpointError", "check_state", "read_checkpoint", "write_checkpoint"]
+__all__ = ["FORMAT_VERSION", "CheckpointError", "check_state", "read_checkpoint", "stored_config", "write_checkpoint"]
 
 FORMAT_VERSION = 1
 WEIGHTS = "model.safetensors"
@@ -123,6 +123,16 @@ def check_state(module: nn.Module, tensors: Mapping[str, torch.Tensor], source: 
         raise CheckpointError(f"{source}: the weights do not match the model its config describes -- "
                               + " | ".join(lines))
     module.load_state_dict(dict(tensors), strict=True)
+
+
+def stored_config(model: type[Any], stored: Mapping[str, Any]) -> dict[str, Any]:
+    """A checkpoint's stored config as the pydantic ``model`` dumps it today, with the defaults of keys added
+    since it was written filled in (such a key at its default is no difference from a new config); as stored
+    when it no longer validates (every changed key then differs)."""
+    try:
+        return model.model_validate(stored).model_dump(mode="json")
+    except ValidationError:
+        return dict(stored)
 
 
 def validation_message(exc: ValidationError) -> str:

@@ -14,6 +14,7 @@ pi_motion always runs on the CPU in numpy (``MotionStepper``), one tick per ``ac
 
 from __future__ import annotations
 
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -129,7 +130,7 @@ class DpaftgPolicy(Policy):
         self._active_plan: Plan | None = None
         self._started = False
         self._last_code: int | None = None
-        self._grip_recent: list[np.ndarray] = []  # the newest grip_min_ticks predicted widths (_grip_widths)
+        self._grip_recent: deque[np.ndarray] = deque(maxlen=self.grip_min_ticks)  # see _grip_widths
 
     # -- slow loop ----------------------------------------------------------------------------------
     def _stack(self, table: Any, names: tuple[str, ...], what: str, width: int) -> np.ndarray:
@@ -270,7 +271,6 @@ class DpaftgPolicy(Policy):
         return Action(vel, {g: spec.gripper_command(g, float(w))
                             for g, w in zip(spec.gripper_order, widths, strict=True)})
 
-
     def _grip_widths(self, raw: np.ndarray) -> np.ndarray:
         """pi_motion's gripper outputs as width commands: clipped to [0, max width], and with ``grip_min_ticks``
         N > 1 the narrowest width predicted over the newest N ticks.
@@ -284,7 +284,7 @@ class DpaftgPolicy(Policy):
         widths = np.clip(raw, 0.0, self._max_width)
         if self.grip_min_ticks == 1:
             return widths
-        self._grip_recent = [*self._grip_recent[1 - self.grip_min_ticks:], widths]
+        self._grip_recent.append(widths)
         return np.min(self._grip_recent, axis=0)
 
 

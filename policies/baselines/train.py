@@ -24,7 +24,7 @@ from dpaftg_ctrl.policies.baselines.bc import BC_STAGES, BcNet
 from dpaftg_ctrl.policies.baselines.config import BaselineConfig, BcConfig, DiffusionPolicyConfig, RdpConfig
 from dpaftg_ctrl.policies.baselines.diffusion_policy import DP_STAGES, ChunkDiffusionModel
 from dpaftg_ctrl.policies.baselines.rdp import RDP_STAGES, RdpModel
-from dpaftg_ctrl.policies.checkpoint import check_state, read_checkpoint, write_checkpoint
+from dpaftg_ctrl.policies.checkpoint import check_state, read_checkpoint, stored_config, write_checkpoint
 from dpaftg_ctrl.policies.data.episodes import DatasetSpec, EpisodeArrays, load_episodes, split_episodes
 from dpaftg_ctrl.policies.data.normalizer import Normalizer, NormalizerSet, fit_normalizers
 from dpaftg_ctrl.policies.data.windows import SlowContexts, build_slow_contexts, build_windows, normalised_rows
@@ -300,11 +300,7 @@ def _train_baseline(cfg: BaselineConfig, data: str | Path | tuple[DatasetSpec, l
                              "episodes": {"train": [e.name for e in train_eps], "val": [e.name for e in val_eps]}}
     if resume and (out / "config.json").is_file():
         meta, tensors = read_checkpoint(out, cfg.policy, dev)
-        try:  # with today's defaults filled in: a key added since, at its default, is no difference
-            kept = type(cfg).model_validate(meta["config"]).model_dump(mode="json")
-        except ValueError:  # pydantic's ValidationError
-            kept = meta["config"]
-        if kept != cfg.model_dump(mode="json") or meta["dataset"] != spec.to_dict():
+        if stored_config(type(cfg), meta["config"]) != cfg.model_dump(mode="json") or meta["dataset"] != spec.to_dict():
             raise ValueError(f"{out} holds a checkpoint of another config or dataset; use a new --out directory")
         check_state(model, tensors, str(out))
         norms = NormalizerSet.from_dict(meta["normalizers"])

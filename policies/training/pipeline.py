@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from dpaftg_ctrl.policies.checkpoint import read_checkpoint, write_checkpoint
+from dpaftg_ctrl.policies.checkpoint import read_checkpoint, stored_config, write_checkpoint
 from dpaftg_ctrl.policies.config import DpaftgConfig
 from dpaftg_ctrl.policies.data.episodes import DatasetSpec, EpisodeArrays, load_episodes, split_episodes
 from dpaftg_ctrl.policies.data.normalizer import NormalizerSet, fit_normalizers
@@ -77,15 +77,6 @@ def config_differences(kept: dict[str, Any], new: dict[str, Any], retrained: Seq
 
     ablated = {f"ablation.{key}" for key, stage in ABLATION_STAGE.items() if stage in retrained}
     return [d for d in walk(kept, new, "") if d not in ablated]
-
-
-def _as_validated(stored: dict[str, Any]) -> dict[str, Any]:
-    """A checkpoint's config with today's defaults filled in, so that a key added since it was written (at its
-    default) is no difference; as stored when it no longer validates (every changed key then differs)."""
-    try:
-        return DpaftgConfig.model_validate(stored).model_dump(mode="json")
-    except ValueError:  # pydantic's ValidationError
-        return stored
 
 
 def _kept_tensors(model: DpaftgModel, tensors: dict[str, torch.Tensor], retrained: Sequence[str]
@@ -192,7 +183,8 @@ def _run_training(cfg: DpaftgConfig, data: str | Path | tuple[DatasetSpec, list[
     if (out / "config.json").is_file() and (resume or set(stages) != set(STAGES)):
         meta, tensors = read_checkpoint(out, "dpaftg", dev)
         retrained = () if resume else tuple(stages)
-        differs = config_differences(_as_validated(meta["config"]), cfg.model_dump(mode="json"), retrained)
+        kept_cfg = stored_config(DpaftgConfig, meta["config"])
+        differs = config_differences(kept_cfg, cfg.model_dump(mode="json"), retrained)
         stored_spec = dict(meta["dataset"])
         if model.planner is None:  # fixed skill: the cameras were the planner's only
             stored_spec["camera_order"] = spec.to_dict()["camera_order"]
