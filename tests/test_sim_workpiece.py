@@ -82,10 +82,27 @@ def test_workpiece_file_with_vertices_and_overrides(tmp_path: Path):
         resolve_workpiece(bad, SIM)
 
 
-@pytest.mark.parametrize("name", ["square", "circle", "octagon", "hexagon", "triangle", "pentagon"])
+@pytest.mark.parametrize("name", ["square", "circle", "octagon", "hexagon", "triangle", "pentagon",
+                                  "triangle_edge_aligned"])
 def test_shipped_workpiece_files_load(name: str):
     wp = resolve_workpiece(ROOT / f"configs/workpieces/{name}.yaml", SIM)
     assert len(wp.polygon) >= 3
+
+
+def test_the_edge_aligned_triangle_is_the_triangle_with_its_first_edge_where_the_training_shapes_have_theirs():
+    """The built-in triangle, centred like the others, has its chisel-facing edge 25 mm further from the chisel
+    than any training shape's; the file's triangle is the same sheet moved onto their line."""
+    aligned = resolve_workpiece(ROOT / "configs/workpieces/triangle_edge_aligned.yaml", SIM).polygon
+    builtin = resolve_workpiece("triangle", SIM).polygon
+    near = {s: -resolve_workpiece(s, SIM).polygon[:, 1].min() for s in ("square", "circle", "octagon")}
+    assert all(0.079 < d < 0.086 for d in near.values())
+    assert -builtin[:, 1].min() == pytest.approx(0.055, abs=1e-4)
+    assert -aligned[:, 1].min() == pytest.approx(near["square"], abs=1e-4)
+
+    def sides(poly: np.ndarray) -> np.ndarray:
+        return np.sort(np.linalg.norm(np.roll(poly, -1, axis=0) - poly, axis=1))
+
+    np.testing.assert_allclose(sides(aligned), sides(builtin), atol=1e-4)  # the same sheet, moved
 
 
 def test_episode_draw_is_seeded_and_hidden_strengths_vary_smoothly():
