@@ -336,6 +336,27 @@ def test_reference_time_from_the_expert_entry():
     assert scored[2]["speed"] is None
 
 
+def test_a_workpiece_files_reference_time_is_found_by_its_stem():
+    """A shape given as a workpiece file takes ``reference_times`` by its path or by the file's stem: with
+    every shape covered no reference run is added, and the tables' T_ref is the figure given, not a mean of
+    the expert's own times."""
+    text = ("in_distribution: {shapes: [square], trials_per_shape: 1}\n"
+            "zero_shot: {shapes: [configs/workpieces/triangle_edge_aligned.yaml], trials_per_shape: 2}\n"
+            "methods: {DPA-FTG: runs/d}\n")
+    shape = "configs/workpieces/triangle_edge_aligned.yaml"
+    by_stem = parse_protocol(text + "reference_times: {square: 18.0, triangle_edge_aligned: 16.0}\n")
+    assert by_stem.reference_time_of(shape) == 16.0
+    assert all(t.entry == "DPA-FTG" for t in by_stem.trials())  # no reference run needed
+    rows = [row("DPA-FTG", "zero_shot", "triangle", 0, quality=3, peak=10, speed=1.0)]
+    rows[0]["shape"] = shape
+    assert reference_times(rows, by_stem)[shape] == 16.0
+    by_path = parse_protocol(text + f"reference_times: {{square: 18.0, {shape}: 17.0}}\n")
+    assert by_path.reference_time_of(shape) == 17.0
+    missing = parse_protocol(text + "reference_times: {square: 18.0, triangle: 16.0}\n")
+    assert missing.reference_time_of(shape) is None  # the built-in triangle's figure is not the file's
+    assert any(t.entry == "reference:expert" and t.shape == shape for t in missing.trials())
+
+
 def test_bad_protocols_are_refused_with_their_line():
     with pytest.raises(ConfigError, match=r"<string>:2: .*rival 'X' is not one of the methods"):
         parse_protocol("methods: {A: expert}\nrival: X\n")

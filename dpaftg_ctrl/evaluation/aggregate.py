@@ -61,6 +61,10 @@ def reference_times(rows: Sequence[Row], protocol: EvalProtocol) -> dict[str, fl
             acc.setdefault(r["shape"], []).append(float(r["duration_s"]))
     out = {shape: float(np.mean(v)) for shape, v in acc.items()}
     out.update({k: float(v) for k, v in protocol.reference_times.items()})
+    for shape in {*protocol.all_shapes(), *protocol.all_shapes(quick=True), *acc}:
+        given = protocol.reference_time_of(shape)
+        if given is not None:
+            out[shape] = given
     return out
 
 

@@ -98,7 +98,8 @@ class EvalProtocol(StrictModel):
     zero_shot_entries: tuple[str, ...] | None = Field(None, description="entries run zero-shot; None: methods")
     policy_options: dict[str, dict[str, Any]] = Field(default_factory=dict, description="entry -> load options")
     reference_times: dict[str, PositiveFloat] = Field(
-        default_factory=dict, description="T_human per shape (s) for Execution Speed; else the reference policy's")
+        default_factory=dict, description="T_human per shape (s) for Execution Speed, a workpiece file by its "
+                                          "path or its stem; else the reference policy's")
     reference_policy: str | None = Field("expert", description="policy whose mean completed time per shape is "
                                                                "the speed reference where reference_times has none")
     quality: QualityConfig = Field(default_factory=QualityConfig)
@@ -171,6 +172,16 @@ class EvalProtocol(StrictModel):
         """Entries whose completed times are the speed reference (those running the reference policy)."""
         return [n for n, spec in self.entries.items() if spec == self.reference_policy]
 
+    def reference_time_of(self, shape: str) -> float | None:
+        """``reference_times``' figure for ``shape``: its own key, or, for a workpiece file, the file's stem
+        (``triangle_edge_aligned`` for ``configs/workpieces/triangle_edge_aligned.yaml``)."""
+        if shape in self.reference_times:
+            return float(self.reference_times[shape])
+        path = Path(shape)
+        if path.suffix in (".yaml", ".yml") and path.stem in self.reference_times:
+            return float(self.reference_times[path.stem])
+        return None
+
     def reference_entry_name(self) -> str | None:
         """A reference run to add (named ``reference:<policy>``) when no entry runs the reference policy."""
         if self.reference_policy is None or self.reference_entries:
@@ -218,7 +229,7 @@ class EvalProtocol(StrictModel):
             for set_name, (shapes, _) in sets.items():
                 if set_name == "zero_shot" and entry not in zs_entries:
                     continue
-                if ref is not None and entry == ref and all(s in self.reference_times for s in shapes):
+                if ref is not None and entry == ref and all(self.reference_time_of(s) is not None for s in shapes):
                     continue
                 n = self.trials_per_shape(set_name, entry, quick)
                 for shape in shapes:
