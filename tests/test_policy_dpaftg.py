@@ -193,6 +193,34 @@ def test_an_ablation_made_from_the_full_checkpoint_keeps_its_other_stages(traine
         assert policy.model.motion.fast_dim == 2 * DOF
 
 
+def test_a_planner_of_another_shape_is_retrained_from_its_initialisation(trained, tmp_path):
+    """``--stage planner`` with a config that changes the planner's shapes (no joint history, the images at
+    another size): the planner starts afresh, the VQ-VAE and pi_motion are kept weight for weight."""
+    shutil.copytree(trained / "ckpt", tmp_path / "ckpt")
+    full = _tensors(trained / "ckpt")
+    base = toy_config(**FAST_EPOCHS)
+    planner = {**base.planner.model_dump(), "joint_history": False, "train": {"epochs": 1, "batch_size": 32}}
+    data = {**base.data.model_dump(), "image_size": (24, 24)}
+    meta = run_training(toy_config(**FAST_EPOCHS, planner=planner, data=data), trained / "store",
+                        tmp_path / "ckpt", stages=("planner",), progress=False)
+    new = _tensors(tmp_path / "ckpt")
+    for key, value in full.items():
+        if key.startswith(("vqvae.", "motion.")):
+            np.testing.assert_array_equal(new[key], value, err_msg=key)
+    first = "planner.encoder.force_net.net.0.weight"
+    assert new[first].shape[1] < full[first].shape[1]  # the history CNN reads the force alone now
+    assert meta["config"]["planner"]["joint_history"] is False and meta["config"]["data"]["image_size"] == [24, 24]
+    assert len(meta["history"]["planner"]["loss"]) == 1
+    policy = load_policy(None, tmp_path / "ckpt")
+    slow, fast = _obs()
+    assert np.all(np.isfinite(policy.act(policy.plan(slow), fast).joint_velocities["arm"]))
+    # the images' size is the planner's alone: retraining pi_motion may not change it
+    shutil.copytree(trained / "ckpt", tmp_path / "other")
+    with pytest.raises(ValueError, match=r"data\.image_size"):
+        run_training(toy_config(**FAST_EPOCHS, data=data), trained / "store", tmp_path / "other",
+                     stages=("motion",), progress=False)
+
+
 def test_an_ablation_is_refused_from_another_stage(trained, tmp_path):
     shutil.copytree(trained / "ckpt", tmp_path / "ckpt")
     with pytest.raises(ValueError, match=r"ablation\.no_force"):

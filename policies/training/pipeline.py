@@ -37,6 +37,10 @@ STAGE_FNS = {"vqvae": train_vqvae, "planner": train_planner, "motion": train_mot
 # ``fixed_skill`` drops the planner and trains nothing; ``no_vq`` changes the VQ-VAE, so every stage retrains.
 ABLATION_STAGE = {"no_force": "motion", "no_transfer": "motion", "fixed_skill": "planner", "no_vq": "vqvae"}
 
+# Keys of the ``data`` section that one stage alone reads: the images are the planner's input only, so a
+# retrained planner may see them at another resolution while the VQ-VAE and pi_motion stay as they were.
+STAGE_DATA_KEYS = {"data.image_size": "planner"}
+
 
 def setup_distributed(device: str) -> torch.device:
     """Under torchrun (WORLD_SIZE > 1) join the process group; each rank takes the GPU of its LOCAL_RANK."""
@@ -76,7 +80,8 @@ def config_differences(kept: dict[str, Any], new: dict[str, Any], retrained: Seq
         return [] if a == b else [prefix.rstrip(".")]
 
     ablated = {f"ablation.{key}" for key, stage in ABLATION_STAGE.items() if stage in retrained}
-    return [d for d in walk(kept, new, "") if d not in ablated]
+    own = {key for key, stage in STAGE_DATA_KEYS.items() if stage in retrained}
+    return [d for d in walk(kept, new, "") if d not in ablated | own]
 
 
 def _kept_tensors(model: DpaftgModel, tensors: dict[str, torch.Tensor], retrained: Sequence[str]
@@ -89,6 +94,13 @@ def _kept_tensors(model: DpaftgModel, tensors: dict[str, torch.Tensor], retraine
     if "motion" in retrained:
         kept = {k: v for k, v in kept.items() if not k.startswith("motion.")}
         kept.update({k: v for k, v in own.items() if k.startswith("motion.")})
+    if "planner" in retrained and model.planner is not None:
+        # A planner whose config changed its shapes (``planner.joint_history``, the encoder's widths) cannot
+        # continue from the stored one: it starts from its own initialisation. Same shapes: it continues.
+        mine = {k: v for k, v in own.items() if k.startswith("planner.")}
+        if any(k not in kept or kept[k].shape != v.shape for k, v in mine.items()):
+            kept = {k: v for k, v in kept.items() if not k.startswith("planner.")}
+            kept.update(mine)
     return kept
 
 
