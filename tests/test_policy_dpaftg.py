@@ -221,6 +221,27 @@ def test_a_planner_of_another_shape_is_retrained_from_its_initialisation(trained
                      stages=("motion",), progress=False)
 
 
+def test_a_named_planner_continues_from_the_stored_one_unless_reinit(trained, tmp_path):
+    full = _tensors(trained / "ckpt")
+    base = toy_config(**FAST_EPOCHS)
+    # a learning rate of 1e-12: the epoch leaves the planner where it started
+    cfg = toy_config(**FAST_EPOCHS, planner={**base.planner.model_dump(),
+                                             "train": {"epochs": 1, "batch_size": 32, "lr": 1e-12}})
+    planners = {}
+    for reinit in (False, True):
+        ckpt = tmp_path / f"reinit_{reinit}"
+        shutil.copytree(trained / "ckpt", ckpt)
+        run_training(cfg, trained / "store", ckpt, stages=("planner",), progress=False, reinit=reinit)
+        new = _tensors(ckpt)
+        for key, value in full.items():
+            if key.startswith(("vqvae.", "motion.")):
+                np.testing.assert_array_equal(new[key], value, err_msg=key)
+        planners[reinit] = {k: v for k, v in new.items() if k.startswith("planner.")}
+    for key, value in planners[False].items():
+        np.testing.assert_allclose(value, full[key], atol=1e-6, err_msg=key)
+    assert sum(not np.allclose(v, full[k], atol=1e-3) for k, v in planners[True].items()) > len(planners[True]) // 2
+
+
 def test_an_ablation_is_refused_from_another_stage(trained, tmp_path):
     shutil.copytree(trained / "ckpt", tmp_path / "ckpt")
     with pytest.raises(ValueError, match=r"ablation\.no_force"):

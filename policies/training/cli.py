@@ -24,6 +24,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="start from the trained checkpoint in DIR, copied into --out (which must hold none); "
                         "with --stage: retrain that stage only, the others kept weight for weight (an "
                         "ablation of the full method: --stage motion --set ablation.no_force=true)")
+    p.add_argument("--reinit", action="store_true",
+                   help="with --stage: the named stages start from their own initialisation instead of the "
+                        "stored weights (a named planner otherwise continues from the stored one when its "
+                        "shapes allow; pi_motion always starts afresh)")
     p.add_argument("--device", help="override the config's device (cpu, cuda, cuda:1)")
     p.add_argument("--seed", type=int, help="override the config's seed")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -103,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         meta = run_training(cfg, args.data, args.out, stages=tuple(args.stage or STAGES), resume=args.resume,
-                            device=args.device, progress=not args.no_progress, log=log)
+                            device=args.device, progress=not args.no_progress, log=log, reinit=args.reinit)
     except (ValueError, FileNotFoundError) as exc:
         print(f"dpaftg train: {exc}", file=sys.stderr)
         return 2

@@ -84,8 +84,8 @@ def config_differences(kept: dict[str, Any], new: dict[str, Any], retrained: Seq
     return [d for d in walk(kept, new, "") if d not in ablated | own]
 
 
-def _kept_tensors(model: DpaftgModel, tensors: dict[str, torch.Tensor], retrained: Sequence[str]
-                  ) -> dict[str, torch.Tensor]:
+def _kept_tensors(model: DpaftgModel, tensors: dict[str, torch.Tensor], retrained: Sequence[str],
+                  reinit: bool = False) -> dict[str, torch.Tensor]:
     """The stored weights a run starts from. A named pi_motion stage makes its weights again (from the decoder,
     or from scratch under ``no_transfer``), so it starts from the model's own initialisation, whatever shape
     the stored pi_motion had (``no_force`` reads fewer inputs); a dropped planner leaves its weights behind."""
@@ -98,9 +98,11 @@ def _kept_tensors(model: DpaftgModel, tensors: dict[str, torch.Tensor], retraine
         # A planner whose config changed its shapes (``planner.joint_history``, the encoder's widths) cannot
         # continue from the stored one: it starts from its own initialisation. Same shapes: it continues.
         mine = {k: v for k, v in own.items() if k.startswith("planner.")}
-        if any(k not in kept or kept[k].shape != v.shape for k, v in mine.items()):
+        if reinit or any(k not in kept or kept[k].shape != v.shape for k, v in mine.items()):
             kept = {k: v for k, v in kept.items() if not k.startswith("planner.")}
             kept.update(mine)
+    if "vqvae" in retrained and reinit:
+        kept.update({k: v for k, v in own.items() if k.startswith("vqvae.")})
     return kept
 
 
@@ -153,16 +155,19 @@ def plot_history(history: dict[str, list[float]], path: Path, title: str) -> Non
 
 def run_training(cfg: DpaftgConfig, data: str | Path | tuple[DatasetSpec, list[EpisodeArrays]], out: str | Path, *,
                  stages: Sequence[str] = STAGES, resume: bool = False, device: str | None = None,
-                 progress: bool = True, log: TrainingLog | None = None) -> dict[str, Any]:
+                 progress: bool = True, log: TrainingLog | None = None, reinit: bool = False) -> dict[str, Any]:
     """Train ``stages`` (in pipeline order) and return the checkpoint metadata written to ``out``.
 
-    ``log``: an optional training log (``training.logs.TensorBoardLog``) fed every step, epoch and stage."""
+    ``log``: an optional training log (``training.logs.TensorBoardLog``) fed every step, epoch and stage.
+    ``reinit``: named stages of an existing checkpoint start from their own initialisation, not its weights."""
     with training_log(log if is_main_process() else None):
-        return _run_training(cfg, data, out, stages=stages, resume=resume, device=device, progress=progress)
+        return _run_training(cfg, data, out, stages=stages, resume=resume, device=device, progress=progress,
+                             reinit=reinit)
 
 
 def _run_training(cfg: DpaftgConfig, data: str | Path | tuple[DatasetSpec, list[EpisodeArrays]], out: str | Path,
-                  *, stages: Sequence[str], resume: bool, device: str | None, progress: bool) -> dict[str, Any]:
+                  *, stages: Sequence[str], resume: bool, device: str | None, progress: bool,
+                  reinit: bool = False) -> dict[str, Any]:
     unknown = sorted(set(stages) - set(STAGES))
     if unknown:
         raise ValueError(f"unknown stage(s) {unknown}; stages: {list(STAGES)}")
@@ -206,7 +211,7 @@ def _run_training(cfg: DpaftgConfig, data: str | Path | tuple[DatasetSpec, list[
                              + (" (a named stage may change only its own section)" if differs and retrained else ""))
         from dpaftg_ctrl.policies.checkpoint import check_state
 
-        check_state(model, _kept_tensors(model, tensors, retrained), str(out))
+        check_state(model, _kept_tensors(model, tensors, retrained, reinit and not resume), str(out))
         norms = NormalizerSet.from_dict(meta["normalizers"])
         extra.update({k: meta[k] for k in ("stages_done", "history", "stage_info", "fixed_skill") if k in meta})
         if model.planner is None and "planner" in extra["stages_done"]:
