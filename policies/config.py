@@ -100,6 +100,10 @@ class PlannerConfig(StrictModel):
     force_channels: int = Field(32, ge=1)
     train_steps: int = Field(20, ge=2, description="diffusion steps of the DDPM forward process")
     beta_schedule: Literal["squaredcos_cap_v2", "linear"] = "squaredcos_cap_v2"
+    targets: Literal["encoder", "executor"] = Field(
+        "encoder", description="the code each planner sample learns: the VQ-VAE encoder's code of the window "
+        "the demonstrator executed (the paper), or the code under which the trained pi_motion reproduces that "
+        "window best (needs pi_motion trained first; docs/learning.md item 49)")
     sampler: Literal["ddim", "ddpm"] = "ddpm"
     ddim_steps: int = Field(8, ge=1)
     plan_samples: int = Field(8, ge=1, description="latents drawn per plan (one batch); the code most of them "

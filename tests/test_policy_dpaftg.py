@@ -242,6 +242,57 @@ def test_a_named_planner_continues_from_the_stored_one_unless_reinit(trained, tm
     assert sum(not np.allclose(v, full[k], atol=1e-3) for k, v in planners[True].items()) > len(planners[True]) // 2
 
 
+def test_executor_targets_are_the_codes_pi_motion_reproduces_each_window_best(trained, tmp_path):
+    """planner.targets=executor: every planner sample's code is the one under which the trained pi_motion,
+    teacher-forced on the window, errs least -- never more than under the encoder's code; the planner stage
+    records how often the two agree, and is refused before pi_motion is trained."""
+    import torch
+
+    from dpaftg_ctrl.policies.checkpoint import read_checkpoint
+    from dpaftg_ctrl.policies.data.episodes import load_episodes
+    from dpaftg_ctrl.policies.data.normalizer import NormalizerSet
+    from dpaftg_ctrl.policies.data.windows import normalised_rows
+    from dpaftg_ctrl.policies.model import DpaftgModel
+    from dpaftg_ctrl.policies.training.stages import StageData, _contexts, executor_latents, window_latents
+
+    meta, tensors = read_checkpoint(trained / "ckpt", "dpaftg", torch.device("cpu"))
+    cfg = toy_config(**FAST_EPOCHS)
+    spec, eps = load_episodes(trained / "store", image_size=cfg.data.image_size)
+    model = DpaftgModel(cfg, spec)
+    model.load_state_dict(tensors)
+    norms = NormalizerSet.from_dict(meta["normalizers"])
+    ctx = _contexts(StageData(spec, eps, [], norms), cfg, eps)
+    cpu = torch.device("cpu")
+    _, enc = window_latents(model, eps, norms, ctx.target_starts, ctx.episode, device=cpu)
+    z, exe = executor_latents(model, eps, norms, ctx.target_starts, ctx.episode, device=cpu)
+    codebook = model.vqvae.codebook.embed.detach()
+    assert torch.equal(z[:, 0], codebook[exe[:, 0]])
+    h = cfg.data.horizon
+    model.motion.eval()
+    for n in range(0, len(ctx), max(1, len(ctx) // 6)):
+        rows = normalised_rows(eps[int(ctx.episode[n])], norms)
+        sl = slice(int(ctx.target_starts[n, 0]), int(ctx.target_starts[n, 0]) + h)
+        fast = torch.from_numpy(np.concatenate([rows["force"][sl], rows["q"][sl], rows["qd"][sl]], 1)).float()[None]
+        act = torch.from_numpy(rows["act"][sl]).float()[None]
+
+        def err(k: int, fast=fast, act=act) -> float:
+            with torch.no_grad():
+                pred, _ = model.motion(codebook[k].expand(1, h, -1), fast)
+            return float(((pred - act) ** 2).mean())
+        errs = [err(k) for k in range(len(codebook))]
+        assert int(exe[n, 0]) == int(np.argmin(errs)) and errs[int(exe[n, 0])] <= errs[int(enc[n, 0])]
+    shutil.copytree(trained / "ckpt", tmp_path / "ckpt")
+    base = cfg.planner.model_dump()
+    exe_cfg = toy_config(**FAST_EPOCHS, planner={**base, "targets": "executor",
+                                                 "train": {"epochs": 1, "batch_size": 32}})
+    meta = run_training(exe_cfg, trained / "store", tmp_path / "ckpt", stages=("planner",), progress=False,
+                        reinit=True)
+    info = meta["stage_info"]["planner"]
+    assert info["targets"] == "executor" and 0.0 <= info["executor_code_agreement"]["train"] <= 1.0
+    with pytest.raises(ValueError, match="train pi_motion first"):
+        run_training(exe_cfg, trained / "store", tmp_path / "fresh", progress=False)
+
+
 def test_an_ablation_is_refused_from_another_stage(trained, tmp_path):
     shutil.copytree(trained / "ckpt", tmp_path / "ckpt")
     with pytest.raises(ValueError, match=r"ablation\.no_force"):

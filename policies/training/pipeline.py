@@ -227,6 +227,10 @@ def _run_training(cfg: DpaftgConfig, data: str | Path | tuple[DatasetSpec, list[
         for prev in STAGES[:STAGES.index(name)]:
             if prev not in extra["stages_done"] and not (prev == "planner" and model.planner is None):
                 raise ValueError(f"stage '{name}' needs stage '{prev}' first (done: {extra['stages_done']})")
+        if name == "planner" and cfg.planner.targets == "executor" and "motion" not in extra["stages_done"]:
+            raise ValueError("planner.targets=executor picks each window's code with the trained pi_motion: "
+                             "train pi_motion first (--stage vqvae --stage motion needs the planner stage's "
+                             "place: train all three with targets=encoder, then --stage planner --reinit)")
         fn = STAGE_FNS[name]
         result, info = fn(model, stage_data, cfg, dev, gen, state_dir=out / "state" / name, resume=resume,
                           progress=progress)

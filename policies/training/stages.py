@@ -105,6 +105,45 @@ def window_latents(model: DpaftgModel, episodes: list[EpisodeArrays], norms: Nor
     return torch.cat(zs).reshape(*shape, -1), torch.cat(ids).reshape(shape)
 
 
+@torch.no_grad()
+def executor_latents(model: DpaftgModel, episodes: list[EpisodeArrays], norms: NormalizerSet, starts: torch.Tensor,
+                     episode_idx: torch.Tensor, *, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """The code (and its latent) under which the trained pi_motion, teacher-forced from a fresh plan on each
+    window's own forces and joints, comes closest to the demonstrator's actions (normalised MSE).
+
+    The VQ-VAE's code says what a window looked like; this says which skill makes the executor do it. They
+    differ where pi_motion reads a code through q: a code that the encoder gives an entry near the edge and
+    a stroke under it is decoded by pi_motion as whichever the joints suggest (docs/learning.md item 49)."""
+    from dpaftg_ctrl.policies.data.windows import normalised_rows
+
+    motion = model.motion
+    motion.eval()
+    horizon = model.cfg.data.horizon
+    codebook = model.vqvae.codebook.embed.detach().to(device)
+    rows = [normalised_rows(ep, norms) for ep in episodes]
+    flat = starts.reshape(len(starts), -1)
+    keys = ["act", "q", "qd"] + (["force"] if model.dims.use_force_fast else [])
+    win: dict[str, list[np.ndarray]] = {k: [] for k in keys}
+    for e, s_row in zip(episode_idx.tolist(), flat.tolist(), strict=True):
+        idx = np.asarray(s_row)[:, None] + np.arange(horizon)[None, :]
+        for k in keys:
+            win[k].append(rows[e][k][idx])
+    t = {k: torch.from_numpy(np.stack(v)).reshape(-1, horizon, np.stack(v).shape[-1]).float()
+         for k, v in win.items()}
+    fast = torch.cat(([t["force"]] if "force" in t else []) + [t["q"], t["qd"]], dim=-1)
+    ids = []
+    for s in range(0, fast.shape[0], 1024):
+        f, a = _to(fast[s:s + 1024], device), _to(t["act"][s:s + 1024], device)
+        err = torch.empty(f.shape[0], len(codebook), device=device)
+        for k in range(len(codebook)):
+            z = codebook[k].expand(f.shape[0], horizon, -1)
+            pred, _ = motion(z, f)
+            err[:, k] = ((pred - a) ** 2).mean(dim=(1, 2))
+        ids.append(err.argmin(dim=1).cpu())
+    idx_all = torch.cat(ids)
+    return codebook.cpu()[idx_all].reshape(*flat.shape, -1), idx_all.reshape(flat.shape)
+
+
 # -- stage 2 ------------------------------------------------------------------------------------------
 def _contexts(data: StageData, cfg: DpaftgConfig, episodes: list[EpisodeArrays]) -> SlowContexts:
     return build_slow_contexts(episodes, data.spec, data.norms, horizon=cfg.data.horizon,
@@ -121,9 +160,14 @@ def train_planner(model: DpaftgModel, data: StageData, cfg: DpaftgConfig, device
     if data.val:
         sets["val"] = _contexts(data, cfg, data.val)
     targets: dict[str, torch.Tensor] = {}
+    agree: dict[str, float] = {}
     for key, ctx in sets.items():
         eps = data.train if key == "train" else data.val
-        targets[key], _ = window_latents(model, eps, data.norms, ctx.target_starts, ctx.episode, device=device)
+        targets[key], enc_ids = window_latents(model, eps, data.norms, ctx.target_starts, ctx.episode, device=device)
+        if cfg.planner.targets == "executor":
+            targets[key], exe_ids = executor_latents(model, eps, data.norms, ctx.target_starts, ctx.episode,
+                                                     device=device)
+            agree[key] = float((exe_ids == enc_ids).float().mean())
     flat = targets["train"].reshape(-1, targets["train"].shape[-1]).numpy()
     latent_norm = Normalizer.fit(flat)
     data.norms["latent"] = latent_norm
@@ -151,7 +195,10 @@ def train_planner(model: DpaftgModel, data: StageData, cfg: DpaftgConfig, device
                         cfg=cfg.planner.train, generator=gen, val_step=step_on("val") if "val" in sets else None,
                         n_val=len(sets["val"]) if "val" in sets else 0, state_dir=state_dir, resume=resume,
                         progress=progress)
-    return result, {"planner_samples": len(sets["train"])}
+    info: dict[str, Any] = {"planner_samples": len(sets["train"]), "targets": cfg.planner.targets}
+    if agree:
+        info["executor_code_agreement"] = agree  # fraction of samples whose executor code is the encoder's
+    return result, info
 
 
 # -- stage 3 ------------------------------------------------------------------------------------------
