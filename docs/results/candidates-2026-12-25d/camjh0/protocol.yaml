@@ -1,0 +1,15 @@
+# Candidates of the fourteenth round (docs/learning.md items 47-49): paired with the shipped DPA-FTG's trials of
+# docs/results/methods-2026-12-25b (the same seeds: 100 + 1000 x shape + trial).
+name: camjh0
+seed: 100
+max_duration: 40.0
+planner_latency: 0.1
+in_distribution: {shapes: [square, circle, octagon], trials_per_shape: 7}
+zero_shot: {shapes: [hexagon, triangle], trials_per_shape: 10}
+methods:
+  camjh0: runs/camjh0
+full_method: camjh0
+ours: camjh0
+zero_shot_entries: [camjh0]
+reference_times: {square: 18.4, circle: 15.4, octagon: 15.0, hexagon: 16.0, triangle: 16.0}
+cell: docs/results/candidates-2026-12-25d/sim_pair_wrist_camera.yaml  # the redesigned wrist camera (for cam and camjh0 it was configs/cells/sim_pair.yaml's while they ran)
