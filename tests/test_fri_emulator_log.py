@@ -69,6 +69,17 @@ def test_receive_multiplier_only_the_answered_phase_is_due():
                    "not_due", "not_due", "in_time", "not_due"]
 
 
+def test_not_due_messages_after_the_client_stopped_are_after_client():
+    """rm = 3, the client answers 0 and 3 and is gone: the due 6 and 9 are after_client, and so are the
+    not-due messages after 6 (counting them not_due made that count grow with how long the emulator ran on);
+    4 and 5, before any due message went unanswered, stay not_due."""
+    ok, none = (A, False, 0.001), (A, False, None)
+    rows = [ok, none, none, ok, none, none, none, none, none, none, none, none]
+    got = outcomes(synthetic(rows, rm=3))
+    assert got == ["in_time", "not_due", "not_due", "in_time", "not_due", "not_due", "after_client",
+                   "after_client", "after_client", "after_client", "after_client", "after_client"]
+
+
 def test_a_phase_shift_of_the_client_is_followed():
     ok, none = (A, False, 0.001), (A, False, None)
     rows = [ok, none, ok, none, none, ok, none]  # rm = 2; after index 2 the client shifts by one

@@ -39,7 +39,8 @@ class EmulatorLog:
     > 1, not the message of its window that the client answers (phase taken from the client's replies).
     ``in_time`` / ``late``: answered within / after one send period of its actual send. ``missed``: due,
     never answered, while a later message was answered (a real miss). ``after_client``: due, never answered,
-    and no later message was answered either (the client stopped or died: shutdown). ``unjudged_at_stop``:
+    and no later message was answered either (the client stopped or died: shutdown), and every not-due message
+    after the first of those. ``unjudged_at_stop``:
     its reply window had not ended when the emulator stopped. ``unsent_at_stop``: still held by a delay spike.
 
     The records cost ~34 bytes per message (~120 MB per hour at 1 ms): fine for benches and tests; a standalone
@@ -122,8 +123,14 @@ class EmulatorLog:
                        else r["t_tx"] + self.period_s > self.t_stop)
         outcome[unanswered & window_open] = "unjudged_at_stop"
         unanswered &= ~window_open
-        outcome[unanswered & (seq > last_answered)] = "after_client"
+        dead = unanswered & (seq > last_answered)
+        outcome[dead] = "after_client"
         outcome[unanswered & (seq < last_answered)] = "missed"
+        if dead.any():
+            # once a due message went unanswered with the client gone, the not-due ones after it are not the
+            # client's either: counting them not_due made that count grow with however long the emulator ran on
+            first_dead = int(np.flatnonzero(dead)[0])
+            outcome[(outcome == "not_due") & (seq > first_dead)] = "after_client"
         return outcome
 
     def summary(self) -> dict[str, Any]:
