@@ -43,8 +43,8 @@ def main() -> None:
         raise SystemExit("this checkpoint has no planner (a fixed-skill ablation)")
     norms = NormalizerSet.from_dict(meta["normalizers"])
     ctx = _contexts(StageData(spec, eps, [], norms), cfg, eps)
-    _, ids = window_latents(model, eps, norms, ctx.target_starts, ctx.episode, device=cpu)
-    target = norms["latent"].torch_normalize(model.vqvae.codebook.embed.detach()[ids].double()).float()
+    latents, ids = window_latents(model, eps, norms, ctx.target_starts, ctx.episode, device=cpu)
+    target = norms["latent"].torch_normalize(latents.double()).float()
     n = len(ctx)
     perm = torch.randperm(n, generator=torch.Generator().manual_seed(0))
     variants = {"as recorded": (ctx.images, ctx.force_hist, ctx.q_hist),

@@ -88,7 +88,9 @@ def _kept_tensors(model: DpaftgModel, tensors: dict[str, torch.Tensor], retraine
                   reinit: bool = False) -> dict[str, torch.Tensor]:
     """The stored weights a run starts from. A named pi_motion stage makes its weights again (from the decoder,
     or from scratch under ``no_transfer``), so it starts from the model's own initialisation, whatever shape
-    the stored pi_motion had (``no_force`` reads fewer inputs); a dropped planner leaves its weights behind."""
+    the stored pi_motion had (``no_force`` reads fewer inputs); a dropped planner leaves its weights behind.
+    A named planner (or, with ``reinit``, VQ-VAE) starts from the model's own initialisation when ``reinit``
+    or its shapes differ from the stored ones."""
     own = model.state_dict()
     kept = {k: v for k, v in tensors.items() if not (k.startswith("planner.") and model.planner is None)}
     if "motion" in retrained:
@@ -229,8 +231,8 @@ def _run_training(cfg: DpaftgConfig, data: str | Path | tuple[DatasetSpec, list[
                 raise ValueError(f"stage '{name}' needs stage '{prev}' first (done: {extra['stages_done']})")
         if name == "planner" and cfg.planner.targets == "executor" and "motion" not in extra["stages_done"]:
             raise ValueError("planner.targets=executor picks each window's code with the trained pi_motion: "
-                             "train pi_motion first (--stage vqvae --stage motion needs the planner stage's "
-                             "place: train all three with targets=encoder, then --stage planner --reinit)")
+                             "train pi_motion first (all three stages with targets=encoder, then this planner "
+                             "with --stage planner --reinit)")
         fn = STAGE_FNS[name]
         result, info = fn(model, stage_data, cfg, dev, gen, state_dir=out / "state" / name, resume=resume,
                           progress=progress)

@@ -17,7 +17,13 @@ import torch.nn.functional as F
 from dpaftg_ctrl.policies.config import DpaftgConfig
 from dpaftg_ctrl.policies.data.episodes import DatasetSpec, EpisodeArrays
 from dpaftg_ctrl.policies.data.normalizer import Normalizer, NormalizerSet
-from dpaftg_ctrl.policies.data.windows import SlowContexts, WindowSet, build_slow_contexts, build_windows
+from dpaftg_ctrl.policies.data.windows import (
+    SlowContexts,
+    WindowSet,
+    build_slow_contexts,
+    build_windows,
+    normalised_rows,
+)
 from dpaftg_ctrl.policies.model import DpaftgModel
 from dpaftg_ctrl.policies.training.trainer import StageResult, train_loop
 from dpaftg_ctrl.policies.vqvae import codebook_usage
@@ -79,29 +85,34 @@ def train_vqvae(model: DpaftgModel, data: StageData, cfg: DpaftgConfig, device: 
     return result, info
 
 
+def _gathered_windows(episodes: list[EpisodeArrays], norms: NormalizerSet, starts: torch.Tensor,
+                      episode_idx: torch.Tensor, horizon: int) -> WindowSet:
+    """The normalised rows of the windows starting at ``starts`` (N, L) of ``episode_idx`` (N,), flattened to
+    N L windows of ``horizon`` steps."""
+    rows = [normalised_rows(ep, norms) for ep in episodes]
+    flat = starts.reshape(len(starts), -1)
+    parts: dict[str, list[np.ndarray]] = {"act": [], "force": [], "q": [], "qd": []}
+    for e, s_row in zip(episode_idx.tolist(), flat.tolist(), strict=True):
+        idx = np.asarray(s_row)[:, None] + np.arange(horizon)[None, :]
+        for key, chunks in parts.items():
+            chunks.append(rows[e][key][idx])
+    cat = {k: torch.from_numpy(np.concatenate(v)) for k, v in parts.items()}
+    return WindowSet(cat["act"], cat["force"], cat["q"], cat["qd"],
+                     episode_idx.repeat_interleave(flat.shape[1]), flat.reshape(-1))
+
+
 @torch.no_grad()
 def window_latents(model: DpaftgModel, episodes: list[EpisodeArrays], norms: NormalizerSet, starts: torch.Tensor,
                    episode_idx: torch.Tensor, *, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
     """Latents (and code indices) of the skill windows starting at ``starts`` (N, L) of ``episode_idx`` (N,)."""
-    from dpaftg_ctrl.policies.data.windows import normalised_rows
-
     model.vqvae.eval()
-    horizon = model.cfg.data.horizon
-    rows = [normalised_rows(ep, norms) for ep in episodes]
-    flat_starts = starts.reshape(len(starts), -1)
-    act, force = [], []
-    for e, s_row in zip(episode_idx.tolist(), flat_starts.tolist(), strict=True):
-        idx = np.asarray(s_row)[:, None] + np.arange(horizon)[None, :]
-        act.append(rows[e]["act"][idx])
-        force.append(rows[e]["force"][idx])
-    a = torch.from_numpy(np.stack(act)).reshape(-1, horizon, rows[0]["act"].shape[1])
-    f = torch.from_numpy(np.stack(force)).reshape(-1, horizon, rows[0]["force"].shape[1])
+    ws = _gathered_windows(episodes, norms, starts, episode_idx, model.cfg.data.horizon)
     zs, ids = [], []
-    for s in range(0, a.shape[0], 4096):
-        z, i = model.vqvae.latents(_to(a[s:s + 4096], device), _to(f[s:s + 4096], device))
+    for s in range(0, len(ws), 4096):
+        z, i = model.vqvae.latents(_to(ws.act[s:s + 4096], device), _to(ws.force[s:s + 4096], device))
         zs.append(z.cpu())
         ids.append(i.cpu())
-    shape = flat_starts.shape
+    shape = starts.reshape(len(starts), -1).shape
     return torch.cat(zs).reshape(*shape, -1), torch.cat(ids).reshape(shape)
 
 
@@ -114,34 +125,23 @@ def executor_latents(model: DpaftgModel, episodes: list[EpisodeArrays], norms: N
     The VQ-VAE's code says what a window looked like; this says which skill makes the executor do it. They
     differ where pi_motion reads a code through q: a code that the encoder gives an entry near the edge and
     a stroke under it is decoded by pi_motion as whichever the joints suggest (docs/learning.md item 49)."""
-    from dpaftg_ctrl.policies.data.windows import normalised_rows
-
     motion = model.motion
     motion.eval()
     horizon = model.cfg.data.horizon
     codebook = model.vqvae.codebook.embed.detach().to(device)
-    rows = [normalised_rows(ep, norms) for ep in episodes]
-    flat = starts.reshape(len(starts), -1)
-    keys = ["act", "q", "qd"] + (["force"] if model.dims.use_force_fast else [])
-    win: dict[str, list[np.ndarray]] = {k: [] for k in keys}
-    for e, s_row in zip(episode_idx.tolist(), flat.tolist(), strict=True):
-        idx = np.asarray(s_row)[:, None] + np.arange(horizon)[None, :]
-        for k in keys:
-            win[k].append(rows[e][k][idx])
-    t = {k: torch.from_numpy(np.stack(v)).reshape(-1, horizon, np.stack(v).shape[-1]).float()
-         for k, v in win.items()}
-    fast = torch.cat(([t["force"]] if "force" in t else []) + [t["q"], t["qd"]], dim=-1)
+    ws = _gathered_windows(episodes, norms, starts, episode_idx, horizon)
+    fast = fast_inputs(model, ws)
     ids = []
-    for s in range(0, fast.shape[0], 1024):
-        f, a = _to(fast[s:s + 1024], device), _to(t["act"][s:s + 1024], device)
+    for s in range(0, len(ws), 1024):
+        f, a = _to(fast[s:s + 1024], device), _to(ws.act[s:s + 1024], device)
         err = torch.empty(f.shape[0], len(codebook), device=device)
         for k in range(len(codebook)):
-            z = codebook[k].expand(f.shape[0], horizon, -1)
-            pred, _ = motion(z, f)
+            pred, _ = motion(codebook[k].expand(f.shape[0], horizon, -1), f)
             err[:, k] = ((pred - a) ** 2).mean(dim=(1, 2))
         ids.append(err.argmin(dim=1).cpu())
+    shape = starts.reshape(len(starts), -1).shape
     idx_all = torch.cat(ids)
-    return codebook.cpu()[idx_all].reshape(*flat.shape, -1), idx_all.reshape(flat.shape)
+    return codebook.cpu()[idx_all].reshape(*shape, -1), idx_all.reshape(shape)
 
 
 # -- stage 2 ------------------------------------------------------------------------------------------
