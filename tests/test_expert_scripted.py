@@ -281,3 +281,55 @@ def test_a_standoff_out_of_range_is_refused(standoff):
 
     with pytest.raises(ValueError, match="standoff"):
         Strategy(standoff=standoff)
+
+
+def _landings(options: dict, seeds: range) -> list[tuple[np.ndarray, float]]:
+    """The chisel tip where each episode's approach hands over to chiseling, and the standoff it landed at."""
+    out = []
+    for seed in seeds:
+        def record(expert, action, obs):
+            q = obs.joints[expert.chisel_arm].q
+            return expert.phase, expert.ctl[expert.chisel_arm].pose(q)[:3, 3].copy(), expert.entry_standoff
+
+        log = _logged_run(options, seed, 3.4, record)
+        tip, standoff = next((p, s) for phase, p, s in log if phase == 1)
+        out.append((tip, standoff))
+    return out
+
+
+def test_a_nominal_landing_is_one_pose_whatever_the_draw():
+    """``landing: nominal`` measures the standoff from where the first edge lies under the sheet's undrawn
+    pose: the blade lands at one depth along the heading on every draw (the entry is as long as the draw makes
+    it); ``landing: edge`` lands ``standoff`` outside the drawn edge, so the landing follows the draw."""
+    options = {"approach": "glide", "entry_speed": 0.025, "standoff": 0.02}
+    nominal = _landings({**options, "landing": "nominal"}, range(4))
+    edge = _landings(options, range(4))
+    # the square's first edge faces the chisel arm (-y): the heading is +y, the landing's depth its y
+    assert np.ptp([tip[1] for tip, _ in nominal]) < 0.003
+    assert np.ptp([tip[1] for tip, _ in edge]) > 0.006
+    assert all(s == 0.02 for _, s in edge)
+    assert np.ptp([s for _, s in nominal]) > 0.006  # the entries differ in length instead
+
+
+def test_the_entry_pause_holds_the_blade_still_at_the_landing():
+    """``entry_pause`` holds the blade where it landed, without the stroke's oscillation, for that long on the
+    first edge; then the entry advances at ``entry_speed``."""
+    def record(expert, action, obs):
+        return expert.phase, expert.depth, expert._entry_pausing()
+
+    log = _logged_run({"approach": "glide", "entry_speed": 0.025, "standoff": 0.02, "entry_pause": 0.5}, 2, 4.6,
+                      record)
+    chiseling = [(d, p) for phase, d, p in log if phase == 1]
+    depth = np.array([d for d, _ in chiseling])
+    held = np.array([p for _, p in chiseling])
+    assert 29 <= held.sum() <= 31 and held[: held.sum()].all()  # 0.5 s at 60 Hz, from the landing on
+    assert np.ptp(depth[held]) == 0.0
+    assert depth[held.sum() + 5] > depth[0]  # and then it advances
+
+
+@pytest.mark.parametrize(("key", "value"), [("landing", "sheet"), ("entry_pause", -0.1), ("entry_pause", 3.0)])
+def test_a_landing_or_entry_pause_out_of_range_is_refused(key, value):
+    from dpaftg_ctrl.policies.expert.strategy import Strategy
+
+    with pytest.raises(ValueError, match=key):
+        Strategy(**{key: value})

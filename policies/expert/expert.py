@@ -60,6 +60,7 @@ APPROACH_SPEED = 0.2  # m/s mean
 APPROACH_TURN = 0.9  # rad/s mean
 APPROACH_HOVER = 0.02  # m above the substrate at the end of the glide, before the descent
 APPROACH_DESCENT = 1.2  # s from the hover height down to the substrate
+MIN_STANDOFF, MAX_STANDOFF = 0.004, 0.05  # m outside the first edge a "nominal" landing may be
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -145,6 +146,7 @@ class ScriptedExpert(Policy):
         self.approach_glide: tuple[np.ndarray, np.ndarray, float] | None = None  # (start pos, start rot, s)
         self.peel_lever = 0.15
         self.next_depth = -0.006
+        self.entry_standoff = self.strategy.standoff
 
     # -- slow loop: the phase machine -------------------------------------------------------------
     def plan(self, slow_obs: SlowObservation) -> Plan:
@@ -156,6 +158,7 @@ class ScriptedExpert(Policy):
         if self.flap is None:
             self.flap = self._first_flap(flaps)
             self.heading = -np.array(flaps[self.flap]["normal"])
+            self.entry_standoff = self._entry_standoff(ctx, flaps[self.flap])
         lifted = [f["lifted"] for f in flaps]
         n = len(flaps)
         if self.sequence is None:
@@ -187,6 +190,25 @@ class ScriptedExpert(Policy):
         candidates = [i for i, v in enumerate(facing) if v > best - 0.05]
         mid = np.mean([flaps[i]["edge_point"][0] for i in candidates])
         return min(candidates, key=lambda i: abs(flaps[i]["edge_point"][0] - mid))
+
+    def _entry_standoff(self, ctx: dict[str, Any], flap: dict[str, Any]) -> float:
+        """How far outside the first edge, along its heading, the approach lands (``Strategy.landing``)."""
+        s = self.strategy
+        if s.landing == "edge":
+            return s.standoff
+        if self.cell.simulation is None:
+            raise RuntimeError("landing 'nominal' needs the cell's simulation section (where the substrate is)")
+        c, sn = math.cos(ctx["yaw"]), math.sin(ctx["yaw"])
+        undraw = np.array([[c, sn], [-sn, c]])  # rot_z(-yaw)
+        edge, heading = np.array(flap["edge_point"]), -np.array(flap["normal"])
+        nominal = np.array(self.cell.simulation.substrate_center[:2]) + undraw @ (edge - ctx["center"]) / ctx["scale"]
+        landing = nominal - (undraw @ heading) * s.standoff
+        # an edge drawn nearer than the landing: land just outside it instead of on the sheet
+        return float(np.clip(np.dot(edge - landing, heading), MIN_STANDOFF, MAX_STANDOFF))
+
+    def _entry_pausing(self) -> bool:
+        """Held still at the landing (``Strategy.entry_pause``): chiseling, on the first edge, not yet long."""
+        return self.phase == CHISELING and not self.done_flaps and self.t - self.t_flap < self.strategy.entry_pause
 
     def _chisel_sequence(self, flaps: list[dict]) -> list[int]:
         """The flaps the chisel works, in order: from the first flap onward in the strategy's direction to the
@@ -330,7 +352,7 @@ class ScriptedExpert(Policy):
         f_up = float(force[2])
         f_norm = float(np.linalg.norm(force))
         if self.phase == APPROACH:
-            self.depth = -s.standoff
+            self.depth = -self.entry_standoff
             pose = self.ctl[self.chisel_arm].pose(q)
             if s.approach == "glide":
                 qd = self._approach_glide(q, pose, edge + heading * self.depth, surface,
@@ -364,6 +386,8 @@ class ScriptedExpert(Policy):
             self.z_off = float(np.clip(self.z_off, -0.0008, 0.006))
             entered = s.entry_speed is None or self.depth >= 0.6 * s.insert_depth  # in the stroke band
             advance = s.insert_speed if entered else s.entry_speed
+            if self._entry_pausing():
+                advance = 0.0
             if s.force_reaction and f_norm > s.back_off_force:
                 advance = -0.5 * s.insert_speed * (f_norm - s.back_off_force) / 4.0
                 if f_norm > s.retreat_force:  # a spike: pull out fast, and up once the gripper is peeling
@@ -379,7 +403,8 @@ class ScriptedExpert(Policy):
             if self.depth >= s.insert_depth and self.primitive == "oscillate_forward":
                 self.depth = s.insert_depth * 0.6  # step back and go again (a stroke)
         osc = 0.0
-        if self.phase in (CHISELING, GRIPPER_APPROACH, CHISEL_AND_PEEL) and self.moving <= 0:
+        if self.phase in (CHISELING, GRIPPER_APPROACH, CHISEL_AND_PEEL) and self.moving <= 0 \
+                and not self._entry_pausing():
             osc = s.osc_amp * math.sin(2 * math.pi * s.osc_hz * self.t)
         target = _xyz(edge + heading * (self.depth + osc), surface + self.z_off + 0.0015 * (self.pry > 0))
         rot = tool_rotation(heading, attack - self.pry)

@@ -16,6 +16,7 @@ __all__ = ["PRIMITIVES", "Strategy", "drawn", "sample_strategy"]
 
 PRIMITIVES = ("oscillate_forward", "lever_pry")
 APPROACHES = ("pull", "glide")
+LANDINGS = ("edge", "nominal")
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,12 @@ class Strategy:
     # whatever the sheet's draw (+-10 mm, +-0.08 rad): 8 mm puts it over the sheet on about half of the episodes
     # (docs/learning.md, sixth round); a wider standoff leaves the edge to be met by the entry, in contact
     standoff: float = 0.008
+    # what the standoff is measured from. "edge": the drawn first edge, so the landing follows the sheet's draw
+    # and every entry is ``standoff`` long. "nominal": where that edge lies under the sheet's undrawn pose, so the
+    # landing is one pose whatever the draw (as a learned approach lands) and the entry is as long as the draw
+    # makes it; a learned planner must then see, not count, when the blade is under (docs/learning.md, item 50)
+    landing: str = "edge"
+    entry_pause: float = 0.0  # s held still at the landing before the entry advances (the first edge only)
     pry_deg: float = 8.0
     switch_prob: float = 0.25
     force_reaction: bool = True
@@ -54,6 +61,10 @@ class Strategy:
             raise ValueError(f"entry_speed: {self.entry_speed!r} m/s is not in (0, 0.1]")
         if not 0.004 <= self.standoff <= 0.04:
             raise ValueError(f"standoff: {self.standoff!r} m is not in [0.004, 0.04]")
+        if self.landing not in LANDINGS:
+            raise ValueError(f"landing: {self.landing!r} is not one of {list(LANDINGS)}")
+        if not 0.0 <= self.entry_pause <= 2.0:
+            raise ValueError(f"entry_pause: {self.entry_pause!r} s is not in [0, 2]")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
