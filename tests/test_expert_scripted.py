@@ -333,3 +333,31 @@ def test_a_landing_or_entry_pause_out_of_range_is_refused(key, value):
 
     with pytest.raises(ValueError, match=key):
         Strategy(**{key: value})
+
+
+def test_a_nominal_standoff_grows_with_the_draw_that_moves_the_edge_away():
+    """The nominal landing stays where the undrawn edge would have it: a sheet drawn 5 mm further along the
+    heading gives an entry 5 mm longer, one turned about its centre the landing's depth along the turned heading;
+    one drawn past the landing lands
+    ``MIN_STANDOFF`` outside its edge; without a substrate it is refused."""
+    from dpaftg_ctrl.policies.expert.landing import MIN_STANDOFF, entry_standoff
+    from dpaftg_ctrl.policies.expert.strategy import Strategy
+
+    s = Strategy(landing="nominal", standoff=0.02)
+    substrate = (0.5, 0.0)
+
+    def ctx(dy: float, yaw: float = 0.0, scale: float = 1.0) -> tuple[dict, dict]:
+        c, sn = np.cos(yaw), np.sin(yaw)
+        centre = np.array([0.5, dy])
+        edge = centre + scale * np.array([-sn * -0.08, c * -0.08])  # the edge 80 mm from the centre, toward -y
+        return ({"yaw": yaw, "center": centre.tolist(), "scale": scale},
+                {"edge_point": edge.tolist(), "normal": [sn, -c]})
+
+    assert entry_standoff(s, *ctx(0.0), substrate) == pytest.approx(0.02)
+    assert entry_standoff(s, *ctx(0.005), substrate) == pytest.approx(0.025)
+    assert entry_standoff(s, *ctx(0.0, scale=0.95), substrate) == pytest.approx(0.024)  # 4 mm nearer
+    assert entry_standoff(s, *ctx(0.0, yaw=0.05), substrate) == pytest.approx(0.1 * np.cos(0.05) - 0.08)
+    assert entry_standoff(s, *ctx(-0.03), substrate) == MIN_STANDOFF
+    assert entry_standoff(Strategy(standoff=0.02), *ctx(0.005), substrate) == 0.02  # "edge": the standoff as drawn
+    with pytest.raises(ValueError, match="substrate"):
+        entry_standoff(s, *ctx(0.0), None)

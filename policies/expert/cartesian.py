@@ -13,7 +13,7 @@ import pinocchio as pin
 
 from dpaftg_ctrl.robot_model import RobotModel
 
-__all__ = ["CartesianController", "tool_rotation"]
+__all__ = ["CartesianController", "gripper_rotation", "tool_rotation"]
 
 
 def tool_rotation(heading: np.ndarray, attack: float, roll: float = 0.0) -> np.ndarray:
@@ -29,6 +29,24 @@ def tool_rotation(heading: np.ndarray, attack: float, roll: float = 0.0) -> np.n
     if roll:
         c, s = np.cos(roll), np.sin(roll)
         rot = rot @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    return rot
+
+
+def gripper_rotation(normal: np.ndarray, tilt: float = 0.0, near: np.ndarray | None = None) -> np.ndarray:
+    """World <- gripper_tcp: z (the approach) down, y (the opening axis) along +-the edge normal (the sign
+    nearer ``near``, the current y axis: the fingers are symmetric), tilted about the edge tangent so that
+    the inner finger rides a little higher than the outer one."""
+    n = np.array([normal[0], normal[1], 0.0])
+    n = n / max(math.sqrt(n.dot(n)), 1e-12)
+    if near is not None and float(np.dot(n, near)) < 0:
+        n, tilt = -n, -tilt
+    z = np.array([0.0, 0.0, -1.0])
+    y = n
+    x = np.array([-y[1], y[0], 0.0])  # y x z
+    rot = np.array(((x[0], y[0], z[0]), (x[1], y[1], z[1]), (x[2], y[2], z[2])))  # columns x, y, z
+    if tilt:
+        c, s = math.cos(tilt), math.sin(tilt)
+        rot = rot @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
     return rot
 
 

@@ -17,8 +17,9 @@ import numpy as np
 import pinocchio as pin
 
 from dpaftg_ctrl.config.cell import CellConfig
-from dpaftg_ctrl.policies.expert.cartesian import CartesianController, tool_rotation
+from dpaftg_ctrl.policies.expert.cartesian import CartesianController, gripper_rotation, tool_rotation
 from dpaftg_ctrl.policies.expert.glide import glide_point, glide_rotation
+from dpaftg_ctrl.policies.expert.landing import entry_standoff
 from dpaftg_ctrl.policies.expert.strategy import Strategy, drawn, sample_strategy
 from dpaftg_ctrl.policy import Plan, Policy, PolicyRequirements
 from dpaftg_ctrl.robot_model import RobotModel
@@ -60,7 +61,6 @@ APPROACH_SPEED = 0.2  # m/s mean
 APPROACH_TURN = 0.9  # rad/s mean
 APPROACH_HOVER = 0.02  # m above the substrate at the end of the glide, before the descent
 APPROACH_DESCENT = 1.2  # s from the hover height down to the substrate
-MIN_STANDOFF, MAX_STANDOFF = 0.004, 0.05  # m outside the first edge a "nominal" landing may be
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -158,7 +158,9 @@ class ScriptedExpert(Policy):
         if self.flap is None:
             self.flap = self._first_flap(flaps)
             self.heading = -np.array(flaps[self.flap]["normal"])
-            self.entry_standoff = self._entry_standoff(ctx, flaps[self.flap])
+            sim = self.cell.simulation
+            self.entry_standoff = entry_standoff(self.strategy, ctx, flaps[self.flap],
+                                                 sim.substrate_center[:2] if sim is not None else None)
         lifted = [f["lifted"] for f in flaps]
         n = len(flaps)
         if self.sequence is None:
@@ -190,21 +192,6 @@ class ScriptedExpert(Policy):
         candidates = [i for i, v in enumerate(facing) if v > best - 0.05]
         mid = np.mean([flaps[i]["edge_point"][0] for i in candidates])
         return min(candidates, key=lambda i: abs(flaps[i]["edge_point"][0] - mid))
-
-    def _entry_standoff(self, ctx: dict[str, Any], flap: dict[str, Any]) -> float:
-        """How far outside the first edge, along its heading, the approach lands (``Strategy.landing``)."""
-        s = self.strategy
-        if s.landing == "edge":
-            return s.standoff
-        if self.cell.simulation is None:
-            raise RuntimeError("landing 'nominal' needs the cell's simulation section (where the substrate is)")
-        c, sn = math.cos(ctx["yaw"]), math.sin(ctx["yaw"])
-        undraw = np.array([[c, sn], [-sn, c]])  # rot_z(-yaw)
-        edge, heading = np.array(flap["edge_point"]), -np.array(flap["normal"])
-        nominal = np.array(self.cell.simulation.substrate_center[:2]) + undraw @ (edge - ctx["center"]) / ctx["scale"]
-        landing = nominal - (undraw @ heading) * s.standoff
-        # an edge drawn nearer than the landing: land just outside it instead of on the sheet
-        return float(np.clip(np.dot(edge - landing, heading), MIN_STANDOFF, MAX_STANDOFF))
 
     def _entry_pausing(self) -> bool:
         """Held still at the landing (``Strategy.entry_pause``): chiseling, on the first edge, not yet long."""
@@ -450,16 +437,16 @@ class ScriptedExpert(Policy):
         if self.phase < GRIPPER_APPROACH or self.grasp_flap is None:  # wait, ready above the sheet
             centre = np.array(ctx["center"])
             ready = _xyz(centre + np.array([0.0, 0.17]), surface + 0.20)  # clear of the chisel arm
-            return ctl.velocities(q, ready, _down_rotation(np.array([0.0, 1.0])), max_lin=0.15)
+            return ctl.velocities(q, ready, gripper_rotation(np.array([0.0, 1.0])), max_lin=0.15)
         f = ctx["flaps"][self.grasp_flap]
         edge, normal = np.array(f["edge_point"]), np.array(f["normal"])
-        rot = _down_rotation(normal, near=ctl.pose(q)[:3, 1])
+        rot = gripper_rotation(normal, near=ctl.pose(q)[:3, 1])
         if self.phase == GRIPPER_APPROACH:
             self.grip_width = 0.04
             if self.t_clear < CLEAR_WAIT:  # the chisel arm is still on its way out: wait above the sheet
                 centre = np.array(ctx["center"])
                 ready = _xyz(centre + np.array([0.0, 0.17]), surface + 0.20)
-                return ctl.velocities(q, ready, _down_rotation(np.array([0.0, 1.0])), max_lin=0.15)
+                return ctl.velocities(q, ready, gripper_rotation(np.array([0.0, 1.0])), max_lin=0.15)
             self.t_grip += self.dt
             if self.t_grip < 1.8:
                 target = _xyz(edge, surface + 0.06)
@@ -501,20 +488,3 @@ class ScriptedExpert(Policy):
         target = _xyz(pose[:3, 3][:2], min(pose[2, 3] + 0.05, surface + 0.14))
         return ctl.velocities(q, target, rot, max_lin=0.08)
 
-
-def _down_rotation(normal: np.ndarray, tilt: float = 0.0, near: np.ndarray | None = None) -> np.ndarray:
-    """World <- gripper_tcp: z (the approach) down, y (the opening axis) along +-the edge normal (the sign
-    nearer ``near``, the current y axis: the fingers are symmetric), tilted about the edge tangent so that
-    the inner finger rides a little higher than the outer one."""
-    n = np.array([normal[0], normal[1], 0.0])
-    n = _unit(n)
-    if near is not None and float(np.dot(n, near)) < 0:
-        n, tilt = -n, -tilt
-    z = np.array([0.0, 0.0, -1.0])
-    y = n
-    x = np.array([-y[1], y[0], 0.0])  # y x z
-    rot = np.array(((x[0], y[0], z[0]), (x[1], y[1], z[1]), (x[2], y[2], z[2])))  # columns x, y, z
-    if tilt:
-        c, s = math.cos(tilt), math.sin(tilt)
-        rot = rot @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-    return rot
