@@ -337,9 +337,8 @@ def test_a_landing_or_entry_pause_out_of_range_is_refused(key, value):
 
 def test_a_nominal_standoff_grows_with_the_draw_that_moves_the_edge_away():
     """The nominal landing stays where the undrawn edge would have it: a sheet drawn 5 mm further along the
-    heading gives an entry 5 mm longer, one turned about its centre the landing's depth along the turned heading;
-    one drawn past the landing lands
-    ``MIN_STANDOFF`` outside its edge; without a substrate it is refused."""
+    heading gives an entry 5 mm longer, one turned about its centre the landing's depth along the turned heading,
+    one drawn past the landing ``MIN_STANDOFF`` outside its edge; without a substrate it is refused."""
     from dpaftg_ctrl.policies.expert.landing import MIN_STANDOFF, entry_standoff
     from dpaftg_ctrl.policies.expert.strategy import Strategy
 

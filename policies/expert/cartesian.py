@@ -13,7 +13,11 @@ import pinocchio as pin
 
 from dpaftg_ctrl.robot_model import RobotModel
 
-__all__ = ["CartesianController", "gripper_rotation", "tool_rotation"]
+__all__ = ["CartesianController", "gripper_rotation", "tool_rotation", "unit"]
+
+
+def unit(v: np.ndarray) -> np.ndarray:
+    return v / max(math.sqrt(v.dot(v)), 1e-12)  # np.linalg.norm's own arithmetic, without its checks
 
 
 def tool_rotation(heading: np.ndarray, attack: float, roll: float = 0.0) -> np.ndarray:
@@ -37,7 +41,7 @@ def gripper_rotation(normal: np.ndarray, tilt: float = 0.0, near: np.ndarray | N
     nearer ``near``, the current y axis: the fingers are symmetric), tilted about the edge tangent so that
     the inner finger rides a little higher than the outer one."""
     n = np.array([normal[0], normal[1], 0.0])
-    n = n / max(math.sqrt(n.dot(n)), 1e-12)
+    n = unit(n)
     if near is not None and float(np.dot(n, near)) < 0:
         n, tilt = -n, -tilt
     z = np.array([0.0, 0.0, -1.0])

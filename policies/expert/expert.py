@@ -17,7 +17,7 @@ import numpy as np
 import pinocchio as pin
 
 from dpaftg_ctrl.config.cell import CellConfig
-from dpaftg_ctrl.policies.expert.cartesian import CartesianController, gripper_rotation, tool_rotation
+from dpaftg_ctrl.policies.expert.cartesian import CartesianController, gripper_rotation, tool_rotation, unit
 from dpaftg_ctrl.policies.expert.glide import glide_point, glide_rotation
 from dpaftg_ctrl.policies.expert.landing import entry_standoff
 from dpaftg_ctrl.policies.expert.strategy import Strategy, drawn, sample_strategy
@@ -61,10 +61,6 @@ APPROACH_SPEED = 0.2  # m/s mean
 APPROACH_TURN = 0.9  # rad/s mean
 APPROACH_HOVER = 0.02  # m above the substrate at the end of the glide, before the descent
 APPROACH_DESCENT = 1.2  # s from the hover height down to the substrate
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / max(math.sqrt(v.dot(v)), 1e-12)  # np.linalg.norm's own arithmetic, without its checks
 
 
 def _xyz(xy: np.ndarray, z: float) -> np.ndarray:
@@ -330,7 +326,7 @@ class ScriptedExpert(Policy):
         if self.moving > 0:
             self.moving -= self.dt
             if s.corner == "sweep" and getattr(self, "corner", False):
-                self.heading = _unit(self.heading + (self.target_heading - self.heading) * min(1.0, 6 * self.dt))
+                self.heading = unit(self.heading + (self.target_heading - self.heading) * min(1.0, 6 * self.dt))
             if self.moving <= 0:
                 self.heading = heading_flap
         heading = self.heading
